@@ -1,0 +1,62 @@
+#!/usr/bin/env bash
+# One entry point for newcomers and CI. Every command first makes sure .venv is set up.
+#   ./dev.sh demo    the main job on the simulator
+#   ./dev.sh test    lint, type checks and every test
+#   ./dev.sh bench   the benchmarks (timing figures; never run as tests)
+#   ./dev.sh setup   only (re)create .venv from requirements.txt
+set -euo pipefail
+cd "$(dirname "${BASH_SOURCE[0]}")"
+ROOT=$PWD
+VENV=$ROOT/.venv
+PY=$VENV/bin/python
+PKGS=(ftsm_crane_control ftsm_crane_sim ftsm_crane_bridge)
+
+setup() {
+    local stamp=$VENV/.installed
+    if [[ -x $PY && -f $stamp ]] && cmp -s requirements.txt "$stamp"; then
+        return 0
+    fi
+    echo "== setting up $VENV (first run takes a few minutes)" >&2
+    [[ -x $PY ]] || python3 -m venv "$VENV"
+    "$PY" -m pip install --quiet --disable-pip-version-check --upgrade pip >&2
+    "$PY" -m pip install --quiet --disable-pip-version-check -r requirements.txt >&2
+    local args=()
+    for p in "${PKGS[@]}"; do args+=(-e "./$p"); done
+    "$PY" -m pip install --quiet --disable-pip-version-check --no-deps --no-build-isolation --config-settings editable_mode=compat "${args[@]}" >&2
+    cp requirements.txt "$stamp"
+}
+
+ros_env() {
+    # Keep DDS traffic on this machine and away from other runs: one domain per invocation.
+    export ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST
+    export RMW_IMPLEMENTATION=${RMW_IMPLEMENTATION:-rmw_fastrtps_cpp}
+    export ROS_DOMAIN_ID=${ROS_DOMAIN_ID:-$(( ($$ % 100) + 1 ))}
+    export PATH=$VENV/bin:$PATH
+}
+
+cmd=${1:-help}
+shift || true
+case $cmd in
+    setup) setup ;;
+    demo)
+        setup; ros_env
+        exec "$VENV/bin/ftsm-crane" demo "$@" ;;
+    test)
+        setup; ros_env
+        "$VENV/bin/ruff" check .
+        "$VENV/bin/mypy"
+        set +e
+        "$PY" -m pytest "$@"
+        rc=$?
+        set -e
+        if [[ $rc -eq 5 ]]; then
+            echo "error: pytest collected no tests; the suite must not pass silently" >&2
+            exit 1
+        fi
+        exit $rc ;;
+    bench)
+        setup; ros_env
+        exec "$PY" bench/run_all.py "$@" ;;
+    *)
+        sed -n '2,7p' "$0" >&2; exit 2 ;;
+esac

@@ -1,0 +1,25 @@
+<?xml version="1.0"?>
+<?xml-model href="http://download.ros.org/schema/package_format3.xsd" schematypens="http://www.w3.org/2001/XMLSchema"?>
+<package format="3">
+  <name>ftsm_crane_bridge</name>
+  <version>0.1.0</version>
+  <description>Serial bridge between the crane topics and the crane's microcontroller, a virtual microcontroller on a pseudo-terminal, and the C99 firmware side of the protocol.</description>
+  <maintainer email="maintainers@users.noreply.ftsmcrane.example">ftsm_crane maintainers</maintainer>
+  <license>Apache-2.0</license>
+
+  <exec_depend>ftsm_crane_control</exec_depend>
+  <exec_depend>ftsm_crane_sim</exec_depend>
+  <exec_depend>python3-serial</exec_depend>
+  <exec_depend>python3-numpy</exec_depend>
+  <exec_depend>rclpy</exec_depend>
+  <exec_depend>std_msgs</exec_depend>
+  <exec_depend>sensor_msgs</exec_depend>
+  <exec_depend>diagnostic_msgs</exec_depend>
+  <exec_depend>std_srvs</exec_depend>
+
+  <test_depend>python3-pytest</test_depend>
+
+  <export>
+    <build_type>ament_python</build_type>
+  </export>
+</package>

@@ -1,0 +1,25 @@
+# SMC controller with the paper's Table 2 gains (Singh & Ha). Units: SI, voltages in V.
+ftsm_controller:
+  ros__parameters:
+    law: smc             # ftsm | tsm | smc
+    switching: sgn       # sgn (paper) | sat (boundary layer of width phi)
+    phi: 0.05
+    alpha1: 1.45
+    alpha2: 0.05
+    k1: 4.2
+    k2: 2.9
+    eta: 0.5
+    K: 1.0
+    u_max: 10.0              # output clamp [V]
+    theta_max: 1.0           # swing range where condition (14) must hold [rad]
+    singularity_margin: 0.05 # min |k1 l - k2 cos(theta)| / (k1 l)
+    e_floor: 1.0e-5          # floor of |e| in |e|^(q/p-1) [m, rad]
+    model:                   # the controller's nominal crane (Table 1 + motor constants)
+      mp: 2.24
+      mc: 2.7
+      l: 1.0
+      g: 9.8065
+      kT: 0.05
+      kb: 0.05
+      Ra: 0.8
+      r: 0.01

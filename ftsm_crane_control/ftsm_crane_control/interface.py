@@ -1,0 +1,33 @@
+"""Names shared by every node and tool: topics, joints, message layouts. No ROS import here.
+
+Topics are relative, so `--ros-args -r __ns:=/crane1` moves a whole crane into its namespace.
+"""
+
+from __future__ import annotations
+
+__all__ = [
+    "JOINT_STATES", "VOLTAGE_CMD", "CONTROLLER_STATE", "DIAGNOSTICS", "TARGET_STEP", "TARGET_TRAPEZOID",
+    "CART_JOINT", "SWING_JOINT", "CONTROLLER_STATE_LAYOUT",
+]
+
+JOINT_STATES = "joint_states"  # sensor_msgs/JointState: position [m, rad], velocity [m/s, rad/s]
+VOLTAGE_CMD = "voltage_cmd"  # std_msgs/Float64 [V]
+CONTROLLER_STATE = "controller_state"  # std_msgs/Float64MultiArray, layout below
+DIAGNOSTICS = "/diagnostics"  # diagnostic_msgs/DiagnosticArray (absolute, as ROS tools expect)
+TARGET_STEP = "target/step"  # std_msgs/Float64: new step move to this cart position [m]
+TARGET_TRAPEZOID = "target/trapezoid"  # std_msgs/Float64: trapezoidal move to this position [m]
+
+CART_JOINT = "cart"  # default joint names (parameters of every node)
+SWING_JOINT = "swing"
+
+# Float64MultiArray data on CONTROLLER_STATE, in this order (labels also in layout.dim[0].label):
+CONTROLLER_STATE_LAYOUT = (
+    "stamp",  # sample time of the joint state it answers [s]
+    "x_ref",  # [m]
+    "x_ref_dot",  # [m/s]
+    "s1",
+    "s2",
+    "S",
+    "u",  # published voltage [V]
+    "guard",  # ftsm_crane_control.law.Guard flags as a number, plus 16 = disabled, 32 = stale state
+)

@@ -1,0 +1,93 @@
+"""Cart references: a step, and the trapezoidal-velocity profile of the paper's Table 3.
+
+Each reference is evaluated at absolute time t [s] and returns (x_d [m], x_d' [m/s], x_d'' [m/s^2]).
+Both start from any position `start` at time `t0`; before t0 they hold `start`.
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+from dataclasses import dataclass
+
+__all__ = ["ReferenceKind", "StepReference", "TrapezoidReference", "Reference", "make_reference"]
+
+
+class ReferenceKind(enum.Enum):
+    STEP = "step"
+    TRAPEZOID = "trapezoid"
+
+
+@dataclass(frozen=True)
+class StepReference:
+    start: float  # position before t0 [m]
+    target: float  # position from t0 on [m]
+    t0: float = 0.0  # time of the step [s]
+
+    def __call__(self, t: float) -> tuple[float, float, float]:
+        return (self.target if t >= self.t0 else self.start), 0.0, 0.0
+
+    @property
+    def end_time(self) -> float:
+        return self.t0
+
+
+@dataclass(frozen=True)
+class TrapezoidReference:
+    """Velocity ramps up for t1, cruises until t2, ramps down for t1 again (continuous x, x')."""
+
+    start: float  # [m]
+    target: float  # [m]
+    t0: float = 0.0  # [s]
+    t1: float = 1.5  # end of acceleration, relative to t0 [s] (Table 3)
+    t2: float = 3.5  # start of deceleration, relative to t0 [s] (Table 3); ends at t2 + t1
+
+    def __post_init__(self) -> None:
+        for name in ("start", "target", "t0", "t1", "t2"):
+            if not math.isfinite(getattr(self, name)):
+                raise ValueError(f"trapezoid {name} must be finite, got {getattr(self, name)!r}")
+        if not 0.0 < self.t1 <= self.t2:
+            raise ValueError(f"trapezoid needs 0 < t1 <= t2, got t1={self.t1}, t2={self.t2}")
+
+    @property
+    def accel(self) -> float:
+        """Signed acceleration [m/s^2]; Table 3's a = 0.2857 for 1.5 m."""
+        return (self.target - self.start) / (self.t1 * self.t2)
+
+    @property
+    def end_time(self) -> float:
+        return self.t0 + self.t2 + self.t1
+
+    def __call__(self, t: float) -> tuple[float, float, float]:
+        a, t1, t2 = self.accel, self.t1, self.t2
+        tau = t - self.t0
+        if tau <= 0.0:
+            return self.start, 0.0, 0.0
+        if tau <= t1:
+            return self.start + 0.5 * a * tau * tau, a * tau, a
+        if tau <= t2:
+            return self.start + 0.5 * a * t1 * t1 + a * t1 * (tau - t1), a * t1, 0.0
+        tf = t2 + t1
+        if tau <= tf:
+            d = tau - t2
+            x = self.start + 0.5 * a * t1 * t1 + a * t1 * (t2 - t1) + a * t1 * d - 0.5 * a * d * d
+            return x, a * (t1 - d), -a
+        return self.target, 0.0, 0.0
+
+
+Reference = StepReference | TrapezoidReference
+
+
+def make_reference(
+    kind: ReferenceKind | str, start: float, target: float, t0: float = 0.0, *, t1: float = 1.5, t2: float = 3.5
+) -> Reference:
+    if not isinstance(kind, ReferenceKind):
+        try:
+            kind = ReferenceKind(str(kind).lower())
+        except ValueError:
+            raise ValueError(f"reference must be 'step' or 'trapezoid', got {kind!r}") from None
+    if not (math.isfinite(start) and math.isfinite(target)):
+        raise ValueError(f"reference start and target must be finite, got {start!r}, {target!r}")
+    if kind is ReferenceKind.STEP:
+        return StepReference(start, target, t0)
+    return TrapezoidReference(start, target, t0, t1, t2)

@@ -1,0 +1,39 @@
+# The simulated crane. Defaults reproduce the paper's simulation: ideal sensors, no friction.
+crane_sim:
+  ros__parameters:
+    crane:                  # the plant; may differ from the controller's model (robustness cases)
+      mp: 2.24              # payload [kg]
+      mc: 2.7               # cart [kg]
+      l: 1.0                # rope [m]
+      g: 9.8065             # [m/s^2]
+      kT: 0.05              # [N m/A]
+      kb: 0.05              # [V s/rad]
+      Ra: 0.8               # [ohm]
+      r: 0.01               # pinion radius [m]
+    plant:
+      friction: false       # LuGre cart friction (eq. 2)
+      friction_fc: 0.4      # Coulomb [N]
+      friction_fs: 0.5      # stiction [N]
+      friction_vs: 0.01     # Stribeck velocity [m/s]
+      friction_sigma0: 10000.0  # bristle stiffness [N/m]
+      friction_sigma1: 100.0    # bristle damping [N s/m]
+      friction_sigma2: 0.0      # extra viscous [N s/m]
+      deadband: 0.0         # eq. 36 Delta [V]; 0 = off
+      deadband_gain_pos: 1.0
+      deadband_gain_neg: 1.0
+      u_sat: 10.0           # amplifier range [V]
+      dac_bits: 0           # 0 = ideal; 12 for the AD5726
+      back_emf: true
+      swing_damping: 0.0    # [N m s/rad]
+      cart_disturbance: 0.0     # force pulse on the cart [N]
+      payload_disturbance: 0.0  # horizontal force pulse on the payload [N]
+      disturbance_start: 1.0    # [s]
+      disturbance_duration: 0.0 # [s]; 0 = off
+    sensors:
+      enabled: false        # potentiometers + ADC (eq. 41); false = exact positions
+      adc_bits: 12
+      cart_gain: 1800.0     # zeta1 of the cart pot [counts/m]
+      cart_offset: 200.0    # zeta2 [counts]
+      swing_gain: 869.0     # [counts/rad]
+      swing_offset: 2048.0  # [counts]
+      noise_counts: 0.0     # ADC noise standard deviation [counts]
