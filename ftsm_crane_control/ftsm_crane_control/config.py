@@ -7,8 +7,9 @@ file drives the node (`--ros-args --params-file`) and the command-line tools ali
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any
 
 import yaml
 

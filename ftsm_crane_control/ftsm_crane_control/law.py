@@ -19,8 +19,9 @@ from __future__ import annotations
 
 import enum
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass, fields
-from typing import Any, Mapping, NamedTuple
+from typing import Any, NamedTuple
 
 from ftsm_crane_control.model import CraneParams, crane_terms
 
@@ -48,7 +49,11 @@ class Guard(enum.IntFlag):
     NONFINITE_OUTPUT = 8  # arithmetic overflow: u = 0
 
     def describe(self) -> str:
-        return "ok" if self == Guard.NONE else "|".join(g.name.lower() for g in Guard if g and g in self)
+        names = [str(g.name).lower() for g in _SINGLE_GUARDS if self & g]
+        return "|".join(names) if names else "ok"
+
+
+_SINGLE_GUARDS = (Guard.SATURATED, Guard.NONFINITE_INPUT, Guard.SINGULAR, Guard.NONFINITE_OUTPUT)
 
 
 def _is_odd_positive_int(v: float) -> bool:
@@ -124,7 +129,7 @@ def _enum(kind: type[enum.Enum], value: Any, name: str) -> Any:
     try:
         return kind(str(value).lower())
     except ValueError:
-        options = ", ".join(m.value for m in kind)  # type: ignore[attr-defined]
+        options = ", ".join(str(m.value) for m in kind)
         raise ValueError(f"{name} must be one of {options}, got {value!r}") from None
 
 

@@ -20,8 +20,9 @@ D = mp l^2 (mc + mp sin^2 theta).
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass, fields
-from typing import Any, Mapping
+from typing import Any
 
 __all__ = ["CraneParams", "crane_terms", "accelerations"]
 

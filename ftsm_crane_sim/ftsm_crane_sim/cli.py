@@ -21,6 +21,7 @@ SUBCOMMANDS = (
     "ftsm_crane_sim.cmd_analyze",
     "ftsm_crane_sim.cmd_tune",
     "ftsm_crane_sim.cmd_compare",
+    "ftsm_crane_sim.cmd_results",
     "ftsm_crane_sim.cmd_calibrate",
 )
 

@@ -6,10 +6,12 @@ Layout (flattened): `crane.<name>` plant crane constants (defaults: the controll
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import fields
-from typing import Any, Mapping
+from typing import Any
 
 from ftsm_crane_control.model import CraneParams
+
 from ftsm_crane_sim.plant import PlantOptions
 from ftsm_crane_sim.sensors import Potentiometer, SensorOptions
 

@@ -17,8 +17,9 @@ substep and its force held over that substep, which is stable for any step.
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass, fields
-from typing import Any, Mapping
+from typing import Any
 
 from ftsm_crane_control.model import CraneParams, accelerations
 
@@ -96,8 +97,8 @@ class Plant:
 
     def __init__(
         self,
-        crane: CraneParams = CraneParams(),
-        options: PlantOptions = PlantOptions(),
+        crane: CraneParams | None = None,
+        options: PlantOptions | None = None,
         *,
         dt: float = 1e-3,
         substeps: int = 1,
@@ -107,8 +108,8 @@ class Plant:
             raise ValueError(f"plant step dt must be > 0 s, got {dt!r}")
         if isinstance(substeps, bool) or not isinstance(substeps, int) or substeps < 1:
             raise ValueError(f"substeps must be an integer >= 1, got {substeps!r}")
-        self.crane = crane
-        self.options = options
+        self.crane = crane = crane if crane is not None else CraneParams()
+        self.options = options = options if options is not None else PlantOptions()
         self.dt = dt
         self.substeps = substeps
         self.state = state if state is not None else PlantState()
@@ -167,11 +168,11 @@ class Plant:
             f_ext += f_pay  # a horizontal payload force also acts on the x coordinate
             # RK4 on (x, th, xd, thd) with f_ext held; back-EMF and pivot damping depend on the state.
             a1, b1 = accelerations(p, th, xd, thd, f_ext - c * xd, f_pay * l * math.cos(th) - bth * thd)
-            x2, th2, xd2, thd2 = x + 0.5 * h * xd, th + 0.5 * h * thd, xd + 0.5 * h * a1, thd + 0.5 * h * b1
+            _x2, th2, xd2, thd2 = x + 0.5 * h * xd, th + 0.5 * h * thd, xd + 0.5 * h * a1, thd + 0.5 * h * b1
             a2, b2 = accelerations(p, th2, xd2, thd2, f_ext - c * xd2, f_pay * l * math.cos(th2) - bth * thd2)
-            x3, th3, xd3, thd3 = x + 0.5 * h * xd2, th + 0.5 * h * thd2, xd + 0.5 * h * a2, thd + 0.5 * h * b2
+            _x3, th3, xd3, thd3 = x + 0.5 * h * xd2, th + 0.5 * h * thd2, xd + 0.5 * h * a2, thd + 0.5 * h * b2
             a3, b3 = accelerations(p, th3, xd3, thd3, f_ext - c * xd3, f_pay * l * math.cos(th3) - bth * thd3)
-            x4, th4, xd4, thd4 = x + h * xd3, th + h * thd3, xd + h * a3, thd + h * b3
+            _x4, th4, xd4, thd4 = x + h * xd3, th + h * thd3, xd + h * a3, thd + h * b3
             a4, b4 = accelerations(p, th4, xd4, thd4, f_ext - c * xd4, f_pay * l * math.cos(th4) - bth * thd4)
             k = h / 6.0
             x += k * (xd + 2.0 * xd2 + 2.0 * xd3 + xd4)

@@ -14,11 +14,11 @@ from pathlib import Path
 
 import numpy as np
 import numpy.typing as npt
-
 from ftsm_crane_control.estimation import VelocityEstimator
 from ftsm_crane_control.law import ControllerConfig, Guard, SlidingModeController
 from ftsm_crane_control.model import CraneParams
 from ftsm_crane_control.reference import ReferenceKind, make_reference
+
 from ftsm_crane_sim.plant import Plant, PlantOptions, PlantState
 from ftsm_crane_sim.sensors import SensorOptions
 
@@ -94,7 +94,7 @@ class SimResult:
         with open(path, "w", newline="") as fh:
             w = csv.writer(fh)
             w.writerow(CSV_COLUMNS)
-            for row in zip(*cols.values()):
+            for row in zip(*cols.values(), strict=False):
                 w.writerow(f"{v:.9g}" for v in row)
 
 
