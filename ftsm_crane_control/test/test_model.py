@@ -54,7 +54,9 @@ STATES = [
 @pytest.mark.parametrize("x, th, xd, thd", STATES)
 @pytest.mark.parametrize("u", [0.0, 3.0, -7.5])
 @pytest.mark.parametrize("params", [P, CraneParams(l=0.8, mp=1.2), CraneParams(mc=5.0, kT=0.1)])
-def test_f_and_b_match_the_lagrangian(x: float, th: float, xd: float, thd: float, u: float, params: CraneParams) -> None:
+def test_f_and_b_match_the_lagrangian(
+    x: float, th: float, xd: float, thd: float, u: float, params: CraneParams
+) -> None:
     f1, f2, b1, b2 = crane_terms(params, th, xd, thd)
     force = params.a * u - params.c * xd  # motor force on the cart
     expected = euler_lagrange_accel(params, np.array([x, th]), np.array([xd, thd]), np.array([force, 0.0]))
@@ -79,7 +81,9 @@ def test_b1_and_b2_at_rest_have_opposite_signs() -> None:
     assert b1 == pytest.approx(-b2)
 
 
-@pytest.mark.parametrize("name, value", [("mp", 0.0), ("l", -1.0), ("g", float("nan")), ("Ra", float("inf")), ("mc", "2")])
+@pytest.mark.parametrize(
+    "name, value", [("mp", 0.0), ("l", -1.0), ("g", float("nan")), ("Ra", float("inf")), ("mc", "2")]
+)
 def test_bad_crane_parameters_are_refused_by_name(name: str, value: object) -> None:
     with pytest.raises(ValueError, match=name):
         CraneParams(**{name: value})  # type: ignore[arg-type]

@@ -23,8 +23,11 @@ def test_least_squares_recovers_gain_and_offset() -> None:
     assert 0.5 < fit.rms_residual < 1.5
 
 
-@pytest.mark.parametrize("q, raw, message", [([1.0, 1.0], [3.0, 4.0], "distinct"), ([0.0], [1.0], "two or more"),
-                                             ([0.0, 1.0], [1.0], "equal length"), ([0.0, 1.0], [1.0, np.nan], "finite")])
+@pytest.mark.parametrize(
+    "q, raw, message",
+    [([1.0, 1.0], [3.0, 4.0], "distinct"), ([0.0], [1.0], "two or more"),
+     ([0.0, 1.0], [1.0], "equal length"), ([0.0, 1.0], [1.0, np.nan], "finite")],
+)
 def test_fit_refuses_unusable_data(q: list[float], raw: list[float], message: str) -> None:
     with pytest.raises(ValueError, match=message):
         fit_potentiometer(q, raw)
