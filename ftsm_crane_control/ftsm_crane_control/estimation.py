@@ -2,9 +2,17 @@
 
 from __future__ import annotations
 
+import enum
 import math
 
-__all__ = ["VelocityEstimator"]
+__all__ = ["VelocityEstimator", "VelocitySource"]
+
+
+class VelocitySource(enum.Enum):
+    """Where the controller's velocities come from."""
+
+    MEASURED = "measured"  # the plant's true velocities (ideal tachometers, the paper's simulation)
+    ESTIMATED = "estimated"  # finite difference + low-pass of the measured positions (hardware)
 
 
 class VelocityEstimator:

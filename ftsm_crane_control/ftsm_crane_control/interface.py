@@ -7,12 +7,14 @@ from __future__ import annotations
 
 __all__ = [
     "JOINT_STATES", "VOLTAGE_CMD", "CONTROLLER_STATE", "DIAGNOSTICS", "TARGET_STEP", "TARGET_TRAPEZOID",
-    "CART_JOINT", "SWING_JOINT", "CONTROLLER_STATE_LAYOUT",
+    "CART_JOINT", "SWING_JOINT", "CONTROLLER_STATE_LAYOUT", "CONTROLLER_STATE_LABEL", "CLOCK",
+    "GUARD_DISABLED", "GUARD_STALE", "GUARD_TRACK_LIMIT", "GUARD_BAD_STATE",
 ]
 
 JOINT_STATES = "joint_states"  # sensor_msgs/JointState: position [m, rad], velocity [m/s, rad/s]
 VOLTAGE_CMD = "voltage_cmd"  # std_msgs/Float64 [V]
 CONTROLLER_STATE = "controller_state"  # std_msgs/Float64MultiArray, layout below
+CLOCK = "/clock"  # rosgraph_msgs/Clock from the simulator (absolute, as use_sim_time expects)
 DIAGNOSTICS = "/diagnostics"  # diagnostic_msgs/DiagnosticArray (absolute, as ROS tools expect)
 TARGET_STEP = "target/step"  # std_msgs/Float64: new step move to this cart position [m]
 TARGET_TRAPEZOID = "target/trapezoid"  # std_msgs/Float64: trapezoidal move to this position [m]
@@ -31,3 +33,10 @@ CONTROLLER_STATE_LAYOUT = (
     "u",  # published voltage [V]
     "guard",  # ftsm_crane_control.law.Guard flags as a number, plus 16 = disabled, 32 = stale state
 )
+CONTROLLER_STATE_LABEL = ",".join(CONTROLLER_STATE_LAYOUT)  # layout.dim[0].label; size = stride = 8
+
+# Guard bits of the controller node beyond ftsm_crane_control.law.Guard (which uses 1, 2, 4, 8).
+GUARD_DISABLED = 16  # controller disabled: 0 V
+GUARD_STALE = 32  # no state within state_timeout (wall clock): 0 V
+GUARD_TRACK_LIMIT = 64  # cart outside the soft track limits: 0 V
+GUARD_BAD_STATE = 128  # stamp not newer than the previous one, or joints missing: 0 V

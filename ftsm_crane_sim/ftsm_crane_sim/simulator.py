@@ -7,14 +7,13 @@ held over [t_k, t_k + dt). The ROS nodes in lockstep mode follow exactly this or
 from __future__ import annotations
 
 import csv
-import enum
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 import numpy.typing as npt
-from ftsm_crane_control.estimation import VelocityEstimator
+from ftsm_crane_control.estimation import VelocityEstimator, VelocitySource
 from ftsm_crane_control.law import ControllerConfig, Guard, SlidingModeController
 from ftsm_crane_control.model import CraneParams
 from ftsm_crane_control.reference import ReferenceKind, make_reference
@@ -25,11 +24,6 @@ from ftsm_crane_sim.sensors import SensorOptions
 __all__ = ["VelocitySource", "Scenario", "SimResult", "simulate", "CSV_COLUMNS"]
 
 CSV_COLUMNS = ("t", "x", "theta", "x_dot", "theta_dot", "u", "x_ref", "s1", "s2", "S")
-
-
-class VelocitySource(enum.Enum):
-    MEASURED = "measured"  # the plant's true velocities (ideal tachometers, the paper's simulation)
-    ESTIMATED = "estimated"  # finite difference + low-pass of the measured positions (hardware)
 
 
 @dataclass(frozen=True)
