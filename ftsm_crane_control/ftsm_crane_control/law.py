@@ -23,7 +23,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass, fields
 from typing import Any, NamedTuple
 
-from ftsm_crane_control.model import CraneParams, crane_terms
+from ftsm_crane_control.model import CraneParams, terms_function
 
 __all__ = ["Law", "Switching", "Guard", "Gains", "ControllerConfig", "ControlOutput", "SlidingModeController"]
 
@@ -191,7 +191,12 @@ class SlidingModeController:
         self._b1 = g.beta1 if g.law is not Law.SMC else 0.0
         self._b2 = g.beta2 if g.law is not Law.SMC else 0.0
         self._sat = g.switching is Switching.SAT
-        self._den_min = config.singularity_margin * g.k1 * config.model.l
+        self._k1, self._k2, self._eta, self._K, self._phi = g.k1, g.k2, g.eta, g.K, g.phi
+        self._k1l = g.k1 * config.model.l
+        self._den_min = config.singularity_margin * self._k1l
+        self._e_floor = config.e_floor
+        self._u_max = config.u_max
+        self._terms = terms_function(config.model)
 
     def compute(
         self,
@@ -204,11 +209,10 @@ class SlidingModeController:
         x_ref_ddot: float = 0.0,
     ) -> ControlOutput:
         """Voltage for the measured state and the cart reference (position, velocity, acceleration)."""
-        vals = (x, theta, x_dot, theta_dot, x_ref, x_ref_dot, x_ref_ddot)
-        if not all(map(math.isfinite, vals)):
+        # One check for all inputs: a sum is finite only if every term is (sums beyond 1e308 count too).
+        if not math.isfinite(x + theta + x_dot + theta_dot + x_ref + x_ref_dot + x_ref_ddot):
             return _ZERO_NONFINITE
-        cfg = self.config
-        g = cfg.gains
+        k1, k2 = self._k1, self._k2
         e1 = x - x_ref
         de1 = x_dot - x_ref_dot
         e2 = theta
@@ -222,30 +226,25 @@ class SlidingModeController:
             ae2 = abs(e2)
             s1 += self._b1 * math.copysign(ae1**self._r1, e1)
             s2 += self._b2 * math.copysign(ae2**self._r2, e2)
-            floor = cfg.e_floor
+            floor = self._e_floor
             d1 += self._b1 * self._r1 * max(ae1, floor) ** (self._r1 - 1.0) * de1
             d2 += self._b2 * self._r2 * max(ae2, floor) ** (self._r2 - 1.0) * de2
-        S = g.k1 * s1 + g.k2 * s2
-        f1, f2, b1, b2 = crane_terms(cfg.model, theta, x_dot, theta_dot)
-        den = g.k1 * b1 + g.k2 * b2
-        guard = Guard.NONE
-        # Compare k1 l - k2 cos(theta) itself: den carries the positive factor a mp l / D.
-        if abs(g.k1 * cfg.model.l - g.k2 * math.cos(theta)) < self._den_min:
+        S = k1 * s1 + k2 * s2
+        # k1 b1 + k2 b2 = a mp l (k1 l - k2 cos theta) / D with a positive factor: guard the bracket.
+        if abs(self._k1l - k2 * math.cos(theta)) < self._den_min:
             return ControlOutput(0.0, s1, s2, S, Guard.SINGULAR)
+        f1, f2, b1, b2 = self._terms(theta, x_dot, theta_dot)
         if self._sat:
-            sw = S / g.phi
+            sw = S / self._phi
             sw = 1.0 if sw > 1.0 else (-1.0 if sw < -1.0 else sw)
         else:
             sw = 1.0 if S > 0.0 else (-1.0 if S < 0.0 else 0.0)
-        u1 = g.k1 * (f1 + d1 - x_ref_ddot)
-        u2 = g.k2 * (f2 + d2)
-        u3 = g.eta * sw + g.K * S
-        u = -(u1 + u2 + u3) / den
-        if not math.isfinite(u) or not math.isfinite(S):
+        u = -(k1 * (f1 + d1 - x_ref_ddot) + k2 * (f2 + d2) + self._eta * sw + self._K * S) / (k1 * b1 + k2 * b2)
+        if not math.isfinite(u + S):
             return ControlOutput(0.0, 0.0, 0.0, 0.0, Guard.NONFINITE_OUTPUT)
-        u_max = cfg.u_max
+        u_max = self._u_max
         if u > u_max:
-            u, guard = u_max, Guard.SATURATED
-        elif u < -u_max:
-            u, guard = -u_max, Guard.SATURATED
-        return ControlOutput(u, s1, s2, S, guard)
+            return ControlOutput(u_max, s1, s2, S, Guard.SATURATED)
+        if u < -u_max:
+            return ControlOutput(-u_max, s1, s2, S, Guard.SATURATED)
+        return ControlOutput(u, s1, s2, S, Guard.NONE)

@@ -20,11 +20,11 @@ D = mp l^2 (mc + mp sin^2 theta).
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, fields
 from typing import Any
 
-__all__ = ["CraneParams", "crane_terms", "accelerations"]
+__all__ = ["CraneParams", "crane_terms", "terms_function", "accelerations"]
 
 
 @dataclass(frozen=True)
@@ -78,21 +78,29 @@ class CraneParams:
         return CraneParams(**{**self.__dict__, **changes})
 
 
+def terms_function(p: CraneParams) -> Callable[[float, float, float], tuple[float, float, float, float]]:
+    """`crane_terms` with the constants of `p` bound once, for per-sample use in control loops."""
+    mp, mc, l, g = p.mp, p.mc, p.l, p.g
+    a, c = p.a, p.c
+    mpl, mpl2, mt = mp * l, mp * l * l, mp + mc
+    sin, cos = math.sin, math.cos
+
+    def terms(theta: float, x_dot: float, theta_dot: float) -> tuple[float, float, float, float]:
+        s = sin(theta)
+        co = cos(theta)
+        D = mpl2 * (mc + mp * s * s)
+        f1 = (-mpl2 * c * x_dot + mp * mpl2 * s * (l * theta_dot * theta_dot + g * co)) / D
+        f2 = (mpl * c * x_dot * co - mpl * s * (mt * g + mpl * co * theta_dot * theta_dot)) / D
+        return f1, f2, mpl2 * a / D, -mpl * a * co / D
+
+    return terms
+
+
 def crane_terms(
     p: CraneParams, theta: float, x_dot: float, theta_dot: float
 ) -> tuple[float, float, float, float]:
     """Return (f1, f2, b1, b2) of x'' = f1 + b1 u, theta'' = f2 + b2 u (paper eq. 25, corrected)."""
-    mp, mc, l, g = p.mp, p.mc, p.l, p.g  # noqa: E741
-    a = p.kT / (p.Ra * p.r)
-    c = a * p.kb / p.r
-    s = math.sin(theta)
-    co = math.cos(theta)
-    D = mp * l * l * (mc + mp * s * s)
-    f1 = (-mp * l * l * c * x_dot + mp * mp * l * l * s * (l * theta_dot * theta_dot + g * co)) / D
-    f2 = (mp * l * c * x_dot * co - mp * l * s * ((mp + mc) * g + mp * l * co * theta_dot * theta_dot)) / D
-    b1 = mp * l * l * a / D
-    b2 = -mp * l * a * co / D
-    return f1, f2, b1, b2
+    return terms_function(p)(theta, x_dot, theta_dot)
 
 
 def accelerations(

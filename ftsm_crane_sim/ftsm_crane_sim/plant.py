@@ -17,11 +17,11 @@ substep and its force held over that substep, which is stable for any step.
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, fields
 from typing import Any
 
-from ftsm_crane_control.model import CraneParams, accelerations
+from ftsm_crane_control.model import CraneParams
 
 __all__ = ["PlantOptions", "Plant", "PlantState"]
 
@@ -83,7 +83,7 @@ class PlantOptions:
         return PlantOptions(**{**self.__dict__, **changes})
 
 
-@dataclass
+@dataclass(slots=True)
 class PlantState:
     x: float = 0.0
     theta: float = 0.0
@@ -115,7 +115,30 @@ class Plant:
         self.state = state if state is not None else PlantState()
         self.t = 0.0
         self.applied_voltage = 0.0  # voltage reaching the motor after DAC, saturation, deadband [V]
-        self._c = crane.c if options.back_emf else 0.0
+        self._acc = self._make_accelerations()
+        self._a = crane.a
+        self._ideal_input = not options.dac_bits and options.deadband <= 0.0
+        self._disturbed = options.disturbance_duration > 0.0
+
+    def _make_accelerations(self) -> Callable[[float, float, float, float, float], tuple[float, float]]:
+        """(x'', theta'') for a held cart force and payload force: the model's equations with the
+        back-EMF and pivot damping added, constants bound once (this is the simulator's hot path)."""
+        p, o = self.crane, self.options
+        mp, mc, l, g = p.mp, p.mc, p.l, p.g
+        c = p.c if o.back_emf else 0.0
+        bth = o.swing_damping
+        mpl, mpl2, mpgl, mt = mp * l, mp * l * l, mp * g * l, mc + mp
+        sin, cos = math.sin, math.cos
+
+        def acc(th: float, xd: float, thd: float, force: float, f_pay: float) -> tuple[float, float]:
+            s = sin(th)
+            co = cos(th)
+            D = mpl2 * (mc + mp * s * s)
+            r1 = force - c * xd + mpl * s * thd * thd
+            r2 = f_pay * l * co - bth * thd - mpgl * s
+            return (mpl2 * r1 - mpl * co * r2) / D, (-mpl * co * r1 + mt * r2) / D
+
+        return acc
 
     def reset(self, state: PlantState | None = None, t: float = 0.0) -> None:
         self.state = state if state is not None else PlantState()
@@ -127,6 +150,8 @@ class Plant:
         o = self.options
         if not math.isfinite(u):
             return 0.0
+        if self._ideal_input:
+            return u_sat if u > (u_sat := o.u_sat) else (-u_sat if u < -u_sat else u)
         if o.dac_bits:
             lsb = 2.0 * o.u_sat / (1 << o.dac_bits)
             code = round(u / lsb)
@@ -145,35 +170,33 @@ class Plant:
     def step(self, u: float) -> PlantState:
         """Advance one control period with command u held constant; returns the new state."""
         o = self.options
-        p = self.crane
         v_motor = self.motor_voltage(u)
         self.applied_voltage = v_motor
-        f_motor = p.a * v_motor
-        c = self._c
+        f_motor = self._a * v_motor
+        friction = o.friction
         h = self.dt / self.substeps
         st = self.state
         x, th, xd, thd, z = st.x, st.theta, st.x_dot, st.theta_dot, st.z
-        bth = o.swing_damping
-        l = p.l  # noqa: E741
         t = self.t
+        acc = self._acc
         for _ in range(self.substeps):
             f_ext = f_motor
             f_pay = 0.0
-            if o.disturbance_duration > 0.0 and o.disturbance_start <= t < o.disturbance_start + o.disturbance_duration:
+            if self._disturbed and o.disturbance_start <= t < o.disturbance_start + o.disturbance_duration:
                 f_ext += o.cart_disturbance
                 f_pay = o.payload_disturbance
-            if o.friction:
+            if friction:
                 z, f_fric = self._lugre(z, xd, h)
                 f_ext -= f_fric
             f_ext += f_pay  # a horizontal payload force also acts on the x coordinate
             # RK4 on (x, th, xd, thd) with f_ext held; back-EMF and pivot damping depend on the state.
-            a1, b1 = accelerations(p, th, xd, thd, f_ext - c * xd, f_pay * l * math.cos(th) - bth * thd)
-            _x2, th2, xd2, thd2 = x + 0.5 * h * xd, th + 0.5 * h * thd, xd + 0.5 * h * a1, thd + 0.5 * h * b1
-            a2, b2 = accelerations(p, th2, xd2, thd2, f_ext - c * xd2, f_pay * l * math.cos(th2) - bth * thd2)
-            _x3, th3, xd3, thd3 = x + 0.5 * h * xd2, th + 0.5 * h * thd2, xd + 0.5 * h * a2, thd + 0.5 * h * b2
-            a3, b3 = accelerations(p, th3, xd3, thd3, f_ext - c * xd3, f_pay * l * math.cos(th3) - bth * thd3)
-            _x4, th4, xd4, thd4 = x + h * xd3, th + h * thd3, xd + h * a3, thd + h * b3
-            a4, b4 = accelerations(p, th4, xd4, thd4, f_ext - c * xd4, f_pay * l * math.cos(th4) - bth * thd4)
+            a1, b1 = acc(th, xd, thd, f_ext, f_pay)
+            xd2, thd2 = xd + 0.5 * h * a1, thd + 0.5 * h * b1
+            a2, b2 = acc(th + 0.5 * h * thd, xd2, thd2, f_ext, f_pay)
+            xd3, thd3 = xd + 0.5 * h * a2, thd + 0.5 * h * b2
+            a3, b3 = acc(th + 0.5 * h * thd2, xd3, thd3, f_ext, f_pay)
+            xd4, thd4 = xd + h * a3, thd + h * b3
+            a4, b4 = acc(th + h * thd3, xd4, thd4, f_ext, f_pay)
             k = h / 6.0
             x += k * (xd + 2.0 * xd2 + 2.0 * xd3 + xd4)
             th += k * (thd + 2.0 * thd2 + 2.0 * thd3 + thd4)
