@@ -1,0 +1,271 @@
+"""Bags without ROS: an in-process run serialized as the nodes publish it, written, reopened, analysed."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+from numpy.testing import assert_allclose, assert_array_equal
+from rosbags.highlevel import AnyReader
+
+from ftsm_crane_control.interface import CONTROLLER_STATE_LABEL, GUARD_DISABLED
+from ftsm_crane_control.metrics import Metrics, compute_metrics
+from ftsm_crane_control.reference import ReferenceKind, make_reference
+from ftsm_crane_sim.bag import (
+    CRANE_TOPIC_TYPES,
+    BagWriter,
+    Storage,
+    bag_topics,
+    parse_topic_spec,
+    qos_from_policies,
+    read_trace,
+    resolve_topic,
+    typestore,
+)
+from ftsm_crane_sim.simulator import CSV_COLUMNS, Scenario, SimResult, simulate
+
+MS = 1_000_000  # ns
+
+
+def assert_metrics_equal(a: Metrics, b: Metrics) -> None:
+    """Equal up to the rounding of sample times to whole nanoseconds in the message stamps."""
+    for name, value in asdict(a).items():
+        assert_allclose(value, getattr(b, name), rtol=1e-12, atol=1e-12, err_msg=name)
+
+
+def _cdr(msgtype: str, **fields: object) -> bytes:
+    ts = typestore()
+    return bytes(ts.serialize_cdr(ts.types[msgtype](**fields), msgtype))
+
+
+def _joint_state(t: float, x: float, th: float, xd: float, thd: float, names: tuple[str, str]) -> bytes:
+    ts = typestore()
+    sec = math.floor(t)
+    stamp = ts.types["builtin_interfaces/msg/Time"](sec=sec, nanosec=round((t - sec) * 1e9))
+    header = ts.types["std_msgs/msg/Header"](stamp=stamp, frame_id="")
+    return _cdr("sensor_msgs/msg/JointState", header=header, name=list(names),
+                position=np.array([x, th]), velocity=np.array([xd, thd]), effort=np.array([], dtype=float))
+
+
+def _float64(v: float) -> bytes:
+    return _cdr("std_msgs/msg/Float64", data=v)
+
+
+def _controller_state(values: list[float]) -> bytes:
+    ts = typestore()
+    dims = [ts.types["std_msgs/msg/MultiArrayDimension"](label=CONTROLLER_STATE_LABEL,
+                                                         size=len(values), stride=len(values))]
+    layout = ts.types["std_msgs/msg/MultiArrayLayout"](dim=dims, data_offset=0)
+    return _cdr("std_msgs/msg/Float64MultiArray", layout=layout, data=np.array(values))
+
+
+def write_run(
+    path: Path, res: SimResult, *, storage: Storage = Storage.MCAP, ns: str = "", cmd_delay_ns: int = MS // 3,
+    guard: list[int] | None = None, names: tuple[str, str] = ("cart", "swing"), t_offset: float = 0.0,
+    writer: BagWriter | None = None, log0: int = 1_700_000_000 * 10**9, x_ref_dot: np.ndarray | None = None,
+) -> None:
+    """Publish-order of one run: state k, then its command and controller state, then state k+1."""
+    topics = {k: resolve_topic(k, ns) for k in ("joint_states", "voltage_cmd", "controller_state")}
+    bag = writer if writer is not None else BagWriter(path, storage=storage)
+    for rel, topic in topics.items():
+        bag.add_topic(topic, CRANE_TOPIC_TYPES[rel])
+    for k in range(len(res.t)):
+        t = float(res.t[k]) + t_offset
+        log = log0 + k * MS
+        bag.write(topics["joint_states"], log, _joint_state(t, res.x[k], res.theta[k], res.x_dot[k],
+                                                            res.theta_dot[k], names))
+        bag.write(topics["voltage_cmd"], log + cmd_delay_ns, _float64(float(res.u[k])))
+        g = 0.0 if guard is None else float(guard[k])
+        vr = 0.0 if x_ref_dot is None else float(x_ref_dot[k])
+        bag.write(topics["controller_state"], log + cmd_delay_ns + 1000, _controller_state(
+            [t, res.x_ref[k], vr, res.s1[k], res.s2[k], res.S[k], res.u[k], g]))
+    if writer is None:
+        bag.close()
+
+
+@pytest.fixture(scope="module")
+def step_run() -> SimResult:
+    return simulate(Scenario(duration=10.0))
+
+
+@pytest.mark.parametrize("storage", list(Storage))
+def test_bag_reproduces_the_run_and_its_metrics(tmp_path: Path, step_run: SimResult, storage: Storage) -> None:
+    res = step_run
+    write_run(tmp_path / "bag", res, storage=storage)
+    trace = read_trace(tmp_path / "bag")
+    assert_allclose(trace.t, res.t, rtol=0, atol=1e-12)  # header stamps carry whole nanoseconds
+    for name in CSV_COLUMNS[1:]:
+        assert_array_equal(getattr(trace, name), getattr(res, name), err_msg=name)
+    assert trace.unmatched == 0
+    live = compute_metrics(res.t, res.x, res.theta, res.x_dot, res.u, res.x_ref, target=1.5, start=0.0)
+    assert_metrics_equal(trace.metrics(), live)
+    assert trace.move_start() == 0  # the step is applied at the first sample, as in the simulator
+    assert 3.0 < live.settling_time < 4.0  # it is the paper's step, not an empty run
+
+
+def test_metadata_is_rosbag2_version_9_with_type_hashes(tmp_path: Path, step_run: SimResult) -> None:
+    write_run(tmp_path / "bag", step_run)
+    meta = yaml.safe_load((tmp_path / "bag" / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+    assert meta["version"] == 9
+    assert meta["storage_identifier"] == "mcap"
+    assert meta["relative_file_paths"][0].endswith(".mcap")
+    ts = typestore()
+    n = len(step_run.t)
+    seen = {}
+    for entry in meta["topics_with_message_count"]:
+        tm = entry["topic_metadata"]
+        assert tm["serialization_format"] == "cdr"
+        assert tm["type_description_hash"] == ts.hash_rihs01(tm["type"])
+        seen[tm["name"]] = (tm["type"], entry["message_count"])
+    assert seen == {"/joint_states": ("sensor_msgs/msg/JointState", n),
+                    "/voltage_cmd": ("std_msgs/msg/Float64", n),
+                    "/controller_state": ("std_msgs/msg/Float64MultiArray", n)}
+    # The definitions are inside the bag: a reader with no type store of its own decodes it.
+    with AnyReader([tmp_path / "bag"]) as reader:
+        conn = next(c for c in reader.connections if c.topic == "/joint_states")
+        raw = next(r for c, _, r in reader.messages(connections=[conn]))
+        msg = reader.deserialize(raw, conn.msgtype)
+    assert list(msg.name) == ["cart", "swing"]  # type: ignore[attr-defined]
+    assert bag_topics(tmp_path / "bag")["/voltage_cmd"] == ("std_msgs/msg/Float64", n)
+
+
+def test_late_commands_hold_the_previous_voltage(tmp_path: Path, step_run: SimResult) -> None:
+    """A command received after the next sample was in force only from then on (zero-order hold)."""
+    res = step_run
+    write_run(tmp_path / "bag", res, cmd_delay_ns=MS + MS // 2)
+    trace = read_trace(tmp_path / "bag")
+    assert trace.u[0] == 0.0
+    assert_array_equal(trace.u[1:-1], res.u[:-2])
+    assert trace.u[-1] == res.u[-1]  # the last command holds after the last sample
+    assert_array_equal(trace.x_ref, res.x_ref)  # the controller state is matched by stamp, not by arrival
+
+
+def test_bag_with_two_cranes_needs_a_namespace(tmp_path: Path, step_run: SimResult) -> None:
+    other = simulate(Scenario(duration=10.0, target=0.5))
+    bag = BagWriter(tmp_path / "bag")
+    write_run(tmp_path, step_run, ns="crane1", writer=bag)
+    write_run(tmp_path, other, ns="/crane2", writer=bag, log0=1_800_000_000 * 10**9)
+    bag.close()
+    with pytest.raises(ValueError, match=r"several cranes \(/crane1, /crane2\).*--namespace"):
+        read_trace(tmp_path / "bag")
+    assert_array_equal(read_trace(tmp_path / "bag", namespace="crane1").x, step_run.x)
+    assert_array_equal(read_trace(tmp_path / "bag", namespace="/crane2").x, other.x)
+    with pytest.raises(ValueError, match="no /crane3/joint_states"):
+        read_trace(tmp_path / "bag", namespace="crane3")
+
+
+def test_move_window_skips_the_disabled_lead_in(tmp_path: Path) -> None:
+    """Disabled for 1 s holding x = 0, then a trapezoid: the metrics are those of the trapezoid alone."""
+    sc = Scenario(duration=9.0, reference=ReferenceKind.TRAPEZOID)
+    res = simulate(sc)
+    lead = 1000
+    cols = {n: np.concatenate((np.zeros(lead), getattr(res, n))) for n in CSV_COLUMNS}
+    cols["t"] = np.arange(len(cols["x"])) * sc.dt
+    padded = SimResult(scenario=sc, **cols)
+    ref = make_reference(ReferenceKind.TRAPEZOID, 0.0, 1.5)
+    vr = np.concatenate((np.zeros(lead), [ref(t)[1] for t in res.t]))
+    write_run(tmp_path / "bag", padded, guard=[GUARD_DISABLED] * lead + [0] * len(res.t), x_ref_dot=vr)
+    trace = read_trace(tmp_path / "bag")
+    assert trace.move_start() == lead
+    move = trace.move()
+    assert_array_equal(move.x, res.x)
+    expected = compute_metrics(res.t, res.x, res.theta, res.x_dot, res.u, res.x_ref, target=1.5, start=0.0)
+    assert_metrics_equal(move.metrics(), expected)
+
+
+def test_move_window_finds_a_later_step(tmp_path: Path, step_run: SimResult) -> None:
+    """Holding at 0 (enabled, x_ref = 0) for 0.5 s, then a step: the move starts at the new target."""
+    res = step_run
+    lead = 500
+    cols = {n: np.concatenate((np.zeros(lead), getattr(res, n))) for n in CSV_COLUMNS}
+    cols["t"] = np.arange(len(cols["x"])) * 1e-3
+    write_run(tmp_path / "bag", SimResult(scenario=res.scenario, **cols))
+    move = read_trace(tmp_path / "bag").move()
+    assert move.x_ref[0] == 1.5 and len(move) == len(res.t)
+    assert_allclose(move.metrics().settling_time, compute_metrics(
+        res.t, res.x, res.theta, res.x_dot, res.u, res.x_ref, target=1.5, start=0.0).settling_time)
+
+
+def test_custom_joint_names(tmp_path: Path, step_run: SimResult) -> None:
+    write_run(tmp_path / "bag", step_run, names=("swing_joint", "trolley"))
+    with pytest.raises(ValueError, match=r"joints \['swing_joint', 'trolley'\], not 'cart' and 'swing'.*--cart-joint"):
+        read_trace(tmp_path / "bag")
+    # Order in the message does not matter, the names do.
+    trace = read_trace(tmp_path / "bag", cart_joint="trolley", swing_joint="swing_joint")
+    assert_array_equal(trace.x, step_run.theta)
+    assert_array_equal(trace.theta, step_run.x)
+
+
+def test_bad_bags_are_refused_with_the_reason(tmp_path: Path, step_run: SimResult) -> None:
+    with pytest.raises(ValueError, match="does not exist"):
+        read_trace(tmp_path / "nothing")
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(ValueError, match="not a rosbag2 bag directory"):
+        read_trace(tmp_path / "empty")
+    with BagWriter(tmp_path / "no_ctrl") as bag:
+        bag.add_topic("/joint_states", "sensor_msgs/msg/JointState")
+        bag.write("/joint_states", 1, _joint_state(0.0, 0.0, 0.0, 0.0, 0.0, ("cart", "swing")))
+    with pytest.raises(ValueError, match="no controller_state messages"):
+        read_trace(tmp_path / "no_ctrl")
+    with BagWriter(tmp_path / "wrong") as bag:
+        bag.add_topic("/joint_states", "std_msgs/msg/Float64")
+        bag.write("/joint_states", 1, _float64(1.0))
+    with pytest.raises(ValueError, match="has type std_msgs/msg/Float64, expected sensor_msgs/msg/JointState"):
+        read_trace(tmp_path / "wrong")
+    write_run(tmp_path / "bag", step_run)
+    with pytest.raises(ValueError, match="exists already"):
+        BagWriter(tmp_path / "bag")
+    # The data file itself is accepted in place of its directory.
+    data_file = next((tmp_path / "bag").glob("*.mcap"))
+    assert len(read_trace(data_file)) == len(step_run.t)
+
+
+def test_writer_refuses_unknown_types_and_topics(tmp_path: Path) -> None:
+    with BagWriter(tmp_path / "bag") as bag:
+        with pytest.raises(ValueError, match="not a ROS 2 Jazzy type"):
+            bag.add_topic("/x", "my_msgs/msg/Nothing")
+        with pytest.raises(ValueError, match="was not added"):
+            bag.write("/x", 1, b"")
+
+
+@pytest.mark.parametrize(("text", "name", "msgtype"), [
+    ("joint_states", "joint_states", "sensor_msgs/msg/JointState"),
+    ("/crane1/joint_states", "/crane1/joint_states", "sensor_msgs/msg/JointState"),
+    ("/diagnostics", "/diagnostics", "diagnostic_msgs/msg/DiagnosticArray"),
+    ("crane2/target/step", "crane2/target/step", "std_msgs/msg/Float64"),
+    ("/tf:tf2_msgs/msg/TFMessage", "/tf", "tf2_msgs/msg/TFMessage"),
+])
+def test_topic_specs(text: str, name: str, msgtype: str) -> None:
+    spec = parse_topic_spec(text)
+    assert (spec.name, spec.msgtype) == (name, msgtype)
+
+
+@pytest.mark.parametrize(("text", "match"), [
+    ("camera/image", "unknown message type for topic 'camera/image'; give it as 'camera/image:pkg/msg/Type'"),
+    ("x:Float64", "must read pkg/msg/Type"),
+    (":std_msgs/msg/Float64", "non-empty"),
+])
+def test_bad_topic_specs(text: str, match: str) -> None:
+    with pytest.raises(ValueError, match=match):
+        parse_topic_spec(text)
+
+
+def test_resolve_topic() -> None:
+    assert resolve_topic("joint_states") == "/joint_states"
+    assert resolve_topic("joint_states", "/crane1/") == "/crane1/joint_states"
+    assert resolve_topic("/diagnostics", "crane1") == "/diagnostics"
+
+
+def test_qos_durations_and_policies() -> None:
+    q = qos_from_policies(history=1, depth=10, reliability=2, durability=1, liveliness=1,
+                          deadline_ns=2**63 - 1, lifespan_ns=1_500_000_000, lease_ns=0)
+    assert (q.history.name, q.reliability.name, q.durability.name, q.liveliness.name) == (
+        "KEEP_LAST", "BEST_EFFORT", "TRANSIENT_LOCAL", "AUTOMATIC")
+    assert (q.deadline.sec, q.deadline.nsec) == (9223372036, 854775807)  # RMW_DURATION_INFINITE
+    assert (q.lifespan.sec, q.lifespan.nsec) == (1, 500_000_000)
+    assert qos_from_policies(history=99, depth=1, reliability=1, durability=2, liveliness=1,
+                             deadline_ns=0, lifespan_ns=0, lease_ns=0).history.name == "UNKNOWN"
