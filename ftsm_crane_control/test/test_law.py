@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 
 import pytest
+
 from ftsm_crane_control.law import ControllerConfig, Gains, Guard, Law, SlidingModeController, Switching
 from ftsm_crane_control.model import CraneParams, crane_terms
 

@@ -4,6 +4,7 @@ import math
 
 import numpy as np
 import pytest
+
 from ftsm_crane_control.metrics import compute_metrics
 
 

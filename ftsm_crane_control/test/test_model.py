@@ -6,8 +6,9 @@ import math
 
 import numpy as np
 import pytest
-from ftsm_crane_control.model import CraneParams, accelerations, crane_terms
 from numpy.testing import assert_allclose
+
+from ftsm_crane_control.model import CraneParams, accelerations, crane_terms
 
 P = CraneParams()
 

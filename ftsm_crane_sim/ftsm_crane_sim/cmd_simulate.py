@@ -8,11 +8,10 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from ftsm_crane_control.config import load_ros_params
 from ftsm_crane_control.law import Law
 from ftsm_crane_control.metrics import compute_metrics
 from ftsm_crane_control.reference import ReferenceKind
-
-from ftsm_crane_control.config import load_ros_params
 from ftsm_crane_sim.plotting import plot_runs
 from ftsm_crane_sim.setup_run import build_scenario, controller_file, default_sim_params, parse_assignment
 from ftsm_crane_sim.simulator import VelocitySource, simulate

@@ -11,7 +11,6 @@ from dataclasses import fields
 from typing import Any
 
 from ftsm_crane_control.model import CraneParams
-
 from ftsm_crane_sim.plant import PlantOptions
 from ftsm_crane_sim.sensors import Potentiometer, SensorOptions
 

@@ -18,11 +18,11 @@ from pathlib import Path
 from typing import Any
 
 import yaml
+
+from ftsm_crane_control.config import LIMIT_NAMES, MODEL_PREFIX, controller_config_from_params, load_ros_params
 from ftsm_crane_control.law import Gains
 from ftsm_crane_control.model import CraneParams
 from ftsm_crane_control.resources import config_path
-
-from ftsm_crane_control.config import LIMIT_NAMES, MODEL_PREFIX, controller_config_from_params, load_ros_params
 from ftsm_crane_sim.config import CRANE_PREFIX, PLANT_OPTION_NAMES, PLANT_PREFIX, plant_from_params, sensors_from_params
 from ftsm_crane_sim.simulator import Scenario
 

@@ -13,11 +13,11 @@ from pathlib import Path
 
 import numpy as np
 import numpy.typing as npt
+
 from ftsm_crane_control.estimation import VelocityEstimator, VelocitySource
 from ftsm_crane_control.law import ControllerConfig, Guard, SlidingModeController
 from ftsm_crane_control.model import CraneParams
 from ftsm_crane_control.reference import ReferenceKind, make_reference
-
 from ftsm_crane_sim.plant import Plant, PlantOptions, PlantState
 from ftsm_crane_sim.sensors import SensorOptions
 

@@ -9,6 +9,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+
 from ftsm_crane_sim.cli import main
 
 BIN = Path(sys.executable).parent / "ftsm-crane"

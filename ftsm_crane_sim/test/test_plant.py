@@ -6,10 +6,11 @@ import math
 
 import numpy as np
 import pytest
-from ftsm_crane_control.model import CraneParams, accelerations
-from ftsm_crane_sim.plant import Plant, PlantOptions, PlantState
 from numpy.testing import assert_allclose
 from scipy.integrate import solve_ivp
+
+from ftsm_crane_control.model import CraneParams, accelerations
+from ftsm_crane_sim.plant import Plant, PlantOptions, PlantState
 
 P = CraneParams()
 

@@ -6,6 +6,7 @@ import math
 
 import numpy as np
 import pytest
+
 from ftsm_crane_control.law import ControllerConfig, Gains, Law
 from ftsm_crane_control.metrics import Metrics, compute_metrics
 from ftsm_crane_control.model import CraneParams
