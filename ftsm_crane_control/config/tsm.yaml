@@ -27,3 +27,20 @@ ftsm_controller:
       kb: 0.05
       Ra: 0.8
       r: 0.01
+    # --- node only (ftsm_controller; the command-line tools ignore these) ---
+    enabled: false           # start enabled; otherwise 0 V until `ros2 service call ~/enable`
+    initial_target: .nan     # cart target of a move started at the first state [m]; .nan = hold
+    reference: step          # profile of that move: step | trapezoid
+    trapezoid_t1: 1.5        # end of acceleration [s] (Table 3), also for target/trapezoid
+    trapezoid_t2: 3.5        # start of deceleration [s] (Table 3)
+    velocity_source: measured  # measured (JointState velocities) | estimated (from positions)
+    velocity_cutoff_hz: 50.0 # low-pass of the estimated velocities [Hz]
+    dt: 0.001                # nominal sample period [s]; stamp gaps > 1.5 dt count as late
+    state_timeout: 0.05      # wall-clock time without a state before 0 V [s]
+    track_min: -0.1          # soft track limits [m]: outside them 0 V
+    track_max: 2.1
+    cart_joint: cart
+    swing_joint: swing
+    qos_reliability: reliable  # reliable | best_effort (joint_states, voltage_cmd, controller_state)
+    qos_depth: 1             # keep-last depth: only the newest sample matters
+    diagnostics_period: 1.0  # [s]
