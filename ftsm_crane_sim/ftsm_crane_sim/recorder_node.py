@@ -1,0 +1,165 @@
+"""`crane_recorder`: write the crane topics to a rosbag2 bag, for machines without the `ros2` CLI.
+
+    ros2 run ftsm_crane_sim crane_recorder --ros-args -p bag:=out/run1 [-r __ns:=/crane1]
+
+Subscriptions are raw: each message goes into the bag as the CDR bytes that arrived, with the DDS
+receive time (system clock, ns) as log time, like `ros2 bag record`. A topic enters the bag at its
+first message, with the QoS its publishers offer (so `ros2 bag play` offers the same). The bag is
+closed (index and metadata.yaml written) on SIGINT, SIGTERM or after `duration`.
+
+Parameters:
+  bag       (string) bag directory to create; '' = crane_<YYYYmmdd-HHMMSS> in the working directory
+  storage   (string) mcap | sqlite3
+  topics    (string[]) topic names, relative to the node's namespace or absolute; crane topics by
+            name, any other as 'name:pkg/msg/Type'
+  duration  (double, s) stop by itself after this wall-clock time; 0 = until a signal
+  qos_depth (int) history depth of each subscription; deep enough for a 1 kHz burst
+"""
+
+from __future__ import annotations
+
+import importlib
+import signal
+import sys
+import time
+from collections.abc import Sequence
+from typing import Any
+
+import rclpy
+from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.signals import SignalHandlerOptions
+
+from ftsm_crane_sim.bag import (
+    DEFAULT_TOPICS,
+    BagWriter,
+    Storage,
+    TopicSpec,
+    parse_topic_spec,
+    qos_from_policies,
+    typestore,
+)
+
+__all__ = ["RecorderNode", "main"]
+
+
+def _message_class(msgtype: str) -> Any:
+    pkg, _, name = msgtype.split("/")
+    try:
+        return getattr(importlib.import_module(f"{pkg}.msg"), name)
+    except (ImportError, AttributeError):
+        raise ValueError(f"message type {msgtype} is not installed for Python (no module {pkg}.msg.{name})") from None
+
+
+def _qos_of(profile: Any) -> Any:
+    return qos_from_policies(
+        history=int(profile.history), depth=profile.depth, reliability=int(profile.reliability),
+        durability=int(profile.durability), liveliness=int(profile.liveliness),
+        deadline_ns=profile.deadline.nanoseconds, lifespan_ns=profile.lifespan.nanoseconds,
+        lease_ns=profile.liveliness_lease_duration.nanoseconds,
+        avoid_ros_namespace_conventions=profile.avoid_ros_namespace_conventions,
+    )
+
+
+class RecorderNode(Node):
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__("crane_recorder", **kwargs)
+        bag = self.declare_parameter("bag", "", ParameterDescriptor(
+            description="bag directory to create ('' = crane_<timestamp> in the working directory)",
+            read_only=True)).value
+        storage = self.declare_parameter("storage", Storage.MCAP.value, ParameterDescriptor(
+            description="mcap | sqlite3", read_only=True)).value
+        topics = self.declare_parameter("topics", list(DEFAULT_TOPICS), ParameterDescriptor(
+            description="topics to record: crane topic names, or name:pkg/msg/Type", read_only=True)).value
+        self.duration = float(self.declare_parameter("duration", 0.0, ParameterDescriptor(
+            description="stop after this wall-clock time [s]; 0 = until SIGINT/SIGTERM", read_only=True,
+            floating_point_range=[FloatingPointRange(from_value=0.0, to_value=1e9)])).value)
+        depth = int(self.declare_parameter("qos_depth", 1000, ParameterDescriptor(
+            description="history depth of each subscription", read_only=True,
+            integer_range=[IntegerRange(from_value=1, to_value=100000)])).value)
+
+        try:
+            kind = Storage(str(storage).lower())
+        except ValueError:
+            raise ValueError(f"storage must be mcap or sqlite3, got {storage!r}") from None
+        if not topics:
+            raise ValueError("topics is empty: name at least one topic to record")
+        specs = [parse_topic_spec(t) for t in topics]
+        for spec in specs:
+            if spec.msgtype not in typestore().fielddefs:
+                raise ValueError(f"{spec.name}: {spec.msgtype} is not a ROS 2 Jazzy message type known to rosbags")
+        classes = {spec.msgtype: _message_class(spec.msgtype) for spec in specs}
+        path = bag or time.strftime("crane_%Y%m%d-%H%M%S")
+        self.writer = BagWriter(path, storage=kind)
+        self.messages = 0
+        self._t0 = time.monotonic()
+        # Best-available: matches reliable and best-effort publishers alike (and latched ones).
+        qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=depth,
+                         reliability=ReliabilityPolicy.BEST_AVAILABLE, durability=DurabilityPolicy.BEST_AVAILABLE)
+        self._subs = []
+        for spec in specs:
+            sub = self.create_subscription(classes[spec.msgtype], spec.name, self._make_callback(spec), qos, raw=True)
+            self._subs.append(sub)
+        names = ", ".join(f"{s.topic_name} [{spec.msgtype}]" for s, spec in zip(self._subs, specs, strict=True))
+        self.get_logger().info(f"recording {names} to {self.writer.path} ({kind.value})")
+
+    def _make_callback(self, spec: TopicSpec) -> Any:
+        topic: str | None = None
+
+        def on_message(data: bytes, info: dict[str, Any]) -> None:
+            nonlocal topic
+            if topic is None:
+                topic = self.resolve_topic_name(spec.name)
+                offered = [_qos_of(p.qos_profile) for p in self.get_publishers_info_by_topic(topic)]
+                self.writer.add_topic(topic, spec.msgtype, qos=offered)
+            stamp = info.get("received_timestamp") or time.time_ns()
+            self.writer.write(topic, stamp, data)
+            self.messages += 1
+
+        return on_message
+
+    @property
+    def expired(self) -> bool:
+        return self.duration > 0.0 and time.monotonic() - self._t0 >= self.duration
+
+    def close(self) -> None:
+        self.writer.close()
+        counts = ", ".join(f"{t} {n}" for t, n in self.writer.counts.items()) or "no messages"
+        self.get_logger().info(f"closed {self.writer.path}: {counts}")
+
+
+def main(args: Sequence[str] | None = None) -> None:
+    # Own signal handling: a signal only sets a flag, so no exception can cut a bag write in half;
+    # the loop then drains what has arrived and closes the bag.
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    stop = []
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda signum, frame: stop.append(signum))
+    try:
+        node = RecorderNode()
+    except ValueError as exc:
+        print(f"crane_recorder: error: {exc}", file=sys.stderr)
+        rclpy.try_shutdown()
+        sys.exit(2)
+    executor = SingleThreadedExecutor()
+    executor.add_node(node)
+    try:
+        while not stop and not node.expired:
+            executor.spin_once(timeout_sec=0.1)
+        idle_since, count = time.monotonic(), node.messages
+        while time.monotonic() - idle_since < 0.1:  # drain the subscription queues
+            executor.spin_once(timeout_sec=0.02)
+            if node.messages != count:
+                idle_since, count = time.monotonic(), node.messages
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        node.close()
+        node.destroy_node()
+        rclpy.try_shutdown()
+
+
+if __name__ == "__main__":
+    main()
