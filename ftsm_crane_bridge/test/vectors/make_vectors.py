@@ -1,0 +1,300 @@
+"""Generate protocol_vectors.json from the Python codec and watchdog.
+
+    python3 make_vectors.py            # rewrite protocol_vectors.json next to this file
+    python3 make_vectors.py --check    # exit 1 if the committed file is out of date
+
+The vectors pin the wire format: a change here that is not a deliberate protocol change
+(with a PROTOCOL_VERSION bump and docs/protocol.md updated) is a bug. Field values are
+in wire units (millivolts, raw integers) so the C test reads them without float parsing.
+Nothing here is random, so every Python version produces the same file.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+from typing import Any
+
+_PKG_ROOT = Path(__file__).resolve().parents[2]
+if str(_PKG_ROOT) not in sys.path:  # run from a source checkout without installing
+    sys.path.insert(0, str(_PKG_ROOT))
+
+from ftsm_crane_bridge.protocol import (  # noqa: E402
+    CRC_LEN,
+    DELIMITER,
+    PROTOCOL_VERSION,
+    Command,
+    FrameDecoder,
+    Heartbeat,
+    Hello,
+    Message,
+    MsgType,
+    Sample,
+    StatusFlags,
+    cobs_encode,
+    crc16,
+    encode,
+)
+from ftsm_crane_bridge.watchdog import Watchdog, WatchdogConfig  # noqa: E402
+
+VECTORS_PATH = Path(__file__).with_name("protocol_vectors.json")
+
+Fields = dict[str, int]
+
+
+def wire_fields(msg: Message) -> tuple[MsgType, Fields]:
+    """Type and field values of msg in wire units."""
+    match msg:
+        case Hello():
+            return MsgType.HELLO, {
+                "protocol_version": msg.protocol_version,
+                "sample_period_us": msg.sample_period_us,
+            }
+        case Heartbeat():
+            return MsgType.HEARTBEAT, {}
+        case Command():
+            return MsgType.COMMAND, {
+                "voltage_mv": round(msg.voltage * 1000),
+                "enable": int(msg.enable),
+            }
+        case Sample():
+            return MsgType.SAMPLE, {
+                "t_us": msg.t_us,
+                "cart_adc": msg.cart_adc,
+                "swing_adc": msg.swing_adc,
+                "applied_mv": round(msg.applied_voltage * 1000),
+                "flags": int(msg.flags),
+            }
+    raise TypeError(f"not a message: {msg!r}")
+
+
+def from_wire_fields(msg_type: MsgType, f: Fields) -> Message:
+    """Inverse of wire_fields."""
+    if msg_type is MsgType.HELLO:
+        return Hello(f["protocol_version"], f["sample_period_us"])
+    if msg_type is MsgType.HEARTBEAT:
+        return Heartbeat()
+    if msg_type is MsgType.COMMAND:
+        return Command(f["voltage_mv"] / 1000, bool(f["enable"]))
+    return Sample(
+        f["t_us"], f["cart_adc"], f["swing_adc"], f["applied_mv"] / 1000,
+        StatusFlags(f["flags"]),
+    )
+
+
+def raw_frame(body: bytes) -> bytes:
+    """A frame around arbitrary header+payload bytes, with a correct CRC."""
+    crc = crc16(body).to_bytes(CRC_LEN, "little")
+    return cobs_encode(body + crc) + DELIMITER
+
+
+FRAMES: list[tuple[str, Message, int]] = [
+    ("hello_default", Hello(), 0),
+    ("hello_500us", Hello(PROTOCOL_VERSION, 500), 1),
+    ("hello_max", Hello(0xFF, 0xFFFF_FFFF), 0xFFFF),
+    ("heartbeat", Heartbeat(), 2),
+    ("heartbeat_seq_max", Heartbeat(), 0xFFFF),
+    ("command_disabled_zero", Command(0.0, False), 0),
+    ("command_positive", Command(5.0, True), 3),
+    ("command_negative", Command(-12.345, True), 0x1234),
+    ("command_min", Command(-32.768, True), 0xFFFF),
+    ("command_max", Command(32.767, True), 0x8000),
+    ("command_disabled_nonzero", Command(1.0, False), 0x0100),
+    ("sample_zero", Sample(0, 0, 0, 0.0), 0),
+    ("sample_typical", Sample(123_456_789, 2048, 1987, 3.3, StatusFlags.ENABLED), 42),
+    (
+        "sample_max",
+        Sample(0xFFFF_FFFF, 0xFFFF, 0xFFFF, 32.767, StatusFlags(0xFFFF)),
+        0xFFFF,
+    ),
+    (
+        "sample_tripped",
+        Sample(
+            1000, 4095, 0, -32.768,
+            StatusFlags.WATCHDOG_TRIPPED | StatusFlags.LIMIT_SWITCH | StatusFlags.FAULT,
+        ),
+        0x00FF,
+    ),
+    ("sample_rx_error", Sample(0x0100_0000, 0x0100, 0x00FF, -0.001, StatusFlags.RX_ERROR), 256),
+]
+
+CRC_INPUTS = [b"", b"123456789", b"\x00", b"\xff\xff", bytes(range(32))]
+
+COBS_INPUTS = [
+    b"",
+    b"\x00",
+    b"\x00\x00",
+    b"\x11\x22\x00\x33",
+    b"\x11\x22\x33\x44",
+    b"\x11\x00\x00\x00",
+    bytes(range(1, 255)),  # 254 non-zero bytes: one full block
+    bytes(range(0, 255)),
+    bytes(range(1, 256)),  # 255 non-zero bytes: full block plus one
+    bytes(range(1, 255)) + b"\x00",
+    bytes(range(2, 256)) + b"\x00\x01",
+]
+
+
+def _frame(name: str) -> bytes:
+    for n, msg, seq in FRAMES:
+        if n == name:
+            return encode(msg, seq)
+    raise KeyError(name)
+
+
+def _streams() -> list[tuple[str, bytes]]:
+    good = _frame("sample_typical")
+    cmd = _frame("command_positive")
+    flipped = bytearray(good)
+    flipped[8] ^= 0x04  # a payload byte, stays non-zero
+    merged = good[:-1] + b"\x01" + cmd  # first delimiter corrupted: two frames merge
+    body = bytes([PROTOCOL_VERSION, MsgType.COMMAND, 5, 0])
+    crc_be = body + b"\x88\x13\x01" + crc16(body + b"\x88\x13\x01").to_bytes(2, "big")
+    return [
+        ("all_frames", b"".join(encode(m, s) for _, m, s in FRAMES)),
+        (
+            "seq_wrap",
+            b"".join(encode(Sample(s, 1, 2, 0.5), s) for s in (65534, 65535, 0, 1)),
+        ),
+        ("leading_garbage", bytes(range(1, 16)) + b"\x00\x07\x42" + good + cmd),
+        ("garbage_between", good + b"\x13\x37\x00\x00\xfe" + b"\x00" + cmd),
+        ("bit_flip_payload", bytes(flipped) + cmd),
+        ("bit_flip_delimiter", merged + good),
+        ("truncated", good[:7] + DELIMITER + good),
+        ("truncated_no_delimiter", good[:9] + cmd + good),
+        ("oversize", b"\x55" * 40 + DELIMITER + good),
+        ("oversize_exact_limit", b"\x01" * 19 + DELIMITER + b"\x01" * 20 + DELIMITER + cmd),
+        ("oversize_unterminated", good + b"\xaa" * 30),
+        ("pending_tail", good + cmd[:5]),
+        ("bad_version", raw_frame(bytes([PROTOCOL_VERSION + 1, MsgType.HEARTBEAT, 9, 0]))),
+        ("unknown_type", raw_frame(bytes([PROTOCOL_VERSION, 0x7F, 9, 0])) + cmd),
+        (
+            "wrong_length",
+            raw_frame(bytes([PROTOCOL_VERSION, MsgType.COMMAND, 9, 0, 1, 2, 3, 4])) + cmd,
+        ),
+        (
+            "heartbeat_with_payload",
+            raw_frame(bytes([PROTOCOL_VERSION, MsgType.HEARTBEAT, 9, 0, 0])),
+        ),
+        (
+            "enable_not_bool",
+            raw_frame(bytes([PROTOCOL_VERSION, MsgType.COMMAND, 9, 0, 0x10, 0, 2])) + cmd,
+        ),
+        ("short_frame", cobs_encode(b"\x01\x02\x03\x04\x05") + DELIMITER + cmd),
+        ("bad_cobs", b"\x09\x01\x02\x03" + DELIMITER + cmd),
+        ("crc_big_endian", cobs_encode(crc_be) + DELIMITER + cmd),
+        ("empty_runs", b"\x00\x00" + good + b"\x00\x00\x00" + cmd),
+        ("empty", b""),
+    ]
+
+
+def _watchdog() -> dict[str, Any]:
+    config = WatchdogConfig()
+    wd = Watchdog(config)
+    steps: list[dict[str, Any]] = []
+
+    def command(now_us: int, mv: int, enable: bool) -> None:
+        wd.command(now_us, Command(mv / 1000, enable))
+        steps.append({"op": "command", "now_us": now_us, "voltage_mv": mv,
+                      "enable": int(enable)})
+
+    def update(now_us: int) -> None:
+        out = wd.update(now_us)
+        steps.append({"op": "update", "now_us": now_us,
+                      "voltage_mv": round(out.voltage * 1000), "flags": int(out.flags),
+                      "mode": out.mode.name})
+
+    wrap = 1 << 32
+    update(0)  # IDLE: 0 V, no flag, no timeout without a first COMMAND
+    update(1_000_000)
+    command(2_000, 1_500, True)
+    update(2_000)
+    update(51_999)  # 49.999 ms after the COMMAND
+    update(52_000)  # exactly the timeout: trips
+    command(60_000, 0, False)  # enable=0 keeps the latch
+    update(60_000)
+    command(61_000, 4_000, False)
+    update(61_000)
+    command(70_000, 2_000, True)  # enable=1 clears it
+    update(70_001)
+    command(80_000, 2_500, False)  # enable=0 always means 0 V
+    update(80_000)
+    update(129_999)
+    update(130_000)  # a silent host trips the DISABLED watchdog too
+    command(wrap - 10_000, -3_000, True)
+    update(wrap - 1)
+    update(39_999)  # the u32 clock wrapped; 49.999 ms elapsed
+    update(40_000)
+    command(41_000, -32_768, True)
+    update(41_000)
+    command(41_500, 32_767, True)
+    update(41_500)
+    return {"timeout_us": config.timeout_us, "steps": steps}
+
+
+def build() -> dict[str, Any]:
+    """The whole vector document."""
+    streams = []
+    for name, data in _streams():
+        dec = FrameDecoder()
+        got = dec.feed(data)
+        messages = []
+        for d in got:
+            msg_type, fields = wire_fields(d.msg)
+            messages.append({"type": msg_type.name, "seq": d.seq, "fields": fields})
+        counters = dec.counters
+        streams.append({
+            "name": name,
+            "stream": data.hex(),
+            "messages": messages,
+            "counters": {
+                "frames_ok": counters.frames_ok,
+                "crc_errors": counters.crc_errors,
+                "framing_errors": counters.framing_errors,
+                "version_errors": counters.version_errors,
+                "bytes_discarded": counters.bytes_discarded,
+                "oversize": counters.oversize,
+            },
+        })
+    frames = []
+    for name, msg, seq in FRAMES:
+        msg_type, fields = wire_fields(msg)
+        frames.append({"name": name, "type": msg_type.name, "seq": seq, "fields": fields,
+                       "frame": encode(msg, seq).hex()})
+    return {
+        "protocol_version": PROTOCOL_VERSION,
+        "generated_by": "ftsm_crane_bridge/test/vectors/make_vectors.py",
+        "crc16": [{"data": d.hex(), "crc": crc16(d)} for d in CRC_INPUTS],
+        "cobs": [{"raw": d.hex(), "encoded": cobs_encode(d).hex()} for d in COBS_INPUTS],
+        "frames": frames,
+        "streams": streams,
+        "watchdog": _watchdog(),
+    }
+
+
+def render() -> str:
+    """The file content, byte for byte."""
+    return json.dumps(build(), indent=1) + "\n"
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--check", action="store_true",
+                        help="compare with the committed file instead of writing it")
+    args = parser.parse_args(argv)
+    text = render()
+    if args.check:
+        if not VECTORS_PATH.exists() or VECTORS_PATH.read_text() != text:
+            print(f"{VECTORS_PATH} is out of date; run {Path(__file__).name}",
+                  file=sys.stderr)
+            return 1
+        return 0
+    VECTORS_PATH.write_text(text)
+    print(f"wrote {VECTORS_PATH}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
