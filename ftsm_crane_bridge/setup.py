@@ -19,7 +19,10 @@ setup(
     zip_safe=True,
     maintainer='ftsm_crane maintainers',
     maintainer_email='maintainers@users.noreply.ftsmcrane.example',
-    description="Serial bridge between the crane topics and the crane's microcontroller, a virtual microcontroller on a pseudo-terminal, and the C99 firmware side of the protocol.",
+    description=(
+        "Serial bridge between the crane topics and the crane's microcontroller, a virtual "
+        "microcontroller on a pseudo-terminal, and the C99 firmware side of the protocol."
+    ),
     license='Apache-2.0',
     entry_points={
         'console_scripts': [

@@ -18,7 +18,10 @@ setup(
     zip_safe=True,
     maintainer='ftsm_crane maintainers',
     maintainer_email='maintainers@users.noreply.ftsmcrane.example',
-    description="Hierarchical fast-terminal sliding-mode controller (FTSM/TSM/SMC) for a gantry crane: the crane model, control laws, references and the controller node.",
+    description=(
+        "Hierarchical fast-terminal sliding-mode controller (FTSM/TSM/SMC) for a gantry crane: the "
+        "crane model, control laws, references and the controller node."
+    ),
     license='Apache-2.0',
     entry_points={
         'console_scripts': [

@@ -19,7 +19,10 @@ setup(
     zip_safe=True,
     maintainer='ftsm_crane maintainers',
     maintainer_email='maintainers@users.noreply.ftsmcrane.example',
-    description="Gantry crane simulator: plant with friction, deadband and sensor models, the simulator node, the recorder and the ftsm-crane command-line tool.",
+    description=(
+        "Gantry crane simulator: plant with friction, deadband and sensor models, the simulator "
+        "node, the recorder and the ftsm-crane command-line tool."
+    ),
     license='Apache-2.0',
     entry_points={
         'console_scripts': [
