@@ -79,12 +79,13 @@ def _joint_state(k: int) -> JointState:
 
 def test_records_what_was_published_in_its_namespace(node: Node, ros_env: dict[str, str], tmp_path: Path) -> None:
     bag = tmp_path / "bag"
-    rec = start("crane_recorder", "-r", "__ns:=/crane1", "-p", f"bag:={bag}", env=ros_env, log=tmp_path / "rec.log")
+    rec = start("crane_recorder", "-r", "__ns:=/crane1", "-p", f"bag:={bag}", "-p", "qos_reliability:=best_effort",
+                env=ros_env, log=tmp_path / "rec.log")
     try:
         ns_node = rclpy.create_node("publisher", namespace="/crane1")
         pubs = {
             "joint_states": ns_node.create_publisher(JointState, "joint_states", 100),
-            # best effort, as a control loop may choose: the recorder must still match it
+            # best effort, as a control loop may choose: a best-effort recorder matches it too
             "voltage_cmd": ns_node.create_publisher(
                 Float64, "voltage_cmd", QoSProfile(depth=100, reliability=ReliabilityPolicy.BEST_EFFORT)),
             "controller_state": ns_node.create_publisher(Float64MultiArray, "controller_state", 100),
@@ -176,6 +177,7 @@ def test_stops_after_duration_into_sqlite3(node: Node, ros_env: dict[str, str], 
 @pytest.mark.parametrize(("args", "reason"), [
     (["-p", "topics:=[camera]"], "unknown message type for topic 'camera'"),
     (["-p", "storage:=zip"], "storage must be mcap or sqlite3"),
+    (["-p", "qos_reliability:=sometimes"], "qos_reliability must be reliable or best_effort"),
     (["-p", "topics:=['x:nonexistent_msgs/msg/Foo']"], "is not a ROS 2 Jazzy message type"),
 ])
 def test_bad_parameters_exit_with_the_reason(ros_env: dict[str, str], tmp_path: Path, args: list[str],

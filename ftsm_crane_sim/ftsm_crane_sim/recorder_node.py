@@ -14,6 +14,8 @@ Parameters:
             name, any other as 'name:pkg/msg/Type'
   duration  (double, s) stop by itself after this wall-clock time; 0 = until a signal
   qos_depth (int) history depth of each subscription; deep enough for a 1 kHz burst
+  qos_reliability (string) reliable (default, as the crane nodes publish; lost samples are resent) |
+            best_effort (also matches best-effort publishers)
 """
 
 from __future__ import annotations
@@ -22,7 +24,6 @@ import importlib
 import signal
 import sys
 import time
-from collections.abc import Sequence
 from typing import Any
 
 import rclpy
@@ -79,6 +80,9 @@ class RecorderNode(Node):
         depth = int(self.declare_parameter("qos_depth", 1000, ParameterDescriptor(
             description="history depth of each subscription", read_only=True,
             integer_range=[IntegerRange(from_value=1, to_value=100000)])).value)
+        reliability = self.declare_parameter("qos_reliability", "reliable", ParameterDescriptor(
+            description="reliable (matches reliable publishers) | best_effort (matches every publisher)",
+            read_only=True)).value
 
         try:
             kind = Storage(str(storage).lower())
@@ -86,6 +90,9 @@ class RecorderNode(Node):
             raise ValueError(f"storage must be mcap or sqlite3, got {storage!r}") from None
         if not topics:
             raise ValueError("topics is empty: name at least one topic to record")
+        policies = {"reliable": ReliabilityPolicy.RELIABLE, "best_effort": ReliabilityPolicy.BEST_EFFORT}
+        if reliability not in policies:
+            raise ValueError(f"qos_reliability must be reliable or best_effort, got {reliability!r}")
         specs = [parse_topic_spec(t) for t in topics]
         for spec in specs:
             if spec.msgtype not in typestore().fielddefs:
@@ -95,15 +102,17 @@ class RecorderNode(Node):
         self.writer = BagWriter(path, storage=kind)
         self.messages = 0
         self._t0 = time.monotonic()
-        # Best-available: matches reliable and best-effort publishers alike (and latched ones).
-        qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=depth,
-                         reliability=ReliabilityPolicy.BEST_AVAILABLE, durability=DurabilityPolicy.BEST_AVAILABLE)
+        # Fixed, not best-available: a best-available subscription made before its publishers exist
+        # turns transient-local and then refuses the crane's volatile publishers.
+        qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=depth, reliability=policies[reliability],
+                         durability=DurabilityPolicy.VOLATILE)
         self._subs = []
         for spec in specs:
             sub = self.create_subscription(classes[spec.msgtype], spec.name, self._make_callback(spec), qos, raw=True)
             self._subs.append(sub)
         names = ", ".join(f"{s.topic_name} [{spec.msgtype}]" for s, spec in zip(self._subs, specs, strict=True))
-        self.get_logger().info(f"recording {names} to {self.writer.path} ({kind.value})")
+        self._log = self.get_logger()  # type: ignore[no-untyped-call]  # rclpy leaves it unannotated
+        self._log.info(f"recording {names} to {self.writer.path} ({kind.value})")
 
     def _make_callback(self, spec: TopicSpec) -> Any:
         topic: str | None = None
@@ -127,10 +136,10 @@ class RecorderNode(Node):
     def close(self) -> None:
         self.writer.close()
         counts = ", ".join(f"{t} {n}" for t, n in self.writer.counts.items()) or "no messages"
-        self.get_logger().info(f"closed {self.writer.path}: {counts}")
+        self._log.info(f"closed {self.writer.path}: {counts}")
 
 
-def main(args: Sequence[str] | None = None) -> None:
+def main(args: list[str] | None = None) -> None:
     # Own signal handling: a signal only sets a flag, so no exception can cut a bag write in half;
     # the loop then drains what has arrived and closes the bag.
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
@@ -157,7 +166,7 @@ def main(args: Sequence[str] | None = None) -> None:
         pass
     finally:
         node.close()
-        node.destroy_node()
+        node.destroy_node()  # type: ignore[no-untyped-call]
         rclpy.try_shutdown()
 
 
