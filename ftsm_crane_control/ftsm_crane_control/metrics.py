@@ -3,7 +3,10 @@
 settling_time: time from the move's start until x last leaves the band |x - target| <= 2 % of
 the move (NaN if it is outside at the end); residual_swing: max |theta| after settling.
 ise = 0.5 int (e_x^2 + theta^2) dt and itse = 0.5 int t e_x^2 dt + 0.5 int t theta^2 dt (eq. 35),
-with e_x = x - x_ref, integrated by the trapezoidal rule.
+with e_x = x - x_ref, integrated by the trapezoidal rule. Also iae = int (|e_x| + |theta|) dt;
+overshoot: how far x goes beyond the target in the direction of the move from `start` (default:
+where the cart starts), 0 if never, and for a hold (no move) the largest |x - target|;
+control_effort = int u^2 dt; chattering = sum |u_k+1 - u_k|, the total variation of u.
 """
 
 from __future__ import annotations
@@ -31,6 +34,11 @@ class Metrics:
     final_error: float  # x(end) - target [m]
     ise: float
     itse: float
+    # Added later, with defaults so that older callers that build Metrics by hand keep working.
+    iae: float = math.nan  # [m s + rad s]
+    overshoot: float = math.nan  # [m]
+    control_effort: float = math.nan  # [V^2 s]
+    chattering: float = math.nan  # total variation of u [V]
 
     def as_dict(self) -> dict[str, float | None]:
         return {k: (None if isinstance(v, float) and math.isnan(v) else v) for k, v in asdict(self).items()}
@@ -67,6 +75,11 @@ def compute_metrics(
         ts = float(tr[outside[-1] + 1])
         after = np.arange(n) > outside[-1]
     ex = x_ - xr
+    origin = float(x_[0]) if start is None else x0
+    if tgt != origin:
+        overshoot = max(0.0, float(np.max((x_ - tgt) * math.copysign(1.0, tgt - origin))))
+    else:
+        overshoot = float(np.max(np.abs(x_ - tgt)))
     return Metrics(
         settling_time=ts,
         peak_speed=float(np.max(np.abs(xd))),
@@ -76,4 +89,8 @@ def compute_metrics(
         final_error=float(x_[-1] - tgt),
         ise=0.5 * _integral(ex**2 + th**2, tr),
         itse=0.5 * _integral(tr * ex**2, tr) + 0.5 * _integral(tr * th**2, tr),
+        iae=_integral(np.abs(ex) + np.abs(th), tr),
+        overshoot=overshoot,
+        control_effort=_integral(u_**2, tr),
+        chattering=float(np.sum(np.abs(np.diff(u_)))),
     )
