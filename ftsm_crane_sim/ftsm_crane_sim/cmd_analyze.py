@@ -1,8 +1,8 @@
 """`ftsm-crane analyze BAG`: the metrics of a recorded run, as `ftsm-crane simulate` prints them.
 
-The signals are rebuilt from joint_states, voltage_cmd and controller_state (see
-`ftsm_crane_sim.trace`); by default the metrics cover the last move in the bag (from where the
-reference leaves a hold), `--whole` takes every sample.
+The signals are rebuilt from joint_states, controller_state and voltage_cmd (see
+`ftsm_crane_sim.trace`; u is the command that answered each sample). By default the metrics cover
+the last move in the bag (from where the reference leaves a hold); `--whole` takes every sample.
 """
 
 from __future__ import annotations
@@ -48,6 +48,9 @@ def run(args: argparse.Namespace) -> int:
     print(f"{args.bag}: {len(full)} samples, analysed {len(trace)} from t = {t[0]:.6g} s to {t[-1]:.6g} s, "
           f"{trace.x[0]:g} -> {trace.x_ref[-1]:g} m")
     print_metrics(m)
+    if trace.late_commands:
+        print(f"  note: {trace.late_commands} of {len(trace)} samples: voltage_cmd reached the recorder after the "
+              f"next sample (in real time: commands later than one period)", file=sys.stderr)
     if full.unmatched:
         print(f"  warning: {full.unmatched} samples without a controller_state of the same stamp "
               f"(reference held from the previous one)", file=sys.stderr)

@@ -3,7 +3,8 @@
     ros2 run ftsm_crane_sim crane_recorder --ros-args -p bag:=out/run1 [-r __ns:=/crane1]
 
 Subscriptions are raw: each message goes into the bag as the CDR bytes that arrived, with the DDS
-receive time (system clock, ns) as log time, like `ros2 bag record`. A topic enters the bag at its
+receive time (system clock, ns) as log time, like `ros2 bag record`; each wake-up takes the whole
+backlog of a topic (ros_drain), so a lockstep run at several kHz is recorded without loss. A topic enters the bag at its
 first message, with the QoS its publishers offer (so `ros2 bag play` offers the same). The bag is
 closed (index and metadata.yaml written) on SIGINT, SIGTERM or after `duration`.
 
@@ -24,6 +25,7 @@ import importlib
 import signal
 import sys
 import time
+from collections.abc import Callable
 from typing import Any
 
 import rclpy
@@ -42,6 +44,7 @@ from ftsm_crane_sim.bag import (
     qos_from_policies,
     typestore,
 )
+from ftsm_crane_sim.ros_drain import receive_time, subscribe_draining
 
 __all__ = ["RecorderNode", "main"]
 
@@ -106,28 +109,25 @@ class RecorderNode(Node):
         # turns transient-local and then refuses the crane's volatile publishers.
         qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=depth, reliability=policies[reliability],
                          durability=DurabilityPolicy.VOLATILE)
-        self._subs = []
-        for spec in specs:
-            sub = self.create_subscription(classes[spec.msgtype], spec.name, self._make_callback(spec), qos, raw=True)
-            self._subs.append(sub)
+        self._subs = [subscribe_draining(self, classes[spec.msgtype], spec.name, self._make_writer(spec), qos, raw=True)
+                      for spec in specs]
         names = ", ".join(f"{s.topic_name} [{spec.msgtype}]" for s, spec in zip(self._subs, specs, strict=True))
         self._log = self.get_logger()  # type: ignore[no-untyped-call]  # rclpy leaves it unannotated
         self._log.info(f"recording {names} to {self.writer.path} ({kind.value})")
 
-    def _make_callback(self, spec: TopicSpec) -> Any:
+    def _make_writer(self, spec: TopicSpec) -> Callable[[bytes, dict[str, Any]], None]:
         topic: str | None = None
 
-        def on_message(data: bytes, info: dict[str, Any]) -> None:
+        def write(data: bytes, info: dict[str, Any]) -> None:
             nonlocal topic
-            if topic is None:
+            if topic is None:  # first message: the topic enters the bag with its publishers' QoS
                 topic = self.resolve_topic_name(spec.name)
                 offered = [_qos_of(p.qos_profile) for p in self.get_publishers_info_by_topic(topic)]
                 self.writer.add_topic(topic, spec.msgtype, qos=offered)
-            stamp = info.get("received_timestamp") or time.time_ns()
-            self.writer.write(topic, stamp, data)
+            self.writer.write(topic, receive_time(info), data)
             self.messages += 1
 
-        return on_message
+        return write
 
     @property
     def expired(self) -> bool:

@@ -2,13 +2,19 @@
 
 Inputs, in the order they were received (log time = receive time, ns, one clock for all streams):
   joint_states      sample time t_k [s] (header stamp), x [m], theta [rad], x_dot [m/s], theta_dot [rad/s]
-  voltage_cmd       u [V], no stamp
   controller_state  CONTROLLER_STATE_LAYOUT, whose `stamp` names the joint state it answers
+  voltage_cmd       u [V], no stamp
 
 Alignment, the in-process simulator's convention (row k holds u_k, computed from state k and held
-over [t_k, t_k+1)): u at sample k is the last voltage_cmd received before sample k+1 was received
-(zero-order hold; 0 V before the first command). x_ref, s1, s2, S come from the controller_state
-whose stamp matches t_k; a sample without one holds the previous values (the first ones are back-filled).
+over [t_k, t_k+1)): x_ref, s1, s2, S and u come from the controller_state whose stamp is t_k, i.e.
+the command that answered sample k (the controller publishes it with the same voltage_cmd value).
+A sample without an answer holds the previous values (zero-order hold; the first are back-filled).
+
+`u_cmd` is the voltage_cmd stream held onto the sample times by arrival: the command in force over
+[t_k, t_k+1) is the last one received before sample k+1 was. It depends on the observer: a command
+and the next sample can reach two subscribers in a different order (seen in a loaded lockstep run
+in about one sample in ten), so the metrics use the answers, which every observer agrees on, and
+`u_cmd` only tells how many commands came after the next sample (`late_commands`).
 """
 
 from __future__ import annotations
@@ -55,7 +61,13 @@ class Trace:
     s2: F64
     S: F64
     guard: npt.NDArray[np.int64]  # controller_state guard flags per sample
+    u_cmd: F64  # voltage_cmd held onto the samples by arrival (see the module docstring) [V]
     unmatched: int = 0  # samples without a controller_state of the same stamp
+
+    @property
+    def late_commands(self) -> int:
+        """Samples whose answer was not yet the command in force, as this observer saw the arrivals."""
+        return int((self.u_cmd != self.u).sum())
 
     def __len__(self) -> int:
         return len(self.t)
@@ -105,7 +117,8 @@ class Trace:
                                target=float(self.x_ref[-1]), start=float(self.x[0]))
 
 
-_ARRAY_FIELDS = ("t", "x", "theta", "x_dot", "theta_dot", "u", "x_ref", "x_ref_dot", "s1", "s2", "S", "guard")
+_ARRAY_FIELDS = ("t", "x", "theta", "x_dot", "theta_dot", "u", "x_ref", "x_ref_dot", "s1", "s2", "S", "guard",
+                 "u_cmd")
 
 
 class TraceBuilder:
@@ -174,14 +187,13 @@ class TraceBuilder:
         if len(t) > 1 and np.isnan(x_dot).any():
             x_dot = np.gradient(x, t)
             theta_dot = np.gradient(theta, t)
-        u = self._hold_commands(log)
         src, unmatched = self._match_controller(t)
         c = self._ctrl_array
         return Trace(
-            t=t, x=x, theta=theta, x_dot=x_dot, theta_dot=theta_dot, u=u,
+            t=t, x=x, theta=theta, x_dot=x_dot, theta_dot=theta_dot, u=c[src, _IDX["u"]],
             x_ref=c[src, _IDX["x_ref"]], x_ref_dot=c[src, _IDX["x_ref_dot"]],
             s1=c[src, _IDX["s1"]], s2=c[src, _IDX["s2"]], S=c[src, _IDX["S"]],
-            guard=c[src, _IDX["guard"]].astype(np.int64), unmatched=unmatched,
+            guard=c[src, _IDX["guard"]].astype(np.int64), u_cmd=self._hold_commands(log), unmatched=unmatched,
         )
 
     def _hold_commands(self, state_log: npt.NDArray[np.int64]) -> F64:

@@ -101,6 +101,8 @@ def test_bag_reproduces_the_run_and_its_metrics(tmp_path: Path, step_run: SimRes
     for name in CSV_COLUMNS[1:]:
         assert_array_equal(getattr(trace, name), getattr(res, name), err_msg=name)
     assert trace.unmatched == 0
+    assert_array_equal(trace.u_cmd, res.u)  # every command arrived before the next sample
+    assert trace.late_commands == 0
     live = compute_metrics(res.t, res.x, res.theta, res.x_dot, res.u, res.x_ref, target=1.5, start=0.0)
     assert_metrics_equal(trace.metrics(), live)
     assert trace.move_start() == 0  # the step is applied at the first sample, as in the simulator
@@ -134,14 +136,17 @@ def test_metadata_is_rosbag2_version_9_with_type_hashes(tmp_path: Path, step_run
 
 
 def test_late_commands_hold_the_previous_voltage(tmp_path: Path, step_run: SimResult) -> None:
-    """A command received after the next sample was in force only from then on (zero-order hold)."""
+    """Commands received after the next sample: `u_cmd` holds each from its arrival, `u` is unchanged."""
     res = step_run
     write_run(tmp_path / "bag", res, cmd_delay_ns=MS + MS // 2)
     trace = read_trace(tmp_path / "bag")
-    assert trace.u[0] == 0.0
-    assert_array_equal(trace.u[1:-1], res.u[:-2])
-    assert trace.u[-1] == res.u[-1]  # the last command holds after the last sample
-    assert_array_equal(trace.x_ref, res.x_ref)  # the controller state is matched by stamp, not by arrival
+    assert trace.u_cmd[0] == 0.0  # nothing had arrived during the first period
+    assert_array_equal(trace.u_cmd[1:-1], res.u[:-2])
+    assert trace.u_cmd[-1] == res.u[-1]  # the last command holds after the last sample
+    assert trace.late_commands == int(np.count_nonzero(np.diff(res.u[:-1]))) + int(res.u[0] != 0.0)
+    # the answers are matched by stamp, not by arrival
+    assert_array_equal(trace.u, res.u)
+    assert_array_equal(trace.x_ref, res.x_ref)
 
 
 def test_bag_with_two_cranes_needs_a_namespace(tmp_path: Path, step_run: SimResult) -> None:

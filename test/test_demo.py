@@ -1,0 +1,103 @@
+"""`ftsm-crane demo` end to end: three ROS processes, a bag, the paper's bounds, nothing left running."""
+
+from __future__ import annotations
+
+import itertools
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+from numpy.testing import assert_allclose
+
+from ftsm_crane_sim.bag import read_trace
+from ftsm_crane_sim.simulator import Scenario, simulate
+
+pytestmark = [pytest.mark.ros]
+
+FTSM_CRANE = Path(sys.executable).parent / "ftsm-crane"
+NODES = ("crane_sim", "ftsm_controller", "crane_recorder")
+_ids = itertools.count()
+
+
+def _env() -> dict[str, str]:
+    env = dict(os.environ)
+    env["ROS_DOMAIN_ID"] = str(70 + (os.getpid() + next(_ids)) % 10)
+    env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+    return env
+
+
+def _leftovers(domain: str) -> list[str]:
+    """Crane node processes still running on this test's DDS domain."""
+    found = []
+    for proc in Path("/proc").iterdir():
+        if not proc.name.isdigit():
+            continue
+        try:
+            cmdline = (proc / "cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")
+            environ = (proc / "environ").read_bytes().split(b"\0")
+        except OSError:
+            continue
+        if f"ROS_DOMAIN_ID={domain}".encode() in environ and any(n in cmdline for n in NODES):
+            found.append(f"{proc.name}: {cmdline}")
+    return found
+
+
+@pytest.mark.timeout(120)
+def test_demo_lockstep_records_and_meets_the_papers_bounds(tmp_path: Path) -> None:
+    env = _env()
+    out = tmp_path / "demo"
+    duration = 5.0
+    proc = subprocess.run([str(FTSM_CRANE), "demo", "--mode", "lockstep", "--duration", str(duration),
+                           "--out", str(out)], env=env, capture_output=True, text=True, timeout=110)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    assert _leftovers(env["ROS_DOMAIN_ID"]) == []
+
+    meta = yaml.safe_load((out / "bag" / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+    assert (meta["version"], meta["storage_identifier"]) == (9, "mcap")
+    metrics = json.loads((out / "metrics.json").read_text())
+    live, from_bag = metrics["live"], metrics["bag"]
+    assert live == from_bag  # analysis of the bag equals what the demo measured live
+    assert 3.0 <= live["settling_time"] <= 4.0
+    assert 0.9 <= live["peak_speed"] <= 1.4
+    assert 0.2 <= live["peak_swing"] <= 0.35
+    assert 6.0 <= live["peak_voltage"] <= 10.0
+    assert "about 3.5 s" in proc.stdout and "its analysis gives the same metrics" in proc.stdout
+    assert (out / "demo.png").read_bytes()[:4] == b"\x89PNG"
+    for name in NODES:
+        assert (out / f"{name}.log").exists()
+
+    # Lockstep over ROS is the in-process simulation, sample for sample.
+    trace = read_trace(out / "bag")
+    ref = simulate(Scenario(duration=duration))
+    assert len(trace) == len(ref.t)
+    assert_allclose(trace.t, ref.t, atol=1e-9)
+    assert np.max(np.abs(trace.x - ref.x)) < 1e-6
+    assert np.max(np.abs(trace.theta - ref.theta)) < 1e-6
+    assert_allclose(trace.u, ref.u, atol=1e-6)
+
+
+@pytest.mark.timeout(60)
+def test_demo_fails_with_the_nodes_reason_and_stops_everything(tmp_path: Path) -> None:
+    env = _env()
+    # 5 m is beyond the controller's soft track limits (2.1 m): it refuses to start.
+    proc = subprocess.run([str(FTSM_CRANE), "demo", "--mode", "lockstep", "--target", "5", "--out",
+                           str(tmp_path / "demo")], env=env, capture_output=True, text=True, timeout=55)
+    assert proc.returncode == 1, proc.stdout + proc.stderr
+    assert "ftsm_controller stopped while waiting for the controller and the recorder to connect" in proc.stderr
+    assert "initial_target=5.0 m is outside the soft track limits" in proc.stderr  # the node's own output
+    assert _leftovers(env["ROS_DOMAIN_ID"]) == []
+
+
+def test_demo_rejects_bad_options(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from ftsm_crane_sim.cli import main
+
+    assert main(["demo", "--duration", "0", "--out", str(tmp_path / "d")]) == 2
+    assert "--duration must be in [0.5, 600], got 0.0" in capsys.readouterr().err
+    (tmp_path / "d" / "bag").mkdir(parents=True)
+    assert main(["demo", "--out", str(tmp_path / "d")]) == 2
+    assert "exists already; choose another --out" in capsys.readouterr().err
