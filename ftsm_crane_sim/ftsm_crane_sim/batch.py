@@ -292,16 +292,22 @@ def simulate_batch(scenarios: Sequence[Scenario], *, record: bool = True) -> Bat
     torque_free = not (any_dist and P.dist_pay.any()) and not P.p_bth.any()  # payload torque always 0
     ref_small = ref.bound < _BIG  # then finite states make the law's input sum finite
 
-    Y = np.zeros((4, N))  # x, theta, x_dot, theta_dot
+    # RK4 stage buffers, rows x, theta, x', theta', x'', theta'': rows 2..5 of a stage are its slope.
+    W = np.zeros((4, 6, N))
+    Y = W[0, 0:4]  # the state (x, theta, x_dot, theta_dot) lives in stage 0's rows
     Y[0] = P.x0
     Y[1] = P.theta0
-    z = np.zeros(N)  # LuGre bristle state
-    Kst = np.empty((4, 4, N))  # RK4 slopes of the four stages
-    b_Y, b_Y2 = np.empty((4, N)), np.empty((4, N))
+    M = Y if plain else np.empty((4, N))  # what the controller measures
+    REF = np.zeros((4, N))  # x_d, 0, x_d', 0: M - REF = (e1, e2, e1', e2'); minus 0.0 is exact
+    moving_ref = ref.kind is not ReferenceKind.STEP
+    REF[0] = P.target
+    KK = np.stack([k1, k2])
+    HH, H4, TWO, K6 = (np.full((4, N), c) for c in (hh, h, 2.0, k6))
+    T4, T4b = np.empty((4, N)), np.empty((4, N))
+    F = np.empty((2, N))  # f1, f2
     b_s, b_c, b_D, b_t, b_u, b_r1, b_r2, b_mc = (np.empty(N) for _ in range(8))
     mul, add, sub, div, sin, cos = np.multiply, np.add, np.subtract, np.divide, np.sin, np.cos
-    E = np.empty((2, N))  # e1, e2
-    DE = np.empty((2, N))  # e1', e2'
+    z = np.zeros(N)  # LuGre bristle state
     est_last = np.zeros((2, N))
     est_have = np.zeros((2, N), dtype=bool)
     est_rate = np.zeros((2, N))
@@ -314,6 +320,8 @@ def simulate_batch(scenarios: Sequence[Scenario], *, record: bool = True) -> Bat
         rec_xr = np.empty((n + 1, N))
         rec_s = np.empty((n + 1, 2, N))
         rec_S = np.empty((n + 1, N))
+        if not moving_ref:
+            rec_xr[:] = P.target
     acc_itse = np.zeros(N)
     acc_ise = np.zeros(N)
     acc_iae = np.zeros(N)
@@ -328,30 +336,29 @@ def simulate_batch(scenarios: Sequence[Scenario], *, record: bool = True) -> Bat
         for k in range(n + 1):
             t = k * dt
             # measurement, as simulate(): sensors, then the velocity source
-            if sensors:
-                xm, thm = _measure(P, Y, None if noise is None else noise[k])
-            else:
-                xm, thm = Y[0], Y[1]
-            if estimate:
-                q = np.stack([xm, thm])
-                fin = np.isfinite(q)
-                raw = (q - est_last) / dt
-                est_rate = np.where(fin & est_have, est_rate + P.est_gain * (raw - est_rate), est_rate)
-                est_last = np.where(fin, q, est_last)
-                est_have |= fin
-                xdm, thdm = est_rate[0], est_rate[1]
-            else:
-                xdm, thdm = Y[2], Y[3]
+            if not plain:
+                if sensors:
+                    M[0], M[1] = _measure(P, Y, None if noise is None else noise[k])
+                else:
+                    M[0:2] = Y[0:2]
+                if estimate:
+                    q = M[0:2]
+                    fin = np.isfinite(q)
+                    raw = (q - est_last) / dt
+                    est_rate = np.where(fin & est_have, est_rate + P.est_gain * (raw - est_rate), est_rate)
+                    est_last = np.where(fin, q, est_last)
+                    est_have |= fin
+                    M[2:4] = est_rate
+                else:
+                    M[2:4] = Y[2:4]
             xr, vr, ar = ref(t)
+            if moving_ref:
+                REF[0] = xr
+                REF[2] = 0.0 if vr is None else vr
 
             # control law: SlidingModeController.compute, in its expression order
-            np.subtract(xm, xr, out=E[0])
-            E[1] = thm
-            if vr is None:
-                DE[0] = xdm  # x' - 0.0 is x' itself
-            else:
-                np.subtract(xdm, vr, out=DE[0])
-            DE[1] = thdm
+            ERR = M - REF
+            E, DE = ERR[0:2], ERR[2:4]
             s = DE + A * E
             d = A * DE
             if any_terminal:
@@ -363,13 +370,15 @@ def simulate_batch(scenarios: Sequence[Scenario], *, record: bool = True) -> Bat
                 else:
                     s = np.where(term2, s_t, s)
                     d = np.where(term2, d_t, d)
-            S = k1 * s[0] + k2 * s[1]
-            co = np.cos(thm)
+            KS = KK * s
+            S = KS[0] + KS[1]
+            thm, xdm, thdm = M[1], M[2], M[3]
+            co = cos(thm)
             singular = np.abs(k1l - k2 * co) < den_min
-            sn = np.sin(thm)
+            sn = sin(thm)
             D = m_mpl2 * (m_mc + m_mp * sn * sn)
-            f1 = (m_c1 * xdm + m_c2 * sn * (m_l * thdm * thdm + m_g * co)) / D
-            f2 = (m_c3 * xdm * co - m_mpl * sn * (m_cg + m_mpl * co * thdm * thdm)) / D
+            div(m_c1 * xdm + m_c2 * sn * (m_l * thdm * thdm + m_g * co), D, out=F[0])
+            div(m_c3 * xdm * co - m_mpl * sn * (m_cg + m_mpl * co * thdm * thdm), D, out=F[1])
             nden = nk1 * (m_c4 / D) + nk2 * (m_c5 * co / D)  # -(k1 b1 + k2 b2), exactly
             if all_sat:
                 sw = np.minimum(np.maximum(S / phi, -1.0), 1.0)
@@ -377,25 +386,26 @@ def simulate_batch(scenarios: Sequence[Scenario], *, record: bool = True) -> Bat
                 sw = np.where(sat_sw, np.minimum(np.maximum(S / phi, -1.0), 1.0), np.sign(S))
             else:
                 sw = np.sign(S)
-            fd1 = f1 + d[0]
+            FD = F + d  # f1 + d1, f2 + d2
             if ar is not None:
-                fd1 -= ar
-            u = (k1 * fd1 + k2 * (f2 + d[1]) + eta * sw + K * S) / nden  # = -(...) / den
+                FD[0] -= ar
+            KF = KK * FD
+            u = (KF[0] + KF[1] + eta * sw + K * S) / nden  # = -(...) / den
             u_out = np.minimum(np.maximum(u, nu_max), u_max)
             ok_out = np.isfinite(u + S)
             if plain and ref_small:
                 fast = bool(np.abs(Y).max() < _BIG)
                 ok_in = None
             else:
-                ok_in = np.isfinite(xm + thm + xdm + thdm + xr + (0.0 if vr is None else vr)
+                ok_in = np.isfinite(M[0] + M[1] + M[2] + M[3] + xr + (0.0 if vr is None else vr)
                                     + (0.0 if ar is None else ar))
                 fast = np.count_nonzero(ok_in) == N
             if fast and np.count_nonzero(ok_out) == N and not np.count_nonzero(singular):
-                np.add(sat_count, u != u_out, out=sat_count)
+                add(sat_count, u != u_out, out=sat_count)
             else:
                 # The law's guards, in its order: non-finite input, singular, non-finite output.
                 if ok_in is None:
-                    ok_in = np.isfinite(xm + thm + xdm + thdm + xr + (0.0 if vr is None else vr)
+                    ok_in = np.isfinite(M[0] + M[1] + M[2] + M[3] + xr + (0.0 if vr is None else vr)
                                         + (0.0 if ar is None else ar))
                 bad_in = ~ok_in
                 sing = singular & ok_in
@@ -404,7 +414,7 @@ def simulate_batch(scenarios: Sequence[Scenario], *, record: bool = True) -> Bat
                 s = np.where(zero_s, 0.0, s)
                 S = np.where(zero_s, 0.0, S)
                 u_out = np.where(zero_s | sing, 0.0, u_out)
-                np.add(sat_count, (u != u_out) & ~(zero_s | sing), out=sat_count)
+                add(sat_count, (u != u_out) & ~(zero_s | sing), out=sat_count)
                 counts[Guard.NONFINITE_INPUT] += bad_in
                 counts[Guard.SINGULAR] += sing
                 counts[Guard.NONFINITE_OUTPUT] += bad_out
@@ -412,9 +422,10 @@ def simulate_batch(scenarios: Sequence[Scenario], *, record: bool = True) -> Bat
             if record:
                 rec_y[k] = Y
                 rec_u[k] = u_out
-                rec_xr[k] = xr
                 rec_s[k] = s
                 rec_S[k] = S
+                if moving_ref:
+                    rec_xr[k] = xr
             else:
                 ex = Y[0] - xr
                 qv = ex * ex + Y[1] * Y[1]
@@ -457,18 +468,16 @@ def simulate_batch(scenarios: Sequence[Scenario], *, record: bool = True) -> Bat
                     f_ext = f_ext + f_pay
                 elif not torque_free:
                     f_pay = zero
-                # RK4 with f_ext held, into preallocated buffers (the hot path: four stages a substep).
-                Ys = Y
+                # RK4 with f_ext held, in preallocated buffers (the hot path: four stages a substep)
                 for stage in range(4):
-                    Ks = Kst[stage]
-                    Ks[0:2] = Ys[2:4]
-                    xd = Ys[2]
-                    thd = Ys[3]
+                    Ws = W[stage]
+                    xd = Ws[2]
+                    thd = Ws[3]
                     if stage == 0 and isub == 0 and plain:
                         s_, c_ = sn, co  # the controller took them of this very angle
                     else:
-                        s_ = sin(Ys[1], out=b_s)
-                        c_ = cos(Ys[1], out=b_c)
+                        s_ = sin(Ws[1], out=b_s)
+                        c_ = cos(Ws[1], out=b_c)
                     mul(p_mp, s_, out=b_D)  # D = mpl2 (mc + mp s s)
                     mul(b_D, s_, out=b_D)
                     add(p_mc, b_D, out=b_D)
@@ -488,22 +497,21 @@ def simulate_batch(scenarios: Sequence[Scenario], *, record: bool = True) -> Bat
                     mul(p_mpl2, b_r1, out=b_t)  # x'' = (mpl2 r1 - mpl co r2) / D
                     mul(b_mc, b_r2, out=b_u)
                     sub(b_t, b_u, out=b_t)
-                    div(b_t, b_D, out=Ks[2])
+                    div(b_t, b_D, out=Ws[4])
                     mul(p_mt, b_r2, out=b_t)  # theta'' = (mt r2 - mpl co r1) / D
                     mul(b_mc, b_r1, out=b_u)
                     sub(b_t, b_u, out=b_t)
-                    div(b_t, b_D, out=Ks[3])
-                    if stage < 3:
-                        mul(hh if stage < 2 else h, Ks, out=b_Y)
-                        add(Y, b_Y, out=b_Y)
-                        Ys = b_Y
-                mul(2.0, Kst[1], out=b_Y)  # Y += h/6 (k1 + 2 k2 + 2 k3 + k4), in that order
-                add(Kst[0], b_Y, out=b_Y)
-                mul(2.0, Kst[2], out=b_Y2)
-                add(b_Y, b_Y2, out=b_Y)
-                add(b_Y, Kst[3], out=b_Y)
-                mul(k6, b_Y, out=b_Y)
-                Y = Y + b_Y
+                    div(b_t, b_D, out=Ws[5])
+                    if stage < 3:  # the next stage's state: Y + (h/2, h/2, h) slope
+                        mul(HH if stage < 2 else H4, Ws[2:6], out=T4)
+                        add(Y, T4, out=W[stage + 1, 0:4])
+                mul(TWO, W[1, 2:6], out=T4)  # Y += h/6 (k1 + 2 k2 + 2 k3 + k4), in that order
+                add(W[0, 2:6], T4, out=T4)
+                mul(TWO, W[2, 2:6], out=T4b)
+                add(T4, T4b, out=T4)
+                add(T4, W[3, 2:6], out=T4)
+                mul(K6, T4, out=T4)
+                add(Y, T4, out=Y)
                 t_plant += h
 
     sig: dict[str, F64] | None = None
