@@ -342,8 +342,11 @@ def _report(controller: str, builder: TraceBuilder, bag: Path, out: Path, wall: 
     live = live_trace.metrics()
     bag_trace = read_trace(bag).move()
     from_bag = bag_trace.metrics()
-    print(f"\n{controller.upper()} step over ROS 2: {len(live_trace)} samples, "
-          f"{live_trace.t[-1] - live_trace.t[0]:.3g} s simulated in {wall:.1f} s wall clock\n")
+    n = len(live_trace)
+    print(f"\n{controller.upper()} step over ROS 2: {n} samples, "
+          f"{live_trace.t[-1] - live_trace.t[0]:.3g} s simulated in {wall:.1f} s wall clock; the controller "
+          f"answered {n - live_trace.unmatched} of them, {live_trace.late_commands} answers came after the "
+          f"next sample\n")
     print(format_table(controller, live, from_bag))
     print(f"\nbag {bag}: {len(bag_trace)} samples; {_agreement(live_trace, bag_trace, live, from_bag)}")
     (out / "metrics.json").write_text(json.dumps({"live": live.as_dict(), "bag": from_bag.as_dict()}, indent=2)

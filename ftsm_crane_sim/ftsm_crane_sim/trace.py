@@ -62,7 +62,12 @@ class Trace:
     S: F64
     guard: npt.NDArray[np.int64]  # controller_state guard flags per sample
     u_cmd: F64  # voltage_cmd held onto the samples by arrival (see the module docstring) [V]
-    unmatched: int = 0  # samples without a controller_state of the same stamp
+    answered: npt.NDArray[np.bool_]  # a controller_state of this sample's stamp was received
+
+    @property
+    def unmatched(self) -> int:
+        """Samples without an answer (their reference and u are held from the previous one)."""
+        return int((~self.answered).sum())
 
     @property
     def late_commands(self) -> int:
@@ -86,7 +91,7 @@ class Trace:
     def slice(self, start: int, stop: int | None = None) -> Trace:
         sl = slice(start, stop)
         arrays = {name: getattr(self, name)[sl] for name in _ARRAY_FIELDS}
-        return Trace(**arrays, unmatched=self.unmatched)
+        return Trace(**arrays)
 
     def move_start(self) -> int:
         """Index where the last move starts: the reference leaves a hold (jumps, or starts to ramp).
@@ -118,7 +123,7 @@ class Trace:
 
 
 _ARRAY_FIELDS = ("t", "x", "theta", "x_dot", "theta_dot", "u", "x_ref", "x_ref_dot", "s1", "s2", "S", "guard",
-                 "u_cmd")
+                 "u_cmd", "answered")
 
 
 class TraceBuilder:
@@ -187,13 +192,13 @@ class TraceBuilder:
         if len(t) > 1 and np.isnan(x_dot).any():
             x_dot = np.gradient(x, t)
             theta_dot = np.gradient(theta, t)
-        src, unmatched = self._match_controller(t)
+        src, answered = self._match_controller(t)
         c = self._ctrl_array
         return Trace(
             t=t, x=x, theta=theta, x_dot=x_dot, theta_dot=theta_dot, u=c[src, _IDX["u"]],
             x_ref=c[src, _IDX["x_ref"]], x_ref_dot=c[src, _IDX["x_ref_dot"]],
             s1=c[src, _IDX["s1"]], s2=c[src, _IDX["s2"]], S=c[src, _IDX["S"]],
-            guard=c[src, _IDX["guard"]].astype(np.int64), u_cmd=self._hold_commands(log), unmatched=unmatched,
+            guard=c[src, _IDX["guard"]].astype(np.int64), u_cmd=self._hold_commands(log), answered=answered,
         )
 
     def _hold_commands(self, state_log: npt.NDArray[np.int64]) -> F64:
@@ -207,8 +212,8 @@ class TraceBuilder:
         idx = np.searchsorted(cmd_log, bounds, side="left") - 1
         return np.where(idx >= 0, cmd_u[np.clip(idx, 0, None)], 0.0)
 
-    def _match_controller(self, t: F64) -> tuple[npt.NDArray[np.intp], int]:
-        """Row of the (stamp-sorted) controller states for each sample, and the unmatched count."""
+    def _match_controller(self, t: F64) -> tuple[npt.NDArray[np.intp], npt.NDArray[np.bool_]]:
+        """Row of the (stamp-sorted) controller states for each sample, and which samples matched."""
         data = self._ctrl_array = np.array(sorted(self._ctrl, key=lambda r: r[0]), dtype=float)
         stamps = data[:, _IDX["stamp"]]
         steps = np.diff(t)
@@ -226,4 +231,4 @@ class TraceBuilder:
         # Forward-fill unmatched samples from the previous match, back-fill the leading ones.
         last = np.maximum.accumulate(np.where(matched, np.arange(len(t)), -1))
         last[last < 0] = int(np.argmax(matched))
-        return nearest[last], int((~matched).sum())
+        return nearest[last], matched

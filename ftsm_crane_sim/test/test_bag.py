@@ -67,6 +67,7 @@ def write_run(
     path: Path, res: SimResult, *, storage: Storage = Storage.MCAP, ns: str = "", cmd_delay_ns: int = MS // 3,
     guard: list[int] | None = None, names: tuple[str, str] = ("cart", "swing"), t_offset: float = 0.0,
     writer: BagWriter | None = None, log0: int = 1_700_000_000 * 10**9, x_ref_dot: np.ndarray | None = None,
+    unanswered: frozenset[int] = frozenset(),
 ) -> None:
     """Publish-order of one run: state k, then its command and controller state, then state k+1."""
     topics = {k: resolve_topic(k, ns) for k in ("joint_states", "voltage_cmd", "controller_state")}
@@ -79,6 +80,8 @@ def write_run(
         bag.write(topics["joint_states"], log, _joint_state(t, res.x[k], res.theta[k], res.x_dot[k],
                                                             res.theta_dot[k], names))
         bag.write(topics["voltage_cmd"], log + cmd_delay_ns, _float64(float(res.u[k])))
+        if k in unanswered:  # the controller skipped this sample (kept only the newest state)
+            continue
         g = 0.0 if guard is None else float(guard[k])
         vr = 0.0 if x_ref_dot is None else float(x_ref_dot[k])
         bag.write(topics["controller_state"], log + cmd_delay_ns + 1000, _controller_state(
@@ -147,6 +150,20 @@ def test_late_commands_hold_the_previous_voltage(tmp_path: Path, step_run: SimRe
     # the answers are matched by stamp, not by arrival
     assert_array_equal(trace.u, res.u)
     assert_array_equal(trace.x_ref, res.x_ref)
+
+
+def test_unanswered_samples_hold_the_previous_answer(tmp_path: Path, step_run: SimResult) -> None:
+    res = step_run
+    skipped = frozenset(range(1, len(res.t), 3))
+    write_run(tmp_path / "bag", res, unanswered=skipped)
+    trace = read_trace(tmp_path / "bag")
+    assert trace.unmatched == len(skipped)
+    assert trace.slice(0, 100).unmatched == len([k for k in skipped if k < 100])  # counted per sample
+    k = np.array(sorted(skipped))
+    assert_array_equal(trace.u[k], res.u[k - 1])
+    assert_array_equal(trace.S[k], res.S[k - 1])
+    keep = np.setdiff1d(np.arange(len(res.t)), k)
+    assert_array_equal(trace.u[keep], res.u[keep])
 
 
 def test_bag_with_two_cranes_needs_a_namespace(tmp_path: Path, step_run: SimResult) -> None:
