@@ -1,0 +1,155 @@
+"""Gain tuning: the search improves ITSE, the constraints are penalised, the result loads as it is."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from ftsm_crane_control.config import controller_config_from_params, load_ros_params
+from ftsm_crane_control.law import ControllerConfig, Gains, Law
+from ftsm_crane_control.metrics import compute_metrics
+from ftsm_crane_control.model import CraneParams
+from ftsm_crane_sim.cli import main
+from ftsm_crane_sim.plant import PlantOptions
+from ftsm_crane_sim.simulator import Scenario, simulate
+from ftsm_crane_sim.tuning import (
+    INVALID_FITNESS,
+    VOLTAGE_OFFSET,
+    Robust,
+    TuningProblem,
+    evaluate,
+    plant_variants,
+    tune,
+)
+
+POOR = {"k1": 2.0, "k2": 1.0, "alpha1": 0.3, "alpha2": 0.1, "beta1": 0.2, "beta2": 0.1}
+SHORT = Scenario(duration=6.0, dt=2e-3)  # the tuning run of the tests: 1.5 m step
+
+
+def itse(sc: Scenario, cfg: ControllerConfig) -> float:
+    """ITSE of the scalar simulator: an independent check of the batch's fitness."""
+    r = simulate(replace(sc, controller=cfg))
+    return compute_metrics(r.t, r.x, r.theta, r.x_dot, r.u, r.x_ref, target=sc.target, start=sc.x0).itse
+
+
+@pytest.mark.timeout(120)
+def test_seeded_tuning_from_poor_gains_beats_the_start_and_table_1(tmp_path: Path) -> None:
+    out = tmp_path / "tuned.yaml"
+    sets = [a for name, v in POOR.items() for a in ("--set", f"{name}={v}")]
+    rc = main(["tune", "--duration", "6", "--dt", "0.002", "--population", "12", "--generations", "6",
+               "--seed", "1", "--quiet", "--out", str(out), *sets])
+    assert rc == 0
+    tuned = controller_config_from_params(load_ros_params(out))  # exactly what the controller node loads
+    assert tuned.gains.law is Law.FTSM
+    assert (tuned.gains.q1, tuned.gains.p1, tuned.gains.eta, tuned.gains.K) == (9, 11, 0.5, 1.0)
+    start = replace(ControllerConfig(), gains=Gains(**POOR))
+    j_tuned, j_start, j_table1 = itse(SHORT, tuned), itse(SHORT, start), itse(SHORT, ControllerConfig())
+    assert j_tuned < j_start
+    assert j_tuned < j_table1
+    assert (tmp_path / "tuned_convergence.png").stat().st_size > 10_000
+    assert "Fitness (ITSE + penalties)" in out.read_text()
+
+
+def _tiny_problem(**kw: object) -> TuningProblem:
+    return TuningProblem(scenario=Scenario(duration=2.0, dt=5e-3), **kw)  # type: ignore[arg-type]
+
+
+def test_same_seed_same_result_and_history_is_monotonic() -> None:
+    a = tune(_tiny_problem(), population=6, generations=3, seed=7)
+    b = tune(_tiny_problem(), population=6, generations=3, seed=7)
+    c = tune(_tiny_problem(), population=6, generations=3, seed=8)
+    assert a.gains == b.gains and a.fitness == b.fitness
+    assert a.gains != c.gains
+    best = [g.best for g in a.history]
+    assert best == sorted(best, reverse=True)
+    assert len(a.history) == 4 and a.history[-1].evaluations == 24
+    assert a.fitness <= a.start_fitness
+
+
+def test_fitness_threshold_stops_early() -> None:
+    r = tune(_tiny_problem(), population=6, generations=50, seed=1, fitness_threshold=1e3)
+    assert r.stopped_by == "threshold"
+    assert len(r.history) == 2  # the initial population and one generation
+
+
+def test_fitness_is_the_itse_of_the_scalar_simulator() -> None:
+    pb = TuningProblem(scenario=SHORT)
+    table1 = [getattr(Gains(), n) for n in pb.names]
+    scaled = [v * 1.3 for v in table1]
+    ev = evaluate(pb, [table1, scaled])
+    assert ev.rejected == (None, None)
+    assert ev.fitness[0] == pytest.approx(itse(SHORT, ControllerConfig()), rel=1e-9)
+    assert ev.fitness[1] == pytest.approx(itse(SHORT, pb.config(scaled)), rel=1e-9)
+
+
+def test_rejected_gains_get_the_invalid_fitness_with_the_reason() -> None:
+    pb = TuningProblem(scenario=SHORT)
+    # k1 = k2; k1 l close to k2 cos(theta) (condition 14); and a valid one
+    ev = evaluate(pb, [[5.0, 5.0, 1, 0.1, 1, 0.1], [5.0, 4.9, 1, 0.1, 1, 0.1], [6.8, 5.4, 1.75, 0.01, 0.8, 0.4]])
+    assert ev.fitness[0] == ev.fitness[1] == INVALID_FITNESS
+    assert "k1 and k2 must differ" in (ev.rejected[0] or "")
+    assert "condition (14)" in (ev.rejected[1] or "")
+    assert ev.rejected[2] is None and ev.fitness[2] < 10.0
+    assert math.isnan(ev.itse[0, 0]) and np.isfinite(ev.itse[2, 0])
+
+
+def test_voltage_limit_penalises_by_the_excess() -> None:
+    table1 = [6.8, 5.4, 1.75, 0.01, 0.8, 0.4]  # peaks near 8.5 V on this run
+    loose = evaluate(TuningProblem(scenario=SHORT, voltage_limit=9.5), [table1])
+    tight = evaluate(TuningProblem(scenario=SHORT, voltage_limit=6.0), [table1])
+    tighter = evaluate(TuningProblem(scenario=SHORT, voltage_limit=5.0), [table1])
+    peak = loose.peak_voltage[0, 0]
+    assert 6.0 < peak < 9.5
+    assert loose.fitness[0] == pytest.approx(loose.itse[0, 0])
+    assert tight.fitness[0] == pytest.approx(tight.itse[0, 0] + VOLTAGE_OFFSET + 100.0 * (peak - 6.0))
+    assert tighter.fitness[0] > tight.fitness[0] > VOLTAGE_OFFSET
+
+
+def test_robust_fitness_is_the_worst_or_mean_over_the_plant_variants() -> None:
+    variants = plant_variants(CraneParams(), PlantOptions(), rope_lengths=[0.8, 1.2], deadbands=[0.0, 1.0])
+    assert len(variants) == 4
+    table1 = [[6.8, 5.4, 1.75, 0.01, 0.8, 0.4]]
+    worst = evaluate(TuningProblem(scenario=SHORT, robust=Robust.WORST, variants=variants), table1)
+    mean = evaluate(TuningProblem(scenario=SHORT, robust="mean", variants=variants), table1)  # type: ignore[arg-type]
+    per_plant = [itse(replace(SHORT, plant_crane=v.crane, plant=v.options), ControllerConfig()) for v in variants]
+    np.testing.assert_allclose(worst.itse[0], per_plant, rtol=1e-9)
+    assert worst.fitness[0] == pytest.approx(max(per_plant), rel=1e-9)
+    assert mean.fitness[0] == pytest.approx(float(np.mean(per_plant)), rel=1e-9)
+    # the shorter rope swings more: the worst plant is not the nominal one
+    assert max(per_plant) > itse(SHORT, ControllerConfig())
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "message"),
+    [
+        ({"bounds": {"k1": (0.0, 5.0)}}, "0 < low < high"),
+        ({"bounds": {"K": (0.1, 5.0)}}, "unknown gain"),
+        ({"voltage_limit": -1.0}, "positive number of volts"),
+        ({"robust": Robust.WORST}, "at least one plant variant"),
+        ({"robust": "best"}, "robust must be one of"),
+        ({"variants": plant_variants(CraneParams(), PlantOptions(), rope_lengths=[0.9])}, "only used by robust"),
+    ],
+)
+def test_problem_validation(kwargs: dict[str, object], message: str) -> None:
+    with pytest.raises(ValueError, match=message):
+        _tiny_problem(**kwargs)
+
+
+def test_tune_argument_checks() -> None:
+    with pytest.raises(ValueError, match="population"):
+        tune(_tiny_problem(), population=4, generations=1)
+    with pytest.raises(ValueError, match="outside its bounds"):
+        tune(_tiny_problem(bounds={"k1": (10.0, 20.0)}), population=5, generations=1)
+    with pytest.raises(ValueError, match="plant variant l=-1"):
+        plant_variants(CraneParams(), PlantOptions(), rope_lengths=[-1.0])
+
+
+def test_cli_errors_are_one_line_and_exit_2(capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["tune", "--rope-lengths", "0.8,1.2", "--quiet"]) == 2
+    assert "need --robust worst or mean" in capsys.readouterr().err
+    assert main(["tune", "--bounds", "k1=5", "--quiet"]) == 2
+    assert "NAME=LOW:HIGH" in capsys.readouterr().err
