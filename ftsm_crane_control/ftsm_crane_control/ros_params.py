@@ -35,6 +35,8 @@ from ftsm_crane_control.reference import ReferenceKind
 
 __all__ = [
     "ParamSpec",
+    "Range",
+    "as_enum",
     "specs_from_dataclass",
     "declare_parameters",
     "LiveParameters",
@@ -222,7 +224,8 @@ def control_qos(reliability: Reliability, depth: int) -> QoSProfile:
     )
 
 
-def _as_enum(kind: type[enum.Enum], value: Any, name: str) -> Any:
+def as_enum(kind: type[enum.Enum], value: Any, name: str) -> Any:
+    """`kind(value)` for a parameter string, case-insensitive; ValueError lists the choices."""
     if isinstance(value, kind):
         return value
     try:
@@ -254,9 +257,9 @@ class ControllerNodeSettings:
     diagnostics_period: float = 1.0  # [s]
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "velocity_source", _as_enum(VelocitySource, self.velocity_source, "velocity_source"))
-        object.__setattr__(self, "reference", _as_enum(ReferenceKind, self.reference, "reference"))
-        object.__setattr__(self, "qos_reliability", _as_enum(Reliability, self.qos_reliability, "qos_reliability"))
+        object.__setattr__(self, "velocity_source", as_enum(VelocitySource, self.velocity_source, "velocity_source"))
+        object.__setattr__(self, "reference", as_enum(ReferenceKind, self.reference, "reference"))
+        object.__setattr__(self, "qos_reliability", as_enum(Reliability, self.qos_reliability, "qos_reliability"))
         for name in ("cart_joint", "swing_joint"):
             if not str(getattr(self, name)).strip():
                 raise ValueError(f"{name} must be a non-empty joint name")

@@ -37,3 +37,21 @@ crane_sim:
       swing_gain: 869.0     # [counts/rad]
       swing_offset: 2048.0  # [counts]
       noise_counts: 0.0     # ADC noise standard deviation [counts]
+    # --- node only (crane_sim; the command-line tools ignore these) ---
+    dt: 0.001               # control period = joint_states period [s] (1 kHz)
+    substeps: 1             # RK4 steps per period
+    initial:
+      x: 0.0                # initial cart position [m]
+      theta: 0.0            # initial swing [rad]
+    seed: 0                 # sensor-noise seed
+    mode: realtime          # realtime (wall clock) | lockstep (one step per voltage_cmd, deterministic)
+    lockstep_timeout: 0.5   # lockstep: reuse the last command after this long without one [s]
+    duration: 0.0           # stop by itself after this sim time [s]; 0 = run until stopped
+    wait_for_subscribers: 1 # the clock starts when this many joint_states subscribers are matched
+    start_paused: false     # resume with `ros2 service call ~/pause std_srvs/srv/SetBool "{data: false}"`
+    publish_clock: true     # /clock with the sim time (for use_sim_time)
+    cart_joint: cart
+    swing_joint: swing
+    qos_reliability: reliable  # reliable | best_effort (joint_states, voltage_cmd)
+    qos_depth: 1            # keep-last depth: only the newest sample matters
+    diagnostics_period: 1.0 # [s]

@@ -1,0 +1,102 @@
+"""The simulated crane as a sampled system, the way the simulator node plays it.
+
+Sample k is taken at t_k = k dt (stamped in whole nanoseconds, so stamps never drift): positions
+through the sensor model when it is enabled, true velocities. The command u_k that answers sample
+k is then held over [t_k, t_k + dt) by `step`. This is the order of `simulator.simulate`, so a
+lockstep run over ROS reproduces it sample for sample (same noise stream for the same seed).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ftsm_crane_control.model import CraneParams
+from ftsm_crane_sim.plant import Plant, PlantOptions, PlantState
+from ftsm_crane_sim.sensors import SensorOptions
+
+__all__ = ["Sample", "SampledPlant"]
+
+_NOISE_BLOCK = 1024  # noise drawn in blocks; numpy's Generator gives the same stream as one big draw
+
+
+@dataclass(frozen=True)
+class Sample:
+    k: int
+    stamp_ns: int  # k * dt [ns]
+    x: float  # measured cart position [m]
+    theta: float  # measured swing [rad]
+    x_dot: float  # true cart velocity [m/s]
+    theta_dot: float  # true swing rate [rad/s]
+
+
+class SampledPlant:
+    def __init__(
+        self,
+        crane: CraneParams,
+        options: PlantOptions,
+        sensors: SensorOptions,
+        *,
+        dt: float,
+        substeps: int = 1,
+        x0: float = 0.0,
+        theta0: float = 0.0,
+        seed: int = 0,
+    ) -> None:
+        dt_ns = round(dt * 1e9)
+        if dt_ns < 1000 or abs(dt_ns * 1e-9 - dt) > 1e-12:
+            raise ValueError(f"dt must be a whole number of nanoseconds and at least 1 us, got {dt!r} s")
+        self.dt = dt
+        self.dt_ns = dt_ns
+        self.x0 = x0
+        self.theta0 = theta0
+        self.seed = seed
+        self.sensors = sensors
+        self.plant = Plant(crane, options, dt=dt, substeps=substeps, state=PlantState(x=x0, theta=theta0))
+        self.k = 0
+        self._rng = np.random.default_rng(seed)
+        self._noise: list[list[float]] = []
+
+    @property
+    def t(self) -> float:
+        """Sim time of the current sample [s]."""
+        return self.k * self.dt
+
+    @property
+    def state(self) -> PlantState:
+        return self.plant.state
+
+    def sample(self) -> Sample:
+        """Measure sample k (draws its sensor noise: call once per k)."""
+        st = self.plant.state
+        sens = self.sensors
+        if sens.enabled:
+            i = self.k % _NOISE_BLOCK
+            if i == 0 or not self._noise:
+                self._noise = self._rng.normal(0.0, sens.noise_counts, size=(_NOISE_BLOCK, 2)).tolist()
+            nx, nth = self._noise[i]
+            xm = sens.cart.from_raw(sens.cart.to_raw(st.x, nx))
+            thm = sens.swing.from_raw(sens.swing.to_raw(st.theta, nth))
+        else:
+            xm, thm = st.x, st.theta
+        return Sample(self.k, self.k * self.dt_ns, xm, thm, st.x_dot, st.theta_dot)
+
+    def step(self, u: float) -> None:
+        """Hold u [V] over [t_k, t_k + dt); the next sample is k + 1."""
+        self.plant.step(u)
+        self.k += 1
+
+    def reset(self) -> None:
+        """Back to the initial state at k = 0, with the noise stream restarted from the seed."""
+        self.plant.reset(PlantState(x=self.x0, theta=self.theta0))
+        self.k = 0
+        self._rng = np.random.default_rng(self.seed)
+        self._noise = []
+
+    def reconfigure(self, crane: CraneParams, options: PlantOptions, sensors: SensorOptions) -> None:
+        """New plant constants and options from the current state and time on."""
+        old = self.plant
+        self.plant = Plant(crane, options, dt=self.dt, substeps=old.substeps, state=old.state)
+        self.plant.t = old.t
+        self.sensors = sensors

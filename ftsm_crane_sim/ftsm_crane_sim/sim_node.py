@@ -1,0 +1,544 @@
+"""`crane_sim`: the simulated crane as a ROS 2 node, in real time or in lockstep with the controller.
+
+Each step publishes sample k on joint_states (stamped t_k = k dt) and /clock, then holds the
+command that answers it over [t_k, t_k + dt) (zero-order hold, the order of `simulate`):
+- realtime: a dedicated thread wakes at absolute wall-clock deadlines t_start + k dt and uses the
+  latest voltage_cmd. Counted: late steps (woke more than dt/2 after the deadline) and missed
+  commands (no new command since the previous sample).
+- lockstep: the next step is taken when the command answering sample k arrives, or after
+  `lockstep_timeout` with the last command (counted). Sim time advances only per step: the run
+  is deterministic and as fast as the loop allows.
+The clock starts once `wait_for_subscribers` joint_states subscribers and a voltage_cmd publisher
+are matched (so no sample is lost to discovery), or at once with wait_for_subscribers = 0.
+
+Services: ~/reset (Trigger) puts the crane back to its initial state and restarts sim time at 0:
+/clock and the stamps jump back, as after a Gazebo world reset; call the controller's ~/reset
+too so it accepts the restarted stamps. ~/pause (SetBool) freezes the sim and its clock.
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+import sys
+import threading
+import time
+from collections.abc import Mapping
+from dataclasses import dataclass, fields
+from typing import Any
+
+import rclpy
+from builtin_interfaces.msg import Time
+from diagnostic_msgs.msg import DiagnosticArray
+from rclpy.clock import Clock, ClockType
+from rclpy.duration import Duration
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rclpy.task import Future
+from rosgraph_msgs.msg import Clock as ClockMsg
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64
+from std_srvs.srv import SetBool, Trigger
+
+from ftsm_crane_control import interface as itf
+from ftsm_crane_control.diagnostics import LatencyHistogram, Level, make_array, make_status
+from ftsm_crane_control.model import CraneParams
+from ftsm_crane_control.ros_params import (
+    LiveParameters,
+    ParamSpec,
+    Range,
+    Reliability,
+    as_enum,
+    control_qos,
+    declare_parameters,
+    init_rclpy,
+    specs_from_dataclass,
+)
+from ftsm_crane_sim.config import CRANE_PREFIX, PLANT_PREFIX, plant_from_params, sensors_from_params
+from ftsm_crane_sim.plant import PlantOptions
+from ftsm_crane_sim.sampled_plant import Sample, SampledPlant
+from ftsm_crane_sim.sensors import SensorOptions
+
+__all__ = ["SimMode", "SimNodeSettings", "SimConfig", "SIM_SPECS", "build_sim", "SimNode", "main"]
+
+NODE_NAME = "crane_sim"
+
+
+class SimMode(enum.Enum):
+    REALTIME = "realtime"
+    LOCKSTEP = "lockstep"
+
+
+@dataclass(frozen=True)
+class SimNodeSettings:
+    """How the node plays the crane (units in the comments)."""
+
+    dt: float = 0.001  # control period and joint_states period [s]
+    substeps: int = 1  # RK4 steps per period
+    initial_x: float = 0.0  # initial cart position [m] (parameter initial.x)
+    initial_theta: float = 0.0  # initial swing [rad] (parameter initial.theta)
+    seed: int = 0  # sensor-noise seed
+    cart_joint: str = itf.CART_JOINT
+    swing_joint: str = itf.SWING_JOINT
+    mode: SimMode = SimMode.REALTIME
+    lockstep_timeout: float = 0.5  # wait for the answering command before using the last one [s]
+    duration: float = 0.0  # stop after this sim time [s]; 0 = run until stopped
+    wait_for_subscribers: int = 1  # joint_states subscribers to wait for before the clock starts
+    start_paused: bool = False
+    publish_clock: bool = True
+    qos_reliability: Reliability = Reliability.RELIABLE
+    qos_depth: int = 1
+    diagnostics_period: float = 1.0  # [s]
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "mode", as_enum(SimMode, self.mode, "mode"))
+        object.__setattr__(self, "qos_reliability", as_enum(Reliability, self.qos_reliability, "qos_reliability"))
+        if not (math.isfinite(self.dt) and 1e-6 <= self.dt <= 0.1):
+            raise ValueError(f"dt must be in [1e-6, 0.1] s, got {self.dt!r}")
+        if not 1 <= self.substeps <= 1000:
+            raise ValueError(f"substeps must be in 1..1000, got {self.substeps}")
+        for name in ("initial_x", "initial_theta"):
+            if not math.isfinite(getattr(self, name)):
+                raise ValueError(f"{name.replace('_', '.')} must be finite, got {getattr(self, name)!r}")
+        if abs(self.initial_theta) >= math.pi / 2:
+            raise ValueError(f"initial.theta must be within (-pi/2, pi/2) rad, got {self.initial_theta}")
+        if not (math.isfinite(self.lockstep_timeout) and self.lockstep_timeout > 0.0):
+            raise ValueError(f"lockstep_timeout must be > 0 s, got {self.lockstep_timeout!r}")
+        if not (math.isfinite(self.duration) and self.duration >= 0.0):
+            raise ValueError(f"duration must be >= 0 s (0 = run until stopped), got {self.duration!r}")
+        if self.wait_for_subscribers < 0:
+            raise ValueError(f"wait_for_subscribers must be >= 0, got {self.wait_for_subscribers}")
+        if not self.cart_joint.strip() or not self.swing_joint.strip() or self.cart_joint == self.swing_joint:
+            raise ValueError(f"cart_joint and swing_joint must be two different non-empty names, got "
+                             f"{self.cart_joint!r} and {self.swing_joint!r}")
+        if not 1 <= self.qos_depth <= 10000:
+            raise ValueError(f"qos_depth must be in 1..10000, got {self.qos_depth}")
+        if not (math.isfinite(self.diagnostics_period) and self.diagnostics_period > 0.0):
+            raise ValueError(f"diagnostics_period must be > 0 s, got {self.diagnostics_period!r}")
+
+    @property
+    def steps(self) -> int:
+        """Steps of a run with a duration (0 = unlimited)."""
+        return int(round(self.duration / self.dt))
+
+
+@dataclass(frozen=True)
+class SimConfig:
+    crane: CraneParams
+    plant: PlantOptions
+    sensors: SensorOptions
+    settings: SimNodeSettings
+
+
+_RENAME = {"initial_x": "initial.x", "initial_theta": "initial.theta"}
+
+_CRANE_TABLE: dict[str, Range | str] = {
+    "mp": (0.0, 1000.0, "plant payload mass [kg]"),
+    "mc": (0.0, 1000.0, "plant cart mass [kg]"),
+    "l": (0.0, 100.0, "plant rope length [m]"),
+    "g": (0.0, 100.0, "gravity [m/s^2]"),
+    "kT": (0.0, 100.0, "motor torque constant [N m/A]"),
+    "kb": (0.0, 100.0, "back-EMF constant [V s/rad]"),
+    "Ra": (0.0, 10000.0, "armature resistance [ohm]"),
+    "r": (0.0, 10.0, "pinion radius [m]"),
+}
+_PLANT_TABLE: dict[str, Range | str] = {
+    "friction": "LuGre cart friction (paper eq. 2)",
+    "friction_fc": (0.0, 1000.0, "Coulomb friction [N]"),
+    "friction_fs": (0.0, 1000.0, "stiction [N], >= friction_fc"),
+    "friction_vs": (0.0, 10.0, "Stribeck velocity [m/s]"),
+    "friction_sigma0": (0.0, 1e9, "bristle stiffness [N/m]"),
+    "friction_sigma1": (0.0, 1e6, "bristle damping [N s/m]"),
+    "friction_sigma2": (0.0, 1e6, "viscous friction beyond back-EMF [N s/m]"),
+    "deadband": (0.0, 100.0, "input deadband Delta of eq. 36 [V]; 0 = off"),
+    "deadband_gain_pos": (0.0, 100.0, "gamma1 of eq. 36"),
+    "deadband_gain_neg": (0.0, 100.0, "gamma2 of eq. 36"),
+    "u_sat": (0.0, 1000.0, "amplifier / DAC range [V]"),
+    "dac_bits": (0, 24, "DAC resolution over [-u_sat, u_sat]; 0 = ideal (AD5726: 12)"),
+    "back_emf": "motor back-EMF damping (false only for energy checks)",
+    "swing_damping": (0.0, 1000.0, "pivot viscous damping [N m s/rad]"),
+    "cart_disturbance": (-1e4, 1e4, "cart force pulse [N]"),
+    "payload_disturbance": (-1e4, 1e4, "horizontal force pulse on the payload [N]"),
+    "disturbance_start": (0.0, 1e6, "start of the disturbance pulse [s]"),
+    "disturbance_duration": (0.0, 1e6, "length of the disturbance pulse [s]; 0 = off"),
+}
+_S = SensorOptions()
+_SENSOR_SPECS = (
+    ParamSpec("sensors.enabled", _S.enabled, "potentiometers + ADC (eq. 41); false = exact positions"),
+    ParamSpec("sensors.adc_bits", _S.cart.bits, "ADC resolution [bits]", 1, 24),
+    ParamSpec("sensors.cart_gain", _S.cart.gain, "zeta1 of the cart pot [counts/m]", -1e9, 1e9),
+    ParamSpec("sensors.cart_offset", _S.cart.offset, "zeta2 of the cart pot [counts]", -1e9, 1e9),
+    ParamSpec("sensors.swing_gain", _S.swing.gain, "zeta1 of the swing pot [counts/rad]", -1e9, 1e9),
+    ParamSpec("sensors.swing_offset", _S.swing.offset, "zeta2 of the swing pot [counts]", -1e9, 1e9),
+    ParamSpec("sensors.noise_counts", _S.noise_counts, "ADC noise standard deviation [counts]", 0.0, 1e6),
+)
+_NODE_TABLE: dict[str, Range | str] = {
+    "dt": (1e-6, 0.1, "control period = joint_states period [s]"),
+    "substeps": (1, 1000, "RK4 steps per period"),
+    "initial_x": (-1000.0, 1000.0, "initial cart position [m]"),
+    "initial_theta": (-1.57, 1.57, "initial swing [rad]"),
+    "seed": (0, 2**31 - 1, "sensor-noise seed"),
+    "cart_joint": "JointState name of the cart",
+    "swing_joint": "JointState name of the swing",
+    "mode": "realtime (wall clock at dt) or lockstep (one step per command)",
+    "lockstep_timeout": (0.0, 60.0, "lockstep: wait this long for the command, then reuse the last one [s]"),
+    "duration": (0.0, 1e6, "stop by itself after this sim time [s]; 0 = run until stopped"),
+    "wait_for_subscribers": (0, 1000, "joint_states subscribers to wait for before the clock starts"),
+    "start_paused": "start paused (resume with ~/pause false)",
+    "publish_clock": "publish /clock with the sim time",
+    "qos_reliability": "QoS of joint_states and voltage_cmd: reliable or best_effort",
+    "qos_depth": (1, 10000, "QoS keep-last depth of joint_states and voltage_cmd"),
+    "diagnostics_period": (0.0, 3600.0, "period of /diagnostics [s]"),
+}
+_NODE_LIVE = ("lockstep_timeout", "duration")  # node settings that may change at run time
+
+SIM_SPECS: tuple[ParamSpec, ...] = (
+    specs_from_dataclass(CraneParams, _CRANE_TABLE, prefix=CRANE_PREFIX)
+    + specs_from_dataclass(PlantOptions, _PLANT_TABLE, prefix=PLANT_PREFIX)
+    + _SENSOR_SPECS
+    + tuple(
+        ParamSpec(_RENAME.get(s.name, s.name), s.default, s.description, s.lo, s.hi, s.choices,
+                  s.name not in _NODE_LIVE)
+        for s in specs_from_dataclass(SimNodeSettings, _NODE_TABLE)
+    )
+)
+
+
+def build_sim(values: Mapping[str, Any]) -> SimConfig:
+    """The validated simulator configuration from flat parameter values (ValueError names the problem)."""
+    crane, plant = plant_from_params({k: v for k, v in values.items()
+                                      if k.startswith((CRANE_PREFIX, PLANT_PREFIX))})
+    sensors = sensors_from_params(values)
+    names = {f.name for f in fields(SimNodeSettings)}
+    settings = SimNodeSettings(**{n: values[_RENAME.get(n, n)] for n in names if _RENAME.get(n, n) in values})
+    return SimConfig(crane, plant, sensors, settings)
+
+
+def _stamp(ns: int) -> Time:
+    return Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
+
+
+class SimNode(Node):
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__(NODE_NAME, **kwargs)
+        self._log = self.get_logger()  # type: ignore[no-untyped-call]  # rclpy leaves it unannotated
+        try:
+            values = declare_parameters(self, SIM_SPECS)
+            cfg = build_sim(values)
+        except ValueError:
+            self.destroy_node()  # type: ignore[no-untyped-call]
+            raise
+        s = cfg.settings
+        self._cfg = cfg
+        self._lock = threading.Lock()  # guards the plant and the command between the two threads
+        self._run = SampledPlant(cfg.crane, cfg.plant, cfg.sensors, dt=s.dt, substeps=s.substeps,
+                                 x0=s.initial_x, theta0=s.initial_theta, seed=s.seed)
+        self.done: Future = Future()
+        self._started = threading.Event()
+        self._paused = s.start_paused
+        self._resume = threading.Event()
+        if not self._paused:
+            self._resume.set()
+        self._reset_requested = False
+        self._finished = False
+
+        self._u = 0.0  # latest command [V]
+        self._cmd_seq = 0  # commands received
+        self._answered_seq = 0  # _cmd_seq when the last sample went out
+        self._sent_ns = 0  # time.monotonic_ns() when the last sample went out
+        self._awaiting = False  # lockstep: the last sample's command has not been used yet
+        self._counts = dict.fromkeys(("steps", "commands", "late", "missed", "timeouts", "resets"), 0)
+        self._lat_total = LatencyHistogram()  # sample sent -> first command after it, whole run
+        self._lat_window = LatencyHistogram()
+        self._first_cmd_pending = False
+        self._win_start = time.monotonic_ns()
+        self._win_sim_start = 0.0
+        self._win_steps = 0
+        self._run_start_ns: int | None = None
+
+        qos = control_qos(s.qos_reliability, s.qos_depth)
+        self._names = [s.cart_joint, s.swing_joint]
+        self._pub_js = self.create_publisher(JointState, itf.JOINT_STATES, qos)
+        self._pub_clock = self.create_publisher(ClockMsg, itf.CLOCK, 10) if s.publish_clock else None
+        self._pub_diag = self.create_publisher(DiagnosticArray, itf.DIAGNOSTICS, 10)
+        self._sub_u = self.create_subscription(Float64, itf.VOLTAGE_CMD, self._on_command, qos)
+        self.create_service(Trigger, "~/reset", self._on_reset)
+        self.create_service(SetBool, "~/pause", self._on_pause)
+        self._steady = Clock(clock_type=ClockType.STEADY_TIME)
+        self._start_timer = self.create_timer(0.01, self._try_start, clock=self._steady)
+        if s.mode is SimMode.LOCKSTEP:
+            self.create_timer(min(s.lockstep_timeout / 4.0, 0.05), self._check_lockstep, clock=self._steady)
+            self._thread: threading.Thread | None = None
+        else:
+            self._thread = threading.Thread(target=self._realtime_loop, name="crane_sim_realtime", daemon=True)
+            self._thread.start()
+        self.create_timer(s.diagnostics_period, self._publish_diagnostics, clock=self._steady)
+        self._live = LiveParameters(self, values, build_sim, self._apply)
+        self._log.info(
+            f"{s.mode.value} at dt = {s.dt * 1e3:g} ms from x = {s.initial_x} m, theta = {s.initial_theta} rad"
+            f"{f', for {s.duration} s' if s.duration else ''}; waiting for {s.wait_for_subscribers} "
+            f"joint_states subscriber(s)")
+
+    # --- configuration -------------------------------------------------------------------------
+
+    def _apply(self, cfg: SimConfig) -> None:
+        with self._lock:
+            self._cfg = cfg
+            self._run.reconfigure(cfg.crane, cfg.plant, cfg.sensors)
+        self._log.info("parameters changed; plant rebuilt at the current state")
+
+    # --- sample out, command in ----------------------------------------------------------------
+
+    def _publish_sample(self, smp: Sample) -> None:
+        """Publish sample k; caller holds the lock."""
+        msg = JointState()
+        msg.header.stamp = _stamp(smp.stamp_ns)
+        msg.name = self._names
+        msg.position = [smp.x, smp.theta]
+        msg.velocity = [smp.x_dot, smp.theta_dot]
+        self._answered_seq = self._cmd_seq
+        self._first_cmd_pending = True
+        self._sent_ns = time.monotonic_ns()
+        self._pub_js.publish(msg)
+        if self._pub_clock is not None:
+            self._pub_clock.publish(ClockMsg(clock=msg.header.stamp))
+
+    def _on_command(self, msg: Float64) -> None:
+        now = time.monotonic_ns()
+        with self._lock:
+            self._u = msg.data
+            self._cmd_seq += 1
+            self._counts["commands"] += 1
+            if self._first_cmd_pending:
+                self._first_cmd_pending = False
+                lat = (now - self._sent_ns) * 1e-9
+                self._lat_total.add(lat)
+                self._lat_window.add(lat)
+            if self._cfg.settings.mode is SimMode.LOCKSTEP:
+                self._advance_lockstep(timed_out=False)
+
+    def _step_and_publish(self) -> None:
+        """Hold the latest command over one period, then publish the next sample; caller holds the lock."""
+        run = self._run
+        if self._cmd_seq == self._answered_seq:
+            self._counts["missed"] += 1
+        run.step(self._u)
+        self._counts["steps"] += 1
+        self._win_steps += 1
+        self._publish_sample(run.sample())
+        n = self._cfg.settings.steps
+        if n and run.k >= n:
+            self._finish()
+
+    def _finish(self) -> None:
+        if self._finished:
+            return
+        self._finished = True
+        self._awaiting = False
+        self._log.info(f"duration {self._cfg.settings.duration} s reached after {self._counts['steps']} steps")
+        self.done.set_result(True)
+
+    # --- starting, lockstep, real time ---------------------------------------------------------
+
+    def _try_start(self) -> None:
+        s = self._cfg.settings
+        if s.wait_for_subscribers and (self._pub_js.get_subscription_count() < s.wait_for_subscribers
+                                       or self._sub_u.get_publisher_count() < 1):
+            return
+        self.destroy_timer(self._start_timer)
+        self._log.info("subscribers matched: sim clock starts")
+        self._run_start_ns = time.monotonic_ns()
+        if s.mode is SimMode.LOCKSTEP:
+            with self._lock:
+                self._publish_sample(self._run.sample())
+                self._awaiting = True
+        self._started.set()
+
+    def _advance_lockstep(self, *, timed_out: bool) -> None:
+        """Step once the command answering the last sample is in (or on timeout); caller holds the lock."""
+        if not self._awaiting or self._paused or self._finished:
+            return
+        if self._reset_requested:
+            self._do_reset()
+            return
+        if not timed_out and self._cmd_seq == self._answered_seq:
+            return
+        self._step_and_publish()
+
+    def _check_lockstep(self) -> None:
+        with self._lock:
+            if self._awaiting and not self._paused and not self._finished:
+                waited = (time.monotonic_ns() - self._sent_ns) * 1e-9
+                if self._cmd_seq == self._answered_seq and waited > self._cfg.settings.lockstep_timeout:
+                    self._counts["timeouts"] += 1
+                    self._log.warning(
+                        f"no voltage_cmd within lockstep_timeout {self._cfg.settings.lockstep_timeout} s of "
+                        f"sample {self._run.k}: holding the last command {self._u} V",
+                        throttle_duration_sec=1.0)
+                    self._advance_lockstep(timed_out=True)
+
+    def _realtime_loop(self) -> None:
+        try:
+            self._realtime_steps()
+        except Exception:
+            if self._finished or not rclpy.ok(context=self.context):
+                return  # shutting down: the publishers may be gone
+            self._log.fatal("realtime loop failed; stopping")
+            self._finish()
+            raise
+
+    def _realtime_steps(self) -> None:
+        self._started.wait()
+        if self._finished:
+            return
+        dt_ns = self._run.dt_ns
+        with self._lock:
+            self._publish_sample(self._run.sample())
+        deadline = time.monotonic_ns()
+        while not self._finished and rclpy.ok(context=self.context):
+            if not self._resume.is_set():
+                self._resume.wait(0.1)
+                deadline = time.monotonic_ns()  # no burst of catch-up steps after a pause
+                continue
+            deadline += dt_ns
+            delay = deadline - time.monotonic_ns()
+            if delay > 0:
+                time.sleep(delay * 1e-9)
+            elif -delay > 100 * dt_ns:  # far behind (machine stalled): drop the backlog
+                deadline = time.monotonic_ns()
+            with self._lock:
+                if time.monotonic_ns() - deadline > dt_ns // 2:
+                    self._counts["late"] += 1
+                if self._paused:
+                    continue
+                if self._reset_requested:
+                    self._do_reset()
+                else:
+                    self._step_and_publish()
+
+    # --- services ------------------------------------------------------------------------------
+
+    def _do_reset(self) -> None:
+        """Initial state, k = 0, publish sample 0; caller holds the lock."""
+        self._reset_requested = False
+        self._run.reset()
+        self._counts["resets"] += 1
+        self._finished = False
+        self._publish_sample(self._run.sample())
+        self._awaiting = self._cfg.settings.mode is SimMode.LOCKSTEP
+
+    def _on_reset(self, req: Trigger.Request, resp: Trigger.Response) -> Trigger.Response:
+        with self._lock:
+            if not self._started.is_set():
+                self._run.reset()
+            elif self._cfg.settings.mode is SimMode.LOCKSTEP or self._paused:
+                self._do_reset()  # lockstep, or paused realtime: sample 0 goes out now
+            else:
+                self._reset_requested = True  # the realtime thread publishes sample 0 at its next deadline
+        resp.success = True
+        resp.message = ("initial state restored, sim time restarts at 0 (/clock jumps back); "
+                        "reset the controller too (its ~/reset) so it accepts the new stamps")
+        self._log.info(f"reset: {resp.message}")
+        return resp
+
+    def _on_pause(self, req: SetBool.Request, resp: SetBool.Response) -> SetBool.Response:
+        with self._lock:
+            self._paused = bool(req.data)
+            if self._paused:
+                self._resume.clear()
+            else:
+                self._resume.set()
+                self._sent_ns = time.monotonic_ns()  # the lockstep timeout restarts
+                if self._cfg.settings.mode is SimMode.LOCKSTEP:
+                    self._advance_lockstep(timed_out=False)
+        resp.success = True
+        resp.message = "paused" if self._paused else "running"
+        self._log.info(f"simulation {resp.message} at t = {self._run.t:.3f} s")
+        return resp
+
+    # --- diagnostics ---------------------------------------------------------------------------
+
+    def _publish_diagnostics(self) -> None:
+        now = time.monotonic_ns()
+        with self._lock:
+            c = dict(self._counts)
+            t_sim = self._run.t
+            st = self._run.state
+            u_applied = self._run.plant.applied_voltage
+            lat_w, lat_t = self._lat_window, self._lat_total
+            wall = max((now - self._win_start) * 1e-9, 1e-9)
+            rtf = (t_sim - self._win_sim_start) / wall
+            step_rate = self._win_steps / wall
+            values: dict[str, object] = {
+                "mode": self._cfg.settings.mode,
+                "state": ("finished" if self._finished else "paused" if self._paused
+                          else "running" if self._started.is_set() else "waiting for subscribers"),
+                "sim_time_s": t_sim,
+                "x_m": st.x,
+                "theta_rad": st.theta,
+                "applied_voltage_v": u_applied,
+                "step_rate_hz": step_rate,
+                "real_time_factor": rtf,
+                "command_latency_p50_us": lat_w.percentile(50) * 1e6 if lat_w.count else math.nan,
+                "command_latency_p99_us": lat_w.percentile(99) * 1e6 if lat_w.count else math.nan,
+                "command_latency_max_us": lat_w.max * 1e6 if lat_w.count else math.nan,
+                "total_command_latency_p50_us": lat_t.percentile(50) * 1e6 if lat_t.count else math.nan,
+                "total_command_latency_p99_us": lat_t.percentile(99) * 1e6 if lat_t.count else math.nan,
+                "total_command_latency_max_us": lat_t.max * 1e6 if lat_t.count else math.nan,
+                "total_commands_on_time_pct": (100.0 * (1.0 - c["missed"] / c["steps"]) if c["steps"] else math.nan),
+                "total_wall_time_s": ((now - self._run_start_ns) * 1e-9 if self._run_start_ns is not None
+                                      else 0.0),
+            }
+            values.update({f"{k}_total": v for k, v in c.items()})
+            self._lat_window = LatencyHistogram()
+            self._win_start = now
+            self._win_sim_start = t_sim
+            self._win_steps = 0
+            state = values["state"]
+        if state == "waiting for subscribers":
+            level, message = Level.WARN, str(state)
+        elif c["late"] or c["missed"] or c["timeouts"]:
+            level, message = Level.WARN, f"{state}; late {c['late']}, missed {c['missed']}, timeouts {c['timeouts']}"
+        else:
+            level, message = Level.OK, str(state)
+        self._pub_diag.publish(make_array(self.get_clock().now().to_msg(),
+                                          [make_status(self.get_fully_qualified_name(), level, message, values)]))
+
+    def stop(self) -> None:
+        """End the realtime thread (before the node is destroyed)."""
+        self._finished = True
+        self._started.set()
+        self._resume.set()
+        if self._thread is not None:
+            self._thread.join(timeout=2.0)
+
+    def flush(self, timeout: float = 1.0) -> None:
+        """Final diagnostics, and give subscribers a moment to take the last samples."""
+        self._publish_diagnostics()
+        self._pub_js.wait_for_all_acked(Duration(seconds=timeout))
+        self._pub_diag.wait_for_all_acked(Duration(seconds=timeout))
+
+
+def main(args: list[str] | None = None) -> int:
+    if not init_rclpy(args, NODE_NAME):
+        return 2
+    try:
+        node = SimNode()
+    except ValueError as exc:
+        rclpy.logging.get_logger(NODE_NAME).fatal(f"invalid parameters, not starting: {exc}")
+        rclpy.try_shutdown()
+        return 2
+    try:
+        rclpy.spin_until_future_complete(node, node.done)
+        node.flush()
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        node.stop()
+        node.destroy_node()  # type: ignore[no-untyped-call]
+        rclpy.try_shutdown()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
