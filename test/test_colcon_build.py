@@ -1,0 +1,222 @@
+"""`colcon build` of the three packages gives the layout `ros2 run` / `ros2 launch` need, and the nodes run from it.
+
+One build (colcon from PyPI, default isolated install, copies not symlinks) into a temporary
+directory; the nodes are then started with the environment `install/setup.bash` sets, nothing else.
+The launch files cannot run here (`launch` is not on PyPI): they are parsed, and every executable
+and parameter file they name must exist in the installed layout.
+"""
+
+from __future__ import annotations
+
+import ast
+import configparser
+import itertools
+import os
+import signal
+import subprocess
+import sys
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+import rclpy
+import yaml
+from diagnostic_msgs.msg import DiagnosticArray
+from rclpy.node import Node
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64
+
+pytestmark = [pytest.mark.ros]
+
+REPO = Path(__file__).resolve().parents[1]
+PACKAGES = ("ftsm_crane_control", "ftsm_crane_sim", "ftsm_crane_bridge")
+VENV_BIN = Path(sys.executable).parent
+LAUNCH_FILES = {"ftsm_crane_sim": ["sim_controller.launch.py"], "ftsm_crane_bridge": ["bridge_controller.launch.py"]}
+_ids = itertools.count()
+
+
+def console_scripts(package: str) -> list[str]:
+    """The console_scripts entry points declared in the package's setup.py."""
+    tree = ast.parse((REPO / package / "setup.py").read_text())
+    for node in ast.walk(tree):
+        if isinstance(node, ast.keyword) and node.arg == "entry_points":
+            entry_points = ast.literal_eval(node.value)
+            return [line.split("=")[0].strip() for line in entry_points["console_scripts"]]
+    raise AssertionError(f"{package}/setup.py declares no console_scripts")
+
+
+@pytest.fixture(scope="module")
+def install(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    tmp = tmp_path_factory.mktemp("colcon")
+    env = dict(os.environ, PATH=f"{VENV_BIN}{os.pathsep}{os.environ.get('PATH', '')}")
+    proc = subprocess.run(
+        [str(VENV_BIN / "colcon"), "--log-base", str(tmp / "log"), "build", "--base-paths", str(REPO),
+         "--build-base", str(tmp / "build"), "--install-base", str(tmp / "install"),
+         "--packages-select", *PACKAGES],
+        cwd=tmp, env=env, capture_output=True, text=True, timeout=240)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    assert "3 packages finished" in proc.stdout, proc.stdout
+    return tmp / "install"
+
+
+@pytest.fixture(scope="module")
+def installed_env(install: Path) -> dict[str, str]:
+    """The environment after `source install/setup.bash`, on its own DDS domain."""
+    out = subprocess.run(["bash", "-c", f"source {install / 'setup.bash'} && env -0"], capture_output=True,
+                         check=True, timeout=60).stdout
+    env = dict(item.split("=", 1) for item in out.decode().split("\0") if "=" in item)
+    env["ROS_DOMAIN_ID"] = str(60 + (os.getpid() + 17 + next(_ids)) % 20)
+    env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+    return env
+
+
+@pytest.mark.timeout(300)
+def test_layout_for_ros2_run_and_launch(install: Path) -> None:
+    for pkg in PACKAGES:
+        prefix = install / pkg
+        share = prefix / "share" / pkg
+        assert (prefix / "share" / "ament_index" / "resource_index" / "packages" / pkg).is_file()
+        assert (share / "package.xml").read_text() == (REPO / pkg / "package.xml").read_text()
+        shipped = sorted(p.name for p in (REPO / pkg / "config").glob("*.yaml"))
+        assert shipped and sorted(p.name for p in (share / "config").glob("*.yaml")) == shipped
+        for name in shipped:
+            yaml.safe_load((share / "config" / name).read_text())
+        for exe in console_scripts(pkg):
+            path = prefix / "lib" / pkg / exe
+            assert path.is_file() and os.access(path, os.X_OK), f"{path} missing: ros2 run {pkg} {exe} fails"
+        cfg = configparser.ConfigParser()
+        cfg.read(REPO / pkg / "setup.cfg")
+        assert cfg["install"]["install_scripts"] == f"$base/lib/{pkg}"
+        for name in LAUNCH_FILES.get(pkg, []):
+            launch = share / "launch" / name
+            assert launch.is_file() and not launch.is_symlink()
+            assert launch.read_text() == (REPO / pkg / "launch" / name).read_text()
+
+
+def _literal(tree: ast.Module, name: str) -> object:
+    for node in tree.body:
+        if isinstance(node, ast.Assign) and any(isinstance(t, ast.Name) and t.id == name for t in node.targets):
+            return ast.literal_eval(node.value)
+    raise AssertionError(f"no module-level {name}")
+
+
+@pytest.mark.timeout(300)
+@pytest.mark.parametrize(("package", "name"), [(p, n) for p, names in LAUNCH_FILES.items() for n in names])
+def test_launch_files_name_what_is_installed(install: Path, package: str, name: str) -> None:
+    tree = ast.parse((install / package / "share" / package / "launch" / name).read_text())
+    compile(tree, name, "exec")
+    functions = {n.name for n in tree.body if isinstance(n, ast.FunctionDef)}
+    assert "generate_launch_description" in functions
+    nodes = [n for n in ast.walk(tree) if isinstance(n, ast.Call) and getattr(n.func, "id", "") == "Node"]
+    assert nodes
+    launched = set()
+    for call in nodes:
+        kw = {k.arg: k.value for k in call.keywords}
+        pkg, exe = ast.literal_eval(kw["package"]), ast.literal_eval(kw["executable"])
+        assert (install / pkg / "lib" / pkg / exe).is_file(), f"{name} runs {pkg}/{exe}, which is not installed"
+        assert "namespace" in kw and "parameters" in kw
+        launched.add(exe)
+    assert {"ftsm_controller", "crane_recorder"} <= launched
+    assert ("crane_sim" if package == "ftsm_crane_sim" else "serial_bridge") in launched
+    files = [_literal(tree, "CONTROLLER_FILES")]
+    files.append({"sim": _literal(tree, "SIM_FILE")} if package == "ftsm_crane_sim"
+                 else {"bridge": _literal(tree, "BRIDGE_FILE")})
+    for table in files:
+        assert isinstance(table, dict)
+        for pkg, filename in table.values():
+            assert (install / pkg / "share" / pkg / "config" / filename).is_file(), f"{name}: {pkg}/{filename}"
+    # every launch argument the nodes read is declared
+    declared = {entry[0] for entry in _literal(tree, "ARGUMENTS")}  # type: ignore[attr-defined]
+    used = {n.slice.value for n in ast.walk(tree) if isinstance(n, ast.Subscript)
+            and isinstance(n.value, ast.Name) and n.value.id == "arg" and isinstance(n.slice, ast.Constant)}
+    assert used and used <= declared, f"{name} reads undeclared launch arguments {used - declared}"
+
+
+@pytest.fixture
+def graph(installed_env: dict[str, str], monkeypatch: pytest.MonkeyPatch) -> Iterator[Node]:
+    monkeypatch.setenv("ROS_DOMAIN_ID", installed_env["ROS_DOMAIN_ID"])
+    monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    rclpy.init()
+    node = Node("colcon_test")
+    yield node
+    node.destroy_node()
+    rclpy.try_shutdown()
+
+
+@pytest.mark.timeout(300)
+def test_nodes_run_from_the_installed_layout(install: Path, installed_env: dict[str, str], graph: Node,
+                                             tmp_path: Path) -> None:
+    env = installed_env
+
+    def lib(pkg: str, exe: str) -> str:
+        return str(install / pkg / "lib" / pkg / exe)
+
+    def share(pkg: str, name: str) -> str:
+        return str(install / pkg / "share" / pkg / "config" / name)
+
+    # The installed packages are the ones imported, and they find their installed parameter files.
+    where = subprocess.run([sys.executable, "-c", "import ftsm_crane_bridge, ftsm_crane_sim.bag as b; "
+                            "from ftsm_crane_control.resources import config_path as c; "
+                            "print(b.__file__); print(c('ftsm_crane_control', 'ftsm.yaml'))"],
+                           env=env, capture_output=True, text=True, timeout=60)
+    assert where.returncode == 0, where.stderr
+    module, config = where.stdout.split()
+    assert module.startswith(str(install)) and config == share("ftsm_crane_control", "ftsm.yaml")
+    cli = subprocess.run([lib("ftsm_crane_sim", "ftsm-crane"), "--help"], env=env, capture_output=True, text=True,
+                         timeout=60)
+    assert cli.returncode == 0 and "analyze" in cli.stdout and "demo" in cli.stdout, cli.stderr
+
+    diag: set[str] = set()
+    graph.create_subscription(DiagnosticArray, "/diagnostics", lambda m: diag.update(s.name for s in m.status), 100)
+    commands: list[float] = []
+    graph.create_subscription(Float64, "/voltage_cmd", lambda m: commands.append(m.data), 100)
+    bag = tmp_path / "bag"
+    argv = {
+        "ftsm_controller": [lib("ftsm_crane_control", "ftsm_controller"), "--ros-args", "--params-file",
+                            share("ftsm_crane_control", "ftsm.yaml"), "-r", "joint_states:=/probe/joint_states"],
+        "crane_sim": [lib("ftsm_crane_sim", "crane_sim"), "--ros-args", "--params-file",
+                      share("ftsm_crane_sim", "crane_sim.yaml"), "-p", "wait_for_subscribers:=0",
+                      "-p", "duration:=1.0"],
+        "crane_recorder": [lib("ftsm_crane_sim", "crane_recorder"), "--ros-args", "-p", f"bag:={bag}"],
+        "serial_bridge": [lib("ftsm_crane_bridge", "serial_bridge"), "--ros-args", "--params-file",
+                          share("ftsm_crane_bridge", "serial_bridge.yaml"), "-p", "port:=/dev/nonexistent_crane",
+                          "-r", "joint_states:=/bridge/joint_states", "-r", "voltage_cmd:=/bridge/voltage_cmd"],
+    }
+    logs = {name: open(tmp_path / f"{name}.log", "wb") for name in argv}
+    procs = {name: subprocess.Popen(cmd, env=env, stdout=logs[name], stderr=subprocess.STDOUT)
+             for name, cmd in argv.items()}
+
+    def output(name: str) -> str:
+        return (tmp_path / f"{name}.log").read_text(errors="replace")
+
+    try:
+        probe = graph.create_publisher(JointState, "/probe/joint_states", 10)
+        end = time.monotonic() + 30.0
+        want = {"/ftsm_controller", "/crane_sim", "/serial_bridge"}
+        while not (want <= diag and commands):
+            for name, p in procs.items():
+                if name != "crane_sim":
+                    assert p.poll() is None, f"{name} exited {p.returncode}:\n{output(name)}"
+            assert time.monotonic() < end, f"only {sorted(diag)} came up; commands {commands[:3]}"
+            if probe.get_subscription_count():
+                state = JointState(name=["cart", "swing"], position=[0.0, 0.0], velocity=[0.0, 0.0])
+                state.header.stamp = graph.get_clock().now().to_msg()
+                probe.publish(state)
+            rclpy.spin_once(graph, timeout_sec=0.05)
+        assert commands[-1] == 0.0  # the shipped file starts the controller disabled
+        assert procs["crane_sim"].wait(30.0) == 0, output("crane_sim")  # stopped by itself after `duration`
+        for name in ("ftsm_controller", "serial_bridge", "crane_recorder"):
+            procs[name].send_signal(signal.SIGINT)
+        for name in ("ftsm_controller", "serial_bridge", "crane_recorder"):
+            assert procs[name].wait(15.0) == 0, f"{name} did not exit cleanly on SIGINT:\n{output(name)}"
+    finally:
+        for p in procs.values():
+            if p.poll() is None:
+                p.kill()
+                p.wait()
+        for f in logs.values():
+            f.close()
+    meta = yaml.safe_load((bag / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+    counts = {t["topic_metadata"]["name"]: t["message_count"] for t in meta["topics_with_message_count"]}
+    assert counts.get("/joint_states", 0) > 100 and counts.get("/diagnostics", 0) > 0, counts
