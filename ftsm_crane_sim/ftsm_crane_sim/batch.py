@@ -159,6 +159,7 @@ class BatchSummary:
     peak_voltage: F64  # max |u| commanded [V]
     peak_swing: F64  # max |theta| [rad]
     control_effort: F64  # int u^2 dt [V^2 s]
+    chattering: F64  # total variation of u, sum |u_k+1 - u_k| [V]
 
 
 @dataclass(frozen=True)
@@ -326,6 +327,8 @@ def simulate_batch(scenarios: Sequence[Scenario], *, record: bool = True) -> Bat
     acc_ise = np.zeros(N)
     acc_iae = np.zeros(N)
     acc_u2 = np.zeros(N)
+    acc_tv = np.zeros(N)
+    u_prev = np.zeros(N)
     peak_u = np.zeros(N)
     peak_th = np.zeros(N)
     zero = np.zeros(N)
@@ -435,6 +438,8 @@ def simulate_batch(scenarios: Sequence[Scenario], *, record: bool = True) -> Bat
                 acc_ise += qv
                 acc_iae += av
                 acc_u2 += u2
+                acc_tv += np.abs(u_out - (u_out if k == 0 else u_prev))
+                u_prev = u_out
                 np.maximum(peak_u, np.abs(u_out), out=peak_u)
                 np.maximum(peak_th, np.abs(Y[1]), out=peak_th)
                 if k == 0:
@@ -529,7 +534,7 @@ def simulate_batch(scenarios: Sequence[Scenario], *, record: bool = True) -> Bat
         if n == 0:
             itse, ise, iae, effort = zero, zero, zero, zero
         summary = BatchSummary(itse=itse, ise=ise, iae=iae, peak_voltage=peak_u, peak_swing=peak_th,
-                               control_effort=effort)
+                               control_effort=effort, chattering=acc_tv)
     return BatchResult(scenarios=scs, t=t_grid, signals=sig, guard_counts=counts, summary=summary)
 
 
@@ -575,4 +580,5 @@ def _summary_from_signals(t: F64, sig: dict[str, F64]) -> BatchSummary:
             peak_voltage=np.abs(u).max(axis=0),
             peak_swing=np.abs(th).max(axis=0),
             control_effort=integral(u**2),
+            chattering=np.abs(np.diff(u, axis=0)).sum(axis=0),
         )

@@ -73,6 +73,8 @@ def register(sub: Any) -> None:
     p.add_argument("--fitness-threshold", type=float, help="stop as soon as the best fitness is at or below this")
     p.add_argument("--voltage-limit", type=float, metavar="V",
                    help="penalise candidates whose commanded |u| exceeds V volts (the controller clips at u_max)")
+    p.add_argument("--chattering-weight", type=float, default=0.0, metavar="W",
+                   help="add W x the total variation of u [V] to the ITSE (default 0: ITSE only, as the paper)")
     p.add_argument("--robust", choices=[r.value for r in Robust], default=Robust.NOMINAL.value,
                    help="nominal: the run's plant only (paper); worst/mean: worst case or mean over plant "
                         "variations (rope +-20 %%, payload, deadband, unless given below)")
@@ -104,8 +106,9 @@ def problem_from_args(args: argparse.Namespace) -> TuningProblem:
     else:
         variants = plant_variants(sc.plant_crane, sc.plant, rope_lengths=args.rope_lengths or (),
                                   payload_masses=args.payload_masses or (), deadbands=args.deadbands or ())
+    bounds = {**DEFAULT_BOUNDS, **parse_bounds(args.bounds)}
     return TuningProblem(scenario=sc, robust=robust, variants=variants, voltage_limit=args.voltage_limit,
-                         bounds={**DEFAULT_BOUNDS, **parse_bounds(args.bounds)})
+                         chattering_weight=args.chattering_weight, bounds=bounds)
 
 
 class Progress:
@@ -176,6 +179,8 @@ def write_result(result: TuningResult, path: str | Path, *, node_name: str = "ft
     ]
     if pb.voltage_limit is not None:
         head.append(f"# Voltage limit {pb.voltage_limit:g} V.")
+    if pb.chattering_weight:
+        head.append(f"# Chattering weight {pb.chattering_weight:g} per volt of total variation of u.")
     out = Path(path)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text("\n".join(head) + "\n" + controller_params_to_yaml(result.config, node_name))
@@ -208,6 +213,8 @@ def run(args: argparse.Namespace) -> int:
         print(f"  {name:8s} {start:10.5g} {result.gains[name]:10.5g}")
     labels = [v.label for v in problem.variants] or ["nominal plant"]
     for i, label in enumerate(labels):
-        print(f"  {label:40s} ITSE {result.best.itse[0, i]:.5g}  peak |u| {result.best.peak_voltage[0, i]:.3g} V")
+        b = result.best
+        print(f"  {label:40s} ITSE {b.itse[0, i]:.5g}  peak |u| {b.peak_voltage[0, i]:.3g} V  "
+              f"TV(u) {b.chattering[0, i]:.4g} V")
     print(f"wrote {out} and {plot}")
     return 0

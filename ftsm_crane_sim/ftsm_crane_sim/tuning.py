@@ -10,6 +10,10 @@ within its bounds: every candidate is positive, and a range such as 0.001..10 is
 per decade. The optimiser hands over a whole generation at once; it becomes one batch of
 population x plant variants.
 
+Beyond the paper, an optional chattering term: chattering_weight x the total variation of u [V]
+is added to the ITSE. With sgn(S) at 1 ms, ITSE alone rewards gains whose switching term is large
+(small k1 b1 + k2 b2): they track fast and chatter hard; the term lets the user trade that off.
+
 Constraints, as penalties on the fitness (lower is better):
   - gains that the law's own validation rejects (k1 = k2, condition (14) over the working swing
     range), and runs where a guard other than saturation fired: INVALID_FITNESS;
@@ -122,6 +126,7 @@ class TuningProblem:
     robust: Robust = Robust.NOMINAL
     variants: tuple[PlantVariant, ...] = ()  # needed by WORST and MEAN, refused by NOMINAL
     voltage_limit: float | None = None  # [V] on the commanded voltage; None: only the controller's u_max
+    chattering_weight: float = 0.0  # fitness per volt of total variation of u [1/V]; 0: ITSE only (paper)
     bounds: Mapping[str, tuple[float, float]] = field(default_factory=lambda: dict(DEFAULT_BOUNDS))
 
     def __post_init__(self) -> None:
@@ -140,6 +145,9 @@ class TuningProblem:
         vl = self.voltage_limit
         if vl is not None and not (math.isfinite(vl) and vl > 0.0):
             raise ValueError(f"voltage limit must be a positive number of volts, got {vl!r}")
+        cw = self.chattering_weight
+        if isinstance(cw, bool) or not isinstance(cw, (int, float)) or not (math.isfinite(cw) and cw >= 0.0):
+            raise ValueError(f"chattering weight must be a number >= 0 (per volt of total variation), got {cw!r}")
         merged = {**DEFAULT_BOUNDS, **dict(self.bounds)}
         unknown = set(merged) - set(DEFAULT_BOUNDS)
         if unknown:
@@ -179,6 +187,7 @@ class Evaluation:
     fitness: F64  # (P,) penalised and combined over the variants; lower is better
     itse: F64  # (P, V) per plant variant; NaN where the gains were rejected
     peak_voltage: F64  # (P, V) max |u| commanded [V]; NaN where rejected
+    chattering: F64  # (P, V) total variation of u [V]; NaN where rejected
     rejected: tuple[str | None, ...]  # why the law refused candidate p (None: accepted)
 
 
@@ -203,6 +212,7 @@ def evaluate(problem: TuningProblem, candidates: npt.ArrayLike) -> Evaluation:
         owners.append(p)
     itse = np.full((P, V), math.nan)
     peak = np.full((P, V), math.nan)
+    chat = np.full((P, V), math.nan)
     per_run = np.full((P, V), INVALID_FITNESS)
     if scenarios:
         res = simulate_batch(scenarios, record=False)
@@ -210,7 +220,7 @@ def evaluate(problem: TuningProblem, candidates: npt.ArrayLike) -> Evaluation:
         for g, c in res.guard_counts.items():
             if g & _FAILED:
                 failed |= c > 0
-        f = res.summary.itse.copy()
+        f = res.summary.itse + problem.chattering_weight * res.summary.chattering
         if problem.voltage_limit is not None:
             excess = res.summary.peak_voltage - problem.voltage_limit
             f = np.where(excess > 0.0, f + VOLTAGE_OFFSET + VOLTAGE_WEIGHT * excess, f)
@@ -218,9 +228,10 @@ def evaluate(problem: TuningProblem, candidates: npt.ArrayLike) -> Evaluation:
         rows = np.array(owners)
         itse[rows] = res.summary.itse.reshape(len(owners), V)
         peak[rows] = res.summary.peak_voltage.reshape(len(owners), V)
+        chat[rows] = res.summary.chattering.reshape(len(owners), V)
         per_run[rows] = f.reshape(len(owners), V)
     fitness = per_run.mean(axis=1) if problem.robust is Robust.MEAN else per_run.max(axis=1)
-    return Evaluation(fitness=fitness, itse=itse, peak_voltage=peak, rejected=tuple(rejected))
+    return Evaluation(fitness=fitness, itse=itse, peak_voltage=peak, chattering=chat, rejected=tuple(rejected))
 
 
 @dataclass(frozen=True)

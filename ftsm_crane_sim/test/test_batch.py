@@ -105,7 +105,7 @@ def test_summary_without_recording_equals_the_metrics_of_the_trajectory() -> Non
     for i, sc in enumerate(scs):
         r = simulate(sc)
         m = compute_metrics(r.t, r.x, r.theta, r.x_dot, r.u, r.x_ref, target=sc.target, start=sc.x0)
-        for name in ("itse", "ise", "iae", "peak_voltage", "peak_swing", "control_effort"):
+        for name in ("itse", "ise", "iae", "peak_voltage", "peak_swing", "control_effort", "chattering"):
             assert getattr(summary, name)[i] == pytest.approx(getattr(m, name), rel=1e-9, abs=1e-12), name
 
 
@@ -116,6 +116,7 @@ def test_recorded_summary_equals_the_metrics_too() -> None:
         m = batch.metrics(i)
         assert batch.summary.itse[i] == pytest.approx(m.itse, rel=1e-12)
         assert batch.summary.control_effort[i] == pytest.approx(m.control_effort, rel=1e-12)
+        assert batch.summary.chattering[i] == pytest.approx(m.chattering, rel=1e-12)
 
 
 def test_members_must_share_the_time_grid_and_sensor_switch() -> None:

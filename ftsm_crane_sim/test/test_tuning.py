@@ -153,3 +153,15 @@ def test_cli_errors_are_one_line_and_exit_2(capsys: pytest.CaptureFixture[str]) 
     assert "need --robust worst or mean" in capsys.readouterr().err
     assert main(["tune", "--bounds", "k1=5", "--quiet"]) == 2
     assert "NAME=LOW:HIGH" in capsys.readouterr().err
+
+
+def test_chattering_weight_adds_the_total_variation_of_u() -> None:
+    table1 = [[6.8, 5.4, 1.75, 0.01, 0.8, 0.4]]
+    plain = evaluate(TuningProblem(scenario=SHORT), table1)
+    weighted = evaluate(TuningProblem(scenario=SHORT, chattering_weight=1e-3), table1)
+    r = simulate(SHORT)
+    tv = compute_metrics(r.t, r.x, r.theta, r.x_dot, r.u, r.x_ref).chattering
+    assert weighted.chattering[0, 0] == pytest.approx(tv, rel=1e-9)
+    assert weighted.fitness[0] == pytest.approx(plain.fitness[0] + 1e-3 * tv, rel=1e-9)
+    with pytest.raises(ValueError, match="chattering weight"):
+        TuningProblem(scenario=SHORT, chattering_weight=-1.0)
