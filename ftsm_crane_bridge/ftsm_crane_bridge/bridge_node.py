@@ -1,0 +1,355 @@
+"""`serial_bridge`: the crane's microcontroller on the same topics as the simulator.
+
+Publishes `joint_states` (one per MCU SAMPLE, from the link's reader thread, so a sample is
+published the moment it is decoded) and forwards `voltage_cmd` to the MCU as COMMAND frames,
+never as NaN, inf or beyond [voltage_min, voltage_max]; after `command_timeout` without a
+voltage it sends 0 V. A lost port is reported on /diagnostics and reopened with back-off.
+
+Stamps: the MCU's sample time mapped onto the host clock (the least-delayed sample of the last
+two seconds fixes the offset; link.ClockMapper), so the controller's reference and its
+sample-spacing checks run on the MCU's timing, not on when the bytes were read.
+
+Topics (relative): sub voltage_cmd; pub joint_states; pub /diagnostics. Parameters:
+config/serial_bridge.yaml.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+import threading
+import time
+from collections.abc import Mapping
+from dataclasses import dataclass, fields
+from typing import Any
+
+import rclpy
+from builtin_interfaces.msg import Time
+from diagnostic_msgs.msg import DiagnosticArray
+from rclpy.clock import Clock, ClockType
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64
+
+from ftsm_crane_bridge.bridge_core import BridgeSettings, SampleConverter
+from ftsm_crane_bridge.link import (
+    CommandResult,
+    LinkCounters,
+    LinkState,
+    PortFactory,
+    ReceivedSample,
+    SerialLink,
+    open_serial,
+)
+from ftsm_crane_bridge.protocol import StatusFlags
+from ftsm_crane_control import interface as itf
+from ftsm_crane_control.diagnostics import LatencyHistogram, Level, make_array, make_status
+from ftsm_crane_control.ros_params import (
+    LiveParameters,
+    ParamSpec,
+    Range,
+    Reliability,
+    as_enum,
+    control_qos,
+    declare_parameters,
+    init_rclpy,
+    specs_from_dataclass,
+)
+
+__all__ = ["BridgeNodeSettings", "BRIDGE_SPECS", "build_bridge", "BridgeNode", "main"]
+
+NODE_NAME = "serial_bridge"
+_LOG_THROTTLE = 1.0  # [s]
+_WINDOW_ERRORS = ("crc_errors", "framing_errors", "oversize", "frames_lost", "late_samples", "commands_clamped",
+                  "commands_nonfinite", "mcu_rx_errors", "handler_errors", "write_timeouts")
+
+
+@dataclass(frozen=True)
+class BridgeNodeSettings:
+    """ROS side of the bridge."""
+
+    qos_reliability: Reliability = Reliability.RELIABLE
+    qos_depth: int = 1
+    diagnostics_period: float = 1.0  # [s]
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "qos_reliability", as_enum(Reliability, self.qos_reliability, "qos_reliability"))
+        if not 1 <= self.qos_depth <= 10000:
+            raise ValueError(f"qos_depth must be in 1..10000, got {self.qos_depth}")
+        if not (math.isfinite(self.diagnostics_period) and self.diagnostics_period > 0.0):
+            raise ValueError(f"diagnostics_period must be > 0 s, got {self.diagnostics_period!r}")
+
+
+_TABLE: dict[str, Range | str] = {
+    "port": "serial device or pyserial URL, e.g. /dev/ttyACM0 or the virtual MCU's --link path",
+    "baud": (50, 12_000_000, "baud rate [bit/s], 8N1 (protocol default 921600)"),
+    "sample_period_us": (1, 2**31 - 1, "MCU sampling period [us]; the handshake refuses an MCU with another"),
+    "cart_gain": (-1e9, 1e9, "zeta1 of the cart potentiometer, eq. 41 [counts/m]"),
+    "cart_offset": (-1e9, 1e9, "zeta2 of the cart potentiometer [counts]"),
+    "swing_gain": (-1e9, 1e9, "zeta1 of the swing potentiometer, eq. 41 [counts/rad]"),
+    "swing_offset": (-1e9, 1e9, "zeta2 of the swing potentiometer [counts]"),
+    "velocity_cutoff_hz": (0.0, 1e6, "low-pass cutoff of the differentiated positions [Hz]"),
+    "cart_joint": "JointState name of the cart [m, m/s]",
+    "swing_joint": "JointState name of the swing [rad, rad/s]",
+    "voltage_min": (-32.768, 32.767, "lowest voltage forwarded [V]; below is clamped"),
+    "voltage_max": (-32.768, 32.767, "highest voltage forwarded [V]; above is clamped"),
+    "command_timeout": (0.0, 10.0, "no voltage_cmd for this long: 0 V is sent [s]"),
+    "late_threshold": (0.0, 10.0, "a sample received later than this after it was taken counts as late [s]"),
+    "hello_interval": (0.0, 10.0, "HELLO repeat until the MCU answers [s]"),
+    "handshake_timeout": (0.0, 600.0, "no MCU HELLO for this long: close and reopen the port [s]"),
+    "heartbeat_period": (0.0, 10.0, "HEARTBEAT when nothing else was sent for this long [s]"),
+    "sample_timeout": (0.0, 60.0, "no SAMPLE for this long: handshake again [s]"),
+    "reconnect_min": (0.0, 600.0, "first retry delay after a failed open or a lost port [s]"),
+    "reconnect_max": (0.0, 600.0, "retry delays double up to this [s]"),
+    "qos_reliability": "QoS of joint_states and voltage_cmd: reliable or best_effort",
+    "qos_depth": (1, 10000, "QoS keep-last depth of joint_states and voltage_cmd"),
+    "diagnostics_period": (0.0, 3600.0, "period of /diagnostics [s]"),
+}
+_READ_ONLY = ("port", "baud", "sample_period_us", "cart_joint", "swing_joint", "qos_reliability", "qos_depth",
+              "diagnostics_period")
+
+BRIDGE_SPECS: tuple[ParamSpec, ...] = (
+    specs_from_dataclass(BridgeSettings, _TABLE, read_only=_READ_ONLY)
+    + specs_from_dataclass(BridgeNodeSettings, _TABLE, read_only=_READ_ONLY)
+)
+
+
+def build_bridge(values: Mapping[str, Any]) -> tuple[BridgeSettings, BridgeNodeSettings]:
+    """Validated settings from flat parameter values; ValueError says which value is wrong."""
+    core = BridgeSettings(**{f.name: values[f.name] for f in fields(BridgeSettings) if f.name in values})
+    node = BridgeNodeSettings(**{f.name: values[f.name] for f in fields(BridgeNodeSettings) if f.name in values})
+    return core, node
+
+
+def _stamp(ns: int) -> Time:
+    return Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
+
+
+def _pct(h: LatencyHistogram, p: float) -> float:
+    return h.percentile(p) * 1e6 if h.count else math.nan
+
+
+class BridgeNode(Node):
+    def __init__(self, *, port_factory: PortFactory = open_serial, **kwargs: Any) -> None:
+        super().__init__(NODE_NAME, **kwargs)
+        self._log = self.get_logger()  # type: ignore[no-untyped-call]  # rclpy leaves it unannotated
+        try:
+            values = declare_parameters(self, BRIDGE_SPECS)
+            core, node_settings = build_bridge(values)
+        except ValueError:
+            self.destroy_node()  # type: ignore[no-untyped-call]
+            raise
+        self._core = core
+        self._node_settings = node_settings
+        self._converter = SampleConverter(core)
+        # Host monotonic ns -> ROS time ns, fixed at start so stamps never jump with the wall clock.
+        self._epoch_ns = self.get_clock().now().nanoseconds - time.monotonic_ns()
+        self._lock = threading.Lock()  # histograms and window counters: reader thread vs executor
+        self._lat_state = LatencyHistogram()  # bytes read -> joint_states published, this window
+        self._lat_state_total = LatencyHistogram()
+        self._lat_cmd = LatencyHistogram()  # voltage_cmd callback -> COMMAND written, this window
+        self._lat_cmd_total = LatencyHistogram()
+        self._rx_delay = LatencyHistogram()  # sample taken (MCU time on the host clock) -> bytes read
+        self._win_start = time.monotonic_ns()
+        self._win_samples = 0
+        self._win_commands = 0
+        self._win_base = LinkCounters()
+        self._last_cmd = math.nan
+        self._last_result: CommandResult | None = None
+        self._last_joint: tuple[float, float, float, float, float] = (math.nan,) * 5
+        self._published = 0
+
+        qos = control_qos(node_settings.qos_reliability, node_settings.qos_depth)
+        self._msg = JointState()
+        self._msg.name = [core.cart_joint, core.swing_joint]
+        self._pub_js = self.create_publisher(JointState, itf.JOINT_STATES, qos)
+        self._pub_diag = self.create_publisher(DiagnosticArray, itf.DIAGNOSTICS, 10)
+        self.create_subscription(Float64, itf.VOLTAGE_CMD, self._on_command, qos)
+        self._steady = Clock(clock_type=ClockType.STEADY_TIME)
+        self.create_timer(node_settings.diagnostics_period, self._publish_diagnostics, clock=self._steady)
+        self._link = SerialLink(core.link_config, port_factory=port_factory, on_sample=self._on_sample,
+                                on_state=self._on_state, on_error=self._on_link_error)
+        self._live = LiveParameters(self, values, build_bridge, self._apply)
+        self._log.info(
+            f"{core.port} at {core.baud} baud, {core.sample_period_us} µs samples, voltage "
+            f"[{core.voltage_min}, {core.voltage_max}] V, command_timeout {core.command_timeout * 1e3:g} ms")
+        self._link.start()
+
+    @property
+    def link(self) -> SerialLink:
+        return self._link
+
+    def stop(self) -> None:
+        """0 V to the MCU, then close the port (before destroy_node)."""
+        self._link.stop()
+
+    def _apply(self, built: tuple[BridgeSettings, BridgeNodeSettings]) -> None:
+        core, _ = built
+        self._core = core
+        self._converter.reconfigure(core)
+        self._link.reconfigure(core.link_config)
+        self._log.info("parameters changed: calibration, filter, limits and timers updated")
+
+    # --- the two directions ------------------------------------------------------------------
+
+    def _on_sample(self, rx: ReceivedSample) -> None:
+        """Link thread: one SAMPLE in, one JointState out."""
+        js = self._converter.convert(rx)
+        msg = self._msg
+        msg.header.stamp = _stamp(js.stamp_ns + self._epoch_ns)
+        msg.position = [js.x, js.theta]
+        msg.velocity = [js.x_dot, js.theta_dot]
+        self._pub_js.publish(msg)
+        lat = (time.monotonic_ns() - rx.rx_ns) * 1e-9
+        with self._lock:
+            self._lat_state.add(lat)
+            self._lat_state_total.add(lat)
+            self._rx_delay.add(rx.delay_ns * 1e-9)
+            self._win_samples += 1
+            self._published += 1
+        self._last_joint = (js.x, js.theta, js.x_dot, js.theta_dot, js.applied_voltage)
+
+    def _on_command(self, msg: Float64) -> None:
+        t_in = time.monotonic_ns()
+        result = self._link.send_command(msg.data)
+        if result in (CommandResult.SENT, CommandResult.CLAMPED, CommandResult.NONFINITE):
+            lat = (time.monotonic_ns() - t_in) * 1e-9
+            with self._lock:
+                self._lat_cmd.add(lat)
+                self._lat_cmd_total.add(lat)
+        with self._lock:
+            self._win_commands += 1
+        self._last_cmd = msg.data
+        self._last_result = result
+        c = self._core
+        if result is CommandResult.NONFINITE:
+            self._log.warning(f"voltage_cmd {msg.data} V is not finite: 0 V sent with enable=0",
+                              throttle_duration_sec=_LOG_THROTTLE)
+        elif result is CommandResult.CLAMPED:
+            self._log.warning(f"voltage_cmd {msg.data} V is outside [{c.voltage_min}, {c.voltage_max}] V: clamped",
+                              throttle_duration_sec=_LOG_THROTTLE)
+        elif result is CommandResult.NOT_CONNECTED:
+            self._log.warning(f"voltage_cmd dropped: link {self._link.state.value} ({self._link.reason})",
+                              throttle_duration_sec=_LOG_THROTTLE)
+
+    def _on_state(self, state: LinkState, reason: str) -> None:
+        if state is LinkState.STOPPED or not rclpy.ok(context=self.context):
+            return  # shutting down: rosout and the publishers may be gone
+        if state is LinkState.CONNECTED:
+            self._log.info(f"connected: {reason}")
+        elif state in (LinkState.DISCONNECTED, LinkState.INCOMPATIBLE):
+            self._log.error(f"{state.value}: {reason}", throttle_duration_sec=_LOG_THROTTLE)
+        else:
+            self._log.info(f"{state.value}: {reason}")
+        self._publish_diagnostics(window=False)  # a lost or regained link is news now, not in a second
+
+    def _on_link_error(self, text: str) -> None:
+        self._log.error(text, throttle_duration_sec=_LOG_THROTTLE)
+
+    # --- diagnostics -------------------------------------------------------------------------
+
+    def _publish_diagnostics(self, window: bool = True) -> None:
+        link = self._link
+        c = link.counters
+        now = time.monotonic_ns()
+        with self._lock:
+            elapsed = max((now - self._win_start) * 1e-9, 1e-9)
+            lat_s, lat_c, delay = self._lat_state, self._lat_cmd, self._rx_delay
+            values: dict[str, object] = {
+                "state": link.state,
+                "reason": link.reason,
+                "port": self._core.port,
+                "baud": self._core.baud,
+                "sample_rate_hz": self._win_samples / elapsed,
+                "command_rate_hz": self._win_commands / elapsed,
+                "sample_to_state_p50_us": _pct(lat_s, 50),
+                "sample_to_state_p99_us": _pct(lat_s, 99),
+                "sample_to_state_max_us": lat_s.max * 1e6 if lat_s.count else math.nan,
+                "command_to_serial_p50_us": _pct(lat_c, 50),
+                "command_to_serial_p99_us": _pct(lat_c, 99),
+                "command_to_serial_max_us": lat_c.max * 1e6 if lat_c.count else math.nan,
+                "rx_delay_p50_us": _pct(delay, 50),
+                "rx_delay_p99_us": _pct(delay, 99),
+                "total_sample_to_state_p50_us": _pct(self._lat_state_total, 50),
+                "total_sample_to_state_p99_us": _pct(self._lat_state_total, 99),
+                "total_command_to_serial_p50_us": _pct(self._lat_cmd_total, 50),
+                "total_command_to_serial_p99_us": _pct(self._lat_cmd_total, 99),
+            }
+            if window:
+                self._lat_state, self._lat_cmd, self._rx_delay = (LatencyHistogram(), LatencyHistogram(),
+                                                                  LatencyHistogram())
+                self._win_start = now
+                self._win_samples = self._win_commands = 0
+            published = self._published
+        x, theta, x_dot, theta_dot, applied = self._last_joint
+        flags = link.flags
+        hello = link.mcu_hello
+        values.update({
+            "mcu_protocol_version": hello.protocol_version if hello else "none",
+            "mcu_sample_period_us": hello.sample_period_us if hello else "none",
+            "mcu_flags": flags.name.lower() if flags.name else ("none" if not flags else str(int(flags))),
+            "mcu_watchdog_tripped": bool(flags & StatusFlags.WATCHDOG_TRIPPED),
+            "mcu_enabled": bool(flags & StatusFlags.ENABLED),
+            "commanding": link.commanding,
+            "x_m": x,
+            "theta_rad": theta,
+            "x_dot_m_s": x_dot,
+            "theta_dot_rad_s": theta_dot,
+            "applied_voltage_v": applied,
+            "last_command_v": self._last_cmd,
+            "last_command_result": self._last_result.value if self._last_result else "none",
+        })
+        counts = dict(c.__dict__)
+        counts["states_published"] = published
+        counts["stamps_adjusted"] = self._converter.stamps_adjusted
+        counts["estimator_resets"] = self._converter.estimator_resets
+        values.update({f"{k}_total": v for k, v in counts.items()})
+        level, message = self._level(link.state, link.reason, flags, c, link.commanding)
+        if window:
+            self._win_base = c
+        self._pub_diag.publish(make_array(self.get_clock().now().to_msg(),
+                                          [make_status(self.get_fully_qualified_name(), level, message, values)]))
+
+    def _level(self, state: LinkState, reason: str, flags: StatusFlags, c: LinkCounters,
+               commanding: bool) -> tuple[Level, str]:
+        if state is not LinkState.CONNECTED:
+            return Level.ERROR, f"{state.value}: {reason}"
+        if flags & StatusFlags.FAULT:
+            return Level.ERROR, "MCU reports a motor driver fault: 0 V"
+        if flags & StatusFlags.LIMIT_SWITCH:
+            return Level.WARN, "a cart limit switch is pressed: 0 V"
+        if commanding and flags & StatusFlags.WATCHDOG_TRIPPED:
+            return Level.WARN, "MCU watchdog tripped while commanding: commands are late or lost"
+        base = self._win_base
+        errors = {k: getattr(c, k) - getattr(base, k) for k in _WINDOW_ERRORS if getattr(c, k) > getattr(base, k)}
+        if errors:
+            return Level.WARN, "connected; since last report: " + ", ".join(f"{k} +{v}" for k, v in errors.items())
+        if not commanding:
+            tripped = " (MCU watchdog tripped)" if flags & StatusFlags.WATCHDOG_TRIPPED else ""
+            return Level.OK, f"connected, idle: no voltage_cmd, 0 V{tripped}"
+        return Level.OK, "connected, commanding"
+
+
+def main(args: list[str] | None = None) -> int:
+    if not init_rclpy(args, NODE_NAME):
+        return 2
+    try:
+        node = BridgeNode()
+    except ValueError as exc:
+        rclpy.logging.get_logger(NODE_NAME).fatal(f"invalid parameters, not starting: {exc}")
+        rclpy.try_shutdown()
+        return 2
+    try:
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        node.stop()
+        node.destroy_node()  # type: ignore[no-untyped-call]
+        rclpy.try_shutdown()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
