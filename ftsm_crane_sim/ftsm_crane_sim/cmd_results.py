@@ -1,0 +1,387 @@
+"""`ftsm-crane results --out docs/results`: regenerate the results report (PNGs and README.md).
+
+One command, seeded, writes every figure and table of the report:
+  1. the three controllers at the paper's gains (Tables 1 and 2), step and trapezoid;
+  2. gains tuned on ITSE (eq. 35) under a voltage limit against the paper's, for each law, and
+     FTSM tuned with a chattering penalty too;
+  3. robust tuning (worst case over 12 plants) against nominal tuning (same objective),
+     both evaluated with the paper's gains on 60 plants the tuning did not all see.
+The plant is the shipped simulator parameter file, as `ftsm-crane simulate` uses it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import platform
+import sys
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ftsm_crane_control.config import controller_config_from_params, load_ros_params
+from ftsm_crane_control.law import ControllerConfig
+from ftsm_crane_control.metrics import Metrics
+from ftsm_crane_control.reference import ReferenceKind
+from ftsm_crane_sim.batch import simulate_batch
+from ftsm_crane_sim.cmd_compare import metrics_table, plot_compare
+from ftsm_crane_sim.cmd_tune import Progress, plot_convergence, write_result
+from ftsm_crane_sim.config import plant_from_params
+from ftsm_crane_sim.runs import Run, run_from_columns
+from ftsm_crane_sim.setup_run import controller_file, default_sim_params
+from ftsm_crane_sim.simulator import Scenario, simulate
+from ftsm_crane_sim.tuning import (
+    DEADBANDS,
+    LIGHT_PAYLOAD,
+    ROPE_SCALES,
+    TUNABLE,
+    PlantVariant,
+    Robust,
+    TuningProblem,
+    TuningResult,
+    default_variants,
+    plant_variants,
+    tune,
+)
+
+__all__ = ["register", "run", "ReportSettings", "FULL", "QUICK", "write_report"]
+
+LAWS = ("ftsm", "tsm", "smc")
+GAIN_ORDER = ("k1", "k2", "alpha1", "alpha2", "beta1", "beta2")
+
+
+@dataclass(frozen=True)
+class ReportSettings:
+    duration: float = 10.0  # [s] every run
+    dt: float = 1e-3  # [s]
+    population: int = 24
+    generations: int = 30
+    seed: int = 1
+    voltage_limit: float = 9.0  # [V] tuning penalty (the paper's step peaks near 8 V)
+    chattering_weight: float = 1e-4  # [1/V] for the "smooth" FTSM tuning and the robustness section
+    eval_ropes: tuple[float, ...] = (0.8, 0.9, 1.0, 1.1, 1.2)  # [m] robustness evaluation grid
+    eval_masses: tuple[float, ...] = (1.2, 1.7, 2.24)  # [kg]
+    eval_deadbands: tuple[float, ...] = (0.0, 0.5, 1.0, 1.5)  # [V]
+
+
+FULL = ReportSettings()
+QUICK = ReportSettings(duration=3.0, dt=5e-3, population=6, generations=1, eval_ropes=(0.8, 1.2),
+                       eval_masses=(2.24,), eval_deadbands=(0.0, 1.0))  # a smoke run, not results
+
+
+def register(sub: Any) -> None:
+    p = sub.add_parser("results", help="regenerate the results report (docs/results)",
+                       description="Simulate, tune and compare; write PNGs and README.md into --out.")
+    p.add_argument("--out", type=Path, default=Path("docs/results"), help="output directory (default docs/results)")
+    p.add_argument("--quick", action="store_true", help="tiny settings for a smoke run (not for the docs)")
+    p.add_argument("--seed", type=int, help=f"search seed (default {FULL.seed})")
+    p.add_argument("--quiet", action="store_true", help="no progress lines")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    st = QUICK if args.quick else FULL
+    if args.seed is not None:
+        st = replace(st, seed=args.seed)
+    path = write_report(args.out, st, quiet=args.quiet, command=_command(args))
+    print(f"wrote {path}")
+    return 0
+
+
+def _command(args: argparse.Namespace) -> str:
+    parts = ["ftsm-crane results", f"--out {args.out}"]
+    if args.quick:
+        parts.append("--quick")
+    if args.seed is not None:
+        parts.append(f"--seed {args.seed}")
+    return " ".join(parts)
+
+
+class _Report:
+    """Markdown pieces, in order."""
+
+    def __init__(self) -> None:
+        self.parts: list[str] = []
+
+    def add(self, *lines: str) -> None:
+        self.parts.append("\n".join(lines) + "\n")
+
+    def text(self) -> str:
+        return "\n".join(self.parts)
+
+
+def _paper_configs() -> dict[str, ControllerConfig]:
+    return {law: controller_config_from_params(load_ros_params(controller_file(law))) for law in LAWS}
+
+
+def _fmt(v: float, spec: str = ".3g") -> str:
+    return "—" if v is None or (isinstance(v, float) and math.isnan(v)) else format(v, spec)
+
+
+def _nanmax(values: Sequence[float]) -> float:
+    finite = [v for v in values if not math.isnan(v)]
+    return max(finite) if finite else math.nan
+
+
+def _seconds(v: float) -> str:
+    return "not settled" if math.isnan(v) else f"{v:.2f} s"
+
+
+def _pct(new: float, old: float) -> str:
+    return _fmt(100.0 * (new - old) / old, "+.0f") + " %"
+
+
+def _simulate(label: str, sc: Scenario) -> Run:
+    return run_from_columns(label, simulate(sc).columns(), source="simulated")
+
+
+def _tune(problem: TuningProblem, st: ReportSettings, label: str, quiet: bool) -> TuningResult:
+    progress = Progress(f"results: tune {label}", st.generations, enabled=not quiet)
+    try:
+        return tune(problem, population=st.population, generations=st.generations, seed=st.seed, progress=progress)
+    finally:
+        progress.close()
+
+
+def _gains_table(columns: Sequence[tuple[str, ControllerConfig]]) -> str:
+    head = "| gain | " + " | ".join(c[0] for c in columns) + " |"
+    lines = [head, "|---|" + "---:|" * len(columns)]
+    for name in GAIN_ORDER:
+        cells = []
+        for _, cfg in columns:
+            used = name in TUNABLE[cfg.gains.law]
+            cells.append(format(getattr(cfg.gains, name), ".4g") if used else "—")
+        lines.append(f"| {name} | " + " | ".join(cells) + " |")
+    fixed = columns[0][1].gains
+    lines.append(f"\nFixed during tuning: q1/p1 = {fixed.q1}/{fixed.p1}, q2/p2 = {fixed.q2}/{fixed.p2}, "
+                 f"eta = {fixed.eta:g}, K = {fixed.K:g}, switching {fixed.switching.value}.")
+    return "\n".join(lines) + "\n"
+
+
+@dataclass(frozen=True)
+class _Robustness:
+    label: str
+    metrics: list[Metrics]  # per evaluation plant
+
+
+def _evaluate_on_plants(label: str, cfg: ControllerConfig, base: Scenario,
+                        plants: Sequence[PlantVariant]) -> _Robustness:
+    scs = [replace(base, controller=cfg, plant_crane=v.crane, plant=v.options) for v in plants]
+    batch = simulate_batch(scs)
+    return _Robustness(label, [batch.metrics(i) for i in range(len(scs))])
+
+
+def _robust_table(rows: Sequence[_Robustness]) -> str:
+    lines = ["| gains | mean ITSE | worst ITSE | worst peak swing [rad] | worst residual swing [rad] | "
+             "worst settling [s] | not settled | worst peak \\|u\\| [V] | mean TV(u) [V] |",
+             "|---|---:|---:|---:|---:|---:|---:|---:|---:|"]
+    for r in rows:
+        m = r.metrics
+        settle = [x.settling_time for x in m]
+        unsettled = sum(math.isnan(s) for s in settle)
+        settled = [s for s in settle if not math.isnan(s)]
+        lines.append(
+            f"| {r.label} | {np.mean([x.itse for x in m]):.4g} | {max(x.itse for x in m):.4g} | "
+            f"{max(x.peak_swing for x in m):.4f} | {_fmt(_nanmax([x.residual_swing for x in m]), '.4f')} | "
+            f"{_fmt(max(settled) if settled else math.nan, '.3f')} | {unsettled} of {len(m)} | "
+            f"{max(x.peak_voltage for x in m):.2f} | {np.mean([x.chattering for x in m]):.4g} |")
+    return "\n".join(lines) + "\n"
+
+
+def _plot_robustness(rows: Sequence[_Robustness], plants: Sequence[PlantVariant], path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    ropes = sorted({v.crane.l for v in plants})
+    dbs = sorted({v.options.deadband for v in plants})
+    fig, (a1, a2) = plt.subplots(1, 2, figsize=(10, 4))
+    for r in rows:
+        itse = [max(m.itse for m, v in zip(r.metrics, plants, strict=True) if v.crane.l == lv) for lv in ropes]
+        res = [_nanmax([m.residual_swing for m, v in zip(r.metrics, plants, strict=True)
+                        if v.options.deadband == d]) for d in dbs]
+        a1.plot(ropes, itse, "o-", label=r.label)
+        a2.plot(dbs, res, "o-", label=r.label)
+    a1.set_xlabel("plant rope length l [m] (controller model: 1 m)")
+    a1.set_ylabel("worst ITSE over payload and deadband")
+    a2.set_xlabel("plant deadband Δ [V]")
+    a2.set_ylabel("worst residual swing [rad]")
+    for a in (a1, a2):
+        a.grid(True, alpha=0.3)
+        a.legend(fontsize="small")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def write_report(out: Path, st: ReportSettings, *, quiet: bool = False, command: str = "") -> Path:
+    """Run everything and write `out/README.md` with its figures; returns the README path."""
+    t_start = time.perf_counter()
+    out.mkdir(parents=True, exist_ok=True)
+    crane, options = plant_from_params(default_sim_params())
+    paper = _paper_configs()
+    base = Scenario(plant_crane=crane, plant=options, duration=st.duration, dt=st.dt)
+    doc = _Report()
+    doc.add(
+        "# Results: FTSM, TSM and SMC on the simulated gantry crane",
+        "",
+        f"Generated by `{command or 'ftsm-crane results --out docs/results'}`; every figure and table below comes "
+        "from that one command (seeded, deterministic). Runtime and settings are at the end.",
+        "",
+        f"Every run: the shipped plant (`ftsm_crane_sim/config/crane_sim.yaml`: Table 1 crane, the motor "
+        f"constants of the paper notes, ideal sensors, no friction), a {1.5:g} m move from rest, "
+        f"{st.duration:g} s at {st.dt * 1e3:g} ms, RK4 with the voltage held over each period. Metric definitions: "
+        "`ftsm_crane_control/metrics.py` (settling: last exit from the 2 % band; TV(u): total variation of u, "
+        "a measure of chattering).",
+    )
+
+    # 1. paper gains
+    doc.add("## 1. The three controllers at the paper's gains (Tables 1 and 2)")
+    settle: dict[str, float] = {}
+    for kind in (ReferenceKind.STEP, ReferenceKind.TRAPEZOID):
+        runs = [_simulate(law.upper(), replace(base, controller=paper[law], reference=kind)) for law in LAWS]
+        png = f"paper_{kind.value}.png"
+        plot_compare(runs, out / png, title=f"paper gains, {kind.value} to 1.5 m")
+        ms = [(r.label, r.metrics()) for r in runs]
+        if kind is ReferenceKind.STEP:
+            settle = {label: m.settling_time for label, m in ms}
+        doc.add(f"### {kind.value.capitalize()}", "", f"![{kind.value}]({png})", "", metrics_table(ms, first="law"))
+    order = sorted(settle, key=lambda k: (math.isnan(settle[k]), settle[k]))
+    doc.add(
+        "Step settling order here: " + ", ".join(f"{k} {_seconds(settle[k])}" for k in order)
+        + " (paper, simulation: FTSM 3.5 s, TSM 4.5 s, SMC 5 s)."
+    )
+
+    # 2. tuned against the paper
+    doc.add(
+        "## 2. Tuned gains against the paper's",
+        "",
+        f"Each law tuned by `ftsm-crane tune --controller LAW --voltage-limit {st.voltage_limit:g} "
+        f"--population {st.population} --generations {st.generations} --seed {st.seed}`: differential evolution "
+        "on the step's ITSE (eq. 35), from the paper's gains, q, p, eta, K fixed; a candidate whose commanded "
+        f"|u| exceeds {st.voltage_limit:g} V is penalised. \"FTSM tuned + TV\" adds "
+        f"`--chattering-weight {st.chattering_weight:g}` (that many ITSE units per volt of total variation of u).",
+    )
+    tuned: dict[str, TuningResult] = {}
+    for law in LAWS:
+        pb = TuningProblem(scenario=replace(base, controller=paper[law]), voltage_limit=st.voltage_limit)
+        tuned[law] = _tune(pb, st, law, quiet)
+        write_result(tuned[law], out / f"tuned_{law}.yaml")
+    smooth_pb = TuningProblem(scenario=replace(base, controller=paper["ftsm"]), voltage_limit=st.voltage_limit,
+                              chattering_weight=st.chattering_weight)
+    smooth = _tune(smooth_pb, st, "ftsm + TV", quiet)
+    write_result(smooth, out / "tuned_ftsm_smooth.yaml")
+    doc.add(_gains_table([("FTSM paper", paper["ftsm"]), ("FTSM tuned", tuned["ftsm"].config),
+                          ("FTSM tuned + TV", smooth.config), ("TSM paper", paper["tsm"]),
+                          ("TSM tuned", tuned["tsm"].config), ("SMC paper", paper["smc"]),
+                          ("SMC tuned", tuned["smc"].config)]))
+    rows: list[tuple[str, Metrics]] = []
+    for law in LAWS:
+        runs = [_simulate(f"{law.upper()} paper", replace(base, controller=paper[law])),
+                _simulate(f"{law.upper()} tuned", replace(base, controller=tuned[law].config))]
+        if law == "ftsm":
+            runs.append(_simulate("FTSM tuned + TV", replace(base, controller=smooth.config)))
+        plot_compare(runs, out / f"tuned_{law}.png", title=f"{law.upper()}: paper vs tuned gains, step to 1.5 m")
+        rows += [(r.label, r.metrics()) for r in runs]
+    doc.add(metrics_table(rows, first="gains"))
+    m = dict(rows)
+    lines = []
+    for law in LAWS:
+        p_, t_ = m[f"{law.upper()} paper"], m[f"{law.upper()} tuned"]
+        lines.append(f"- {law.upper()}: ITSE {p_.itse:.3g} → {t_.itse:.3g} ({_pct(t_.itse, p_.itse)}), "
+                     f"settling {_seconds(p_.settling_time)} → {_seconds(t_.settling_time)}, "
+                     f"TV(u) {p_.chattering:.3g} → {t_.chattering:.3g} V, "
+                     f"residual swing {_fmt(p_.residual_swing, '.3f')} → {_fmt(t_.residual_swing, '.3f')} rad.")
+    s_ = m["FTSM tuned + TV"]
+    p_ = m["FTSM paper"]
+    lines.append(f"- FTSM tuned + TV: ITSE {s_.itse:.3g} ({_pct(s_.itse, p_.itse)} against the paper), "
+                 f"TV(u) {s_.chattering:.3g} V, residual swing {_fmt(s_.residual_swing, '.3f')} rad.")
+    notes = []
+    f_p, f_t = m["FTSM paper"], m["FTSM tuned"]
+    if f_t.chattering > 3.0 * f_p.chattering:
+        notes.append(
+            f"On ITSE alone the FTSM tuning chatters {f_t.chattering / f_p.chattering:.0f} times as much as the "
+            "paper's gains (TV(u)): ITSE rewards gains that make k1 b1 + k2 b2 small, which enlarges the "
+            "switching term eta sgn(S) / (k1 b1 + k2 b2): fast tracking, hard chattering. The chattering weight "
+            f"brings TV(u) to {s_.chattering:.3g} V (paper {f_p.chattering:.3g} V) for ITSE {s_.itse:.3g}.")
+    if not math.isnan(s_.residual_swing) and not math.isnan(f_p.residual_swing) \
+            and s_.residual_swing > 2.0 * f_p.residual_swing:
+        notes.append(
+            f"The tuned gains leave more residual swing ({s_.residual_swing:.3f} rad against "
+            f"{f_p.residual_swing:.3f} rad): ITSE weighs a small late swing lightly next to the cart error.")
+    doc.add("What changed, step to 1.5 m (paper → tuned):", "", *lines, "", *notes)
+    for law in LAWS:
+        doc.add(f"![{law} tuned](tuned_{law}.png)")
+    plot_convergence([(f"{law.upper()}", tuned[law].history) for law in LAWS] + [("FTSM + TV", smooth.history)],
+                     out / "convergence.png", title="tuning: best fitness so far per generation")
+    doc.add("Convergence (fitness = ITSE + penalties; \"+ TV\" includes its chattering term):", "",
+            "![convergence](convergence.png)")
+
+    # 3. robust against nominal
+    tuning_plants = default_variants(crane, options)
+    robust_pb = TuningProblem(scenario=replace(base, controller=paper["ftsm"]), robust=Robust.WORST,
+                              variants=tuning_plants, voltage_limit=st.voltage_limit,
+                              chattering_weight=st.chattering_weight)
+    robust = _tune(robust_pb, st, "ftsm robust", quiet)
+    write_result(robust, out / "tuned_ftsm_robust.yaml")
+    eval_plants = plant_variants(crane, options, rope_lengths=st.eval_ropes, payload_masses=st.eval_masses,
+                                 deadbands=st.eval_deadbands)
+    sets = [("FTSM paper", paper["ftsm"]), ("FTSM nominal tuning", smooth.config),
+            ("FTSM robust tuning", robust.config)]
+    evals = [_evaluate_on_plants(label, cfg, base, eval_plants) for label, cfg in sets]
+    _plot_robustness(evals, eval_plants, out / "robust.png")
+    worst_i = int(np.argmax([x.itse for x in evals[1].metrics]))
+    worst = eval_plants[worst_i]
+    worst_runs = [_simulate(label, replace(base, controller=cfg, plant_crane=worst.crane, plant=worst.options))
+                  for label, cfg in sets]
+    plot_compare(worst_runs, out / "robust_worst.png", title=f"plant {worst.label}")
+    doc.add(
+        "## 3. Robust tuning against nominal tuning",
+        "",
+        f"Both FTSM, same objective as \"FTSM tuned + TV\" (ITSE + {st.chattering_weight:g} × TV(u), voltage limit "
+        f"{st.voltage_limit:g} V). Nominal: the nominal plant only. Robust: "
+        f"`--robust worst`, the worst fitness over {len(tuning_plants)} plants: rope "
+        + ", ".join(f"{crane.l * f:g}" for f in ROPE_SCALES) + " m, payload "
+        + ", ".join(f"{v:g}" for v in sorted({LIGHT_PAYLOAD, crane.mp})) + " kg, deadband "
+        + ", ".join(f"{v:g}" for v in DEADBANDS) + " V. The controller's model stays the nominal crane.",
+        "",
+        f"Evaluated on {len(eval_plants)} plants (rope " + ", ".join(f"{v:g}" for v in st.eval_ropes)
+        + " m × payload " + ", ".join(f"{v:g}" for v in st.eval_masses) + " kg × deadband "
+        + ", ".join(f"{v:g}" for v in st.eval_deadbands) + " V), with the paper's gains for reference:",
+        "",
+        _robust_table(evals),
+        _gains_table(sets),
+        "![robustness](robust.png)",
+        "",
+        f"The plant where nominal tuning does worst (ITSE {evals[1].metrics[worst_i].itse:.3g}): {worst.label}. "
+        f"There the robust gains give ITSE {evals[2].metrics[worst_i].itse:.3g}, the paper's "
+        f"{evals[0].metrics[worst_i].itse:.3g}:",
+        "",
+        "![worst plant](robust_worst.png)",
+    )
+
+    # settings and runtime
+    elapsed = time.perf_counter() - t_start
+    doc.add(
+        "## Settings and runtime",
+        "",
+        f"- seed {st.seed}, population {st.population}, {st.generations} generations after the initial one, "
+        f"differential evolution (scipy, best1bin, mutation 0.5-1, recombination 0.7) in log10 of each gain "
+        f"within the default bounds of `ftsm_crane_sim.tuning.DEFAULT_BOUNDS`;",
+        f"- voltage limit {st.voltage_limit:g} V, chattering weight {st.chattering_weight:g} /V where stated;",
+        "- tuned parameter files, loadable by `ftsm-crane simulate --params FILE` and the controller node: "
+        + ", ".join(f"[`tuned_{n}.yaml`](tuned_{n}.yaml)" for n in (*LAWS, "ftsm_smooth", "ftsm_robust")) + ";",
+        f"- generated in {elapsed:.0f} s on {os.cpu_count()} CPU(s) ({platform.machine()}, Python "
+        f"{platform.python_version()}), shared with other work, so timings vary.",
+    )
+    readme = out / "README.md"
+    readme.write_text(doc.text())
+    if not quiet:
+        print(f"results: {elapsed:.0f} s", file=sys.stderr)
+    return readme
