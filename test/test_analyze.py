@@ -9,20 +9,13 @@ from __future__ import annotations
 
 import json
 import math
-import os
-import signal
-import subprocess
-import sys
 import time
-from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pytest
-import rclpy
 from numpy.testing import assert_allclose
-from rclpy.node import Node
 from rclpy.qos import QoSProfile
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64, Float64MultiArray, MultiArrayDimension, MultiArrayLayout
@@ -32,24 +25,16 @@ from ftsm_crane_control.metrics import compute_metrics
 from ftsm_crane_sim.cli import main as cli
 from ftsm_crane_sim.simulator import CSV_COLUMNS, Scenario, SimResult, simulate
 
-BIN = Path(sys.executable).parent
 
-
-@pytest.fixture(scope="module")
-def run() -> SimResult:
-    return simulate(Scenario(duration=6.0))
-
-
-def _replay(node: Node, res: SimResult, ns: str) -> None:
+def _replay(probe: Any, res: SimResult, ns: str) -> None:
+    """Publish the run as the nodes do: state k, its command and its controller state, then state k+1."""
+    node = probe.node
     qos = QoSProfile(depth=len(res.t))  # reliable, deep enough that nothing is overwritten unread
     js = node.create_publisher(JointState, f"{ns}/joint_states", qos)
     cmd = node.create_publisher(Float64, f"{ns}/voltage_cmd", qos)
     st = node.create_publisher(Float64MultiArray, f"{ns}/controller_state", qos)
-    end = time.monotonic() + 15.0
-    while min(p.get_subscription_count() for p in (js, cmd, st)) < 2:
-        assert time.monotonic() < end, "the two recorders did not subscribe"
-        time.sleep(0.05)
-    time.sleep(0.2)
+    probe.spin_until(lambda: min(p.get_subscription_count() for p in (js, cmd, st)) >= 2, 15.0, "the two recorders")
+    probe.spin_for(0.2)
     layout = MultiArrayLayout(dim=[MultiArrayDimension(label=CONTROLLER_STATE_LABEL, size=8, stride=8)])
     for k in range(len(res.t)):
         m = JointState(name=["cart", "swing"], position=[res.x[k], res.theta[k]],
@@ -59,39 +44,8 @@ def _replay(node: Node, res: SimResult, ns: str) -> None:
         cmd.publish(Float64(data=float(res.u[k])))
         st.publish(Float64MultiArray(layout=layout, data=[k * 1e-3, res.x_ref[k], 0.0, res.s1[k], res.s2[k],
                                                           res.S[k], res.u[k], 0.0]))
-        time.sleep(0.0002)  # about the pace of the real loop, so the recorders keep up
-
-
-def _record(tmp_path: Path, env: dict[str, str], res: SimResult, ns: str) -> dict[str, Path]:
-    bags = {s: tmp_path / f"bag_{s}" for s in ("mcap", "sqlite3")}
-    procs = {s: subprocess.Popen(
-        [str(BIN / "crane_recorder"), "--ros-args", "-r", f"__ns:={ns}", "-p", f"bag:={bag}", "-p", f"storage:={s}"],
-        env=env, stdout=subprocess.DEVNULL, stderr=open(tmp_path / f"rec_{s}.log", "wb")) for s, bag in bags.items()}
-    rclpy.init()
-    node = Node("replay")
-    try:
-        _replay(node, res, ns)
-        time.sleep(0.5)
-        for s, p in procs.items():
-            p.send_signal(signal.SIGINT)
-            assert p.wait(20.0) == 0, (tmp_path / f"rec_{s}.log").read_text()
-    finally:
-        node.destroy_node()
-        rclpy.try_shutdown()
-        for p in procs.values():
-            if p.poll() is None:
-                p.kill()
-                p.wait()
-    return bags
-
-
-@pytest.fixture(scope="module")
-def bags(tmp_path_factory: pytest.TempPathFactory, run: SimResult) -> Iterator[dict[str, Path]]:
-    tmp = tmp_path_factory.mktemp("analyze")
-    with pytest.MonkeyPatch.context() as mp:
-        mp.setenv("ROS_DOMAIN_ID", str(60 + (os.getpid() + 13) % 20))
-        mp.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
-        yield _record(tmp, dict(os.environ), run, "/crane7")
+        time.sleep(0.0002)  # about the pace of the real loop
+    probe.spin_for(0.5)
 
 
 def _metrics_of(res: SimResult) -> dict[str, Any]:
@@ -101,41 +55,43 @@ def _metrics_of(res: SimResult) -> dict[str, Any]:
 
 @pytest.mark.ros
 @pytest.mark.timeout(90)
-@pytest.mark.parametrize("storage", ["mcap", "sqlite3"])
-def test_analysis_of_a_recorded_bag_equals_the_live_metrics(
-    bags: dict[str, Path], run: SimResult, storage: str, tmp_path: Path, capsys: pytest.CaptureFixture[str],
+def test_analysis_of_recorded_bags_equals_the_live_metrics(
+    start_node: Any, probe: Any, tmp_path: Path, capsys: pytest.CaptureFixture[str],
 ) -> None:
-    out = tmp_path / "m.json"
-    png = tmp_path / "run.png"
-    csv_path = tmp_path / "run.csv"
-    assert cli(["analyze", str(bags[storage]), "--metrics-json", str(out), "--plot", str(png),
-                "--csv", str(csv_path)]) == 0
-    got = json.loads(out.read_text())
-    want = _metrics_of(run)
-    assert got.keys() == want.keys()
-    for key, value in want.items():
-        assert_allclose(got[key], value, rtol=1e-12, atol=1e-12, err_msg=key)
-    assert 3.0 < got["settling_time"] < 4.0
-    printed = capsys.readouterr().out
-    assert f"settling_time   {want['settling_time']:.6g}" in printed  # the simulate command's format
-    assert png.stat().st_size > 10_000 and png.read_bytes()[:4] == b"\x89PNG"
-    table = np.loadtxt(csv_path, delimiter=",", skiprows=1)
-    assert csv_path.read_text().splitlines()[0] == ",".join(CSV_COLUMNS)
-    for i, name in enumerate(CSV_COLUMNS):
-        assert_allclose(table[:, i], getattr(run, name), rtol=1e-8, atol=1e-9, err_msg=name)
+    """MCAP and sqlite3 bags of the same traffic give the metrics of the run, computed directly."""
+    res = simulate(Scenario(duration=6.0))
+    bags = {s: tmp_path / f"bag_{s}" for s in ("mcap", "sqlite3")}
+    recs = [start_node("crane_recorder", namespace="/crane7", params={"bag": str(b), "storage": s},
+                       ros_args=["-r", f"__node:=rec_{s}"]) for s, b in bags.items()]
+    _replay(probe, res, "/crane7")
+    for rec in recs:
+        assert rec.stop(15.0) == 0, rec.describe()
+    want = _metrics_of(res)
+    assert 3.0 < want["settling_time"] < 4.0  # the paper's step, not an empty run
+    for storage, bag in bags.items():
+        out, png, csv_path = tmp_path / f"{storage}.json", tmp_path / f"{storage}.png", tmp_path / f"{storage}.csv"
+        assert cli(["analyze", str(bag), "--metrics-json", str(out), "--plot", str(png), "--csv", str(csv_path)]) == 0
+        got = json.loads(out.read_text())
+        assert got.keys() == want.keys()
+        for key, value in want.items():
+            assert_allclose(got[key], value, rtol=1e-12, atol=1e-12, err_msg=f"{storage}: {key}")
+        printed = capsys.readouterr().out
+        assert f"settling_time   {want['settling_time']:.6g}" in printed  # the simulate command's format
+        assert png.stat().st_size > 10_000 and png.read_bytes()[:4] == b"\x89PNG"
+        assert csv_path.read_text().splitlines()[0] == ",".join(CSV_COLUMNS)
+        table = np.loadtxt(csv_path, delimiter=",", skiprows=1)
+        for i, name in enumerate(CSV_COLUMNS):
+            assert_allclose(table[:, i], getattr(res, name), rtol=1e-8, atol=1e-9, err_msg=f"{storage}: {name}")
 
-
-@pytest.mark.ros
-@pytest.mark.timeout(90)
-def test_namespace_option_and_errors(bags: dict[str, Path], capsys: pytest.CaptureFixture[str]) -> None:
-    assert cli(["analyze", str(bags["mcap"]), "--namespace", "/crane7"]) == 0
+    mcap = str(bags["mcap"])
+    assert cli(["analyze", mcap, "--namespace", "/crane7"]) == 0
     capsys.readouterr()
-    assert cli(["analyze", str(bags["mcap"]), "--namespace", "/crane8"]) == 2
-    err = capsys.readouterr().err.strip()
-    assert err == "ftsm-crane analyze: error: the bag has no /crane8/joint_states (namespace '/crane8')"
-    assert cli(["analyze", str(bags["mcap"]), "--cart-joint", "trolley"]) == 2
+    assert cli(["analyze", mcap, "--namespace", "/crane8"]) == 2
+    assert capsys.readouterr().err.strip() == (
+        "ftsm-crane analyze: error: the bag has no /crane8/joint_states (namespace '/crane8')")
+    assert cli(["analyze", mcap, "--cart-joint", "trolley"]) == 2
     assert "not 'trolley' and 'swing'" in capsys.readouterr().err
-    assert cli(["analyze", str(bags["mcap"].parent / "missing")]) == 2
+    assert cli(["analyze", str(tmp_path / "missing")]) == 2
     assert "does not exist" in capsys.readouterr().err
 
 

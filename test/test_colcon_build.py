@@ -10,20 +10,17 @@ from __future__ import annotations
 
 import ast
 import configparser
-import itertools
 import os
 import signal
 import subprocess
 import sys
 import time
-from collections.abc import Iterator
 from pathlib import Path
+from typing import Any
 
 import pytest
-import rclpy
 import yaml
 from diagnostic_msgs.msg import DiagnosticArray
-from rclpy.node import Node
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64
 
@@ -33,7 +30,6 @@ REPO = Path(__file__).resolve().parents[1]
 PACKAGES = ("ftsm_crane_control", "ftsm_crane_sim", "ftsm_crane_bridge")
 VENV_BIN = Path(sys.executable).parent
 LAUNCH_FILES = {"ftsm_crane_sim": ["sim_controller.launch.py"], "ftsm_crane_bridge": ["bridge_controller.launch.py"]}
-_ids = itertools.count()
 
 
 def console_scripts(package: str) -> list[str]:
@@ -60,15 +56,12 @@ def install(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return tmp / "install"
 
 
-@pytest.fixture(scope="module")
-def installed_env(install: Path) -> dict[str, str]:
-    """The environment after `source install/setup.bash`, on its own DDS domain."""
-    out = subprocess.run(["bash", "-c", f"source {install / 'setup.bash'} && env -0"], capture_output=True,
-                         check=True, timeout=60).stdout
-    env = dict(item.split("=", 1) for item in out.decode().split("\0") if "=" in item)
-    env["ROS_DOMAIN_ID"] = str(60 + (os.getpid() + 17 + next(_ids)) % 20)
-    env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
-    return env
+@pytest.fixture
+def installed_env(install: Path, ros_env: dict[str, str]) -> dict[str, str]:
+    """The environment after `source install/setup.bash`, on this test's DDS domain."""
+    out = subprocess.run(["bash", "-c", f"source {install / 'setup.bash'} && env -0"], env=ros_env,
+                         capture_output=True, check=True, timeout=60).stdout
+    return dict(item.split("=", 1) for item in out.decode().split("\0") if "=" in item)
 
 
 @pytest.mark.timeout(300)
@@ -133,21 +126,11 @@ def test_launch_files_name_what_is_installed(install: Path, package: str, name: 
     assert used and used <= declared, f"{name} reads undeclared launch arguments {used - declared}"
 
 
-@pytest.fixture
-def graph(installed_env: dict[str, str], monkeypatch: pytest.MonkeyPatch) -> Iterator[Node]:
-    monkeypatch.setenv("ROS_DOMAIN_ID", installed_env["ROS_DOMAIN_ID"])
-    monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
-    rclpy.init()
-    node = Node("colcon_test")
-    yield node
-    node.destroy_node()
-    rclpy.try_shutdown()
-
-
 @pytest.mark.timeout(300)
-def test_nodes_run_from_the_installed_layout(install: Path, installed_env: dict[str, str], graph: Node,
+def test_nodes_run_from_the_installed_layout(install: Path, installed_env: dict[str, str], probe: Any,
                                              tmp_path: Path) -> None:
     env = installed_env
+    graph = probe.node
 
     def lib(pkg: str, exe: str) -> str:
         return str(install / pkg / "lib" / pkg / exe)
@@ -169,6 +152,7 @@ def test_nodes_run_from_the_installed_layout(install: Path, installed_env: dict[
 
     diag: set[str] = set()
     graph.create_subscription(DiagnosticArray, "/diagnostics", lambda m: diag.update(s.name for s in m.status), 100)
+    samples = probe.collect(JointState, "/joint_states")
     commands: list[float] = []
     graph.create_subscription(Float64, "/voltage_cmd", lambda m: commands.append(m.data), 100)
     bag = tmp_path / "bag"
@@ -176,7 +160,7 @@ def test_nodes_run_from_the_installed_layout(install: Path, installed_env: dict[
         "ftsm_controller": [lib("ftsm_crane_control", "ftsm_controller"), "--ros-args", "--params-file",
                             share("ftsm_crane_control", "ftsm.yaml"), "-r", "joint_states:=/probe/joint_states"],
         "crane_sim": [lib("ftsm_crane_sim", "crane_sim"), "--ros-args", "--params-file",
-                      share("ftsm_crane_sim", "crane_sim.yaml"), "-p", "wait_for_subscribers:=0",
+                      share("ftsm_crane_sim", "crane_sim.yaml"), "-p", "wait_for_subscribers:=2",  # this + recorder
                       "-p", "duration:=1.0"],
         "crane_recorder": [lib("ftsm_crane_sim", "crane_recorder"), "--ros-args", "-p", f"bag:={bag}"],
         "serial_bridge": [lib("ftsm_crane_bridge", "serial_bridge"), "--ros-args", "--params-file",
@@ -191,19 +175,20 @@ def test_nodes_run_from_the_installed_layout(install: Path, installed_env: dict[
         return (tmp_path / f"{name}.log").read_text(errors="replace")
 
     try:
-        probe = graph.create_publisher(JointState, "/probe/joint_states", 10)
+        probe_states = graph.create_publisher(JointState, "/probe/joint_states", 10)
         end = time.monotonic() + 30.0
-        want = {"/ftsm_controller", "/crane_sim", "/serial_bridge"}
-        while not (want <= diag and commands):
+        want = {"/ftsm_controller", "/serial_bridge"}
+        while not (want <= diag and commands and len(samples) > 1000):  # the sim ran its second at 1 kHz
             for name, p in procs.items():
                 if name != "crane_sim":
                     assert p.poll() is None, f"{name} exited {p.returncode}:\n{output(name)}"
-            assert time.monotonic() < end, f"only {sorted(diag)} came up; commands {commands[:3]}"
-            if probe.get_subscription_count():
+            assert time.monotonic() < end, (f"only {sorted(diag)} came up; commands {commands[:3]}, "
+                                            f"{len(samples)} samples\n{output('crane_sim')}")
+            if probe_states.get_subscription_count():
                 state = JointState(name=["cart", "swing"], position=[0.0, 0.0], velocity=[0.0, 0.0])
                 state.header.stamp = graph.get_clock().now().to_msg()
-                probe.publish(state)
-            rclpy.spin_once(graph, timeout_sec=0.05)
+                probe_states.publish(state)
+            probe.spin_for(0.05)
         assert commands[-1] == 0.0  # the shipped file starts the controller disabled
         assert procs["crane_sim"].wait(30.0) == 0, output("crane_sim")  # stopped by itself after `duration`
         for name in ("ftsm_controller", "serial_bridge", "crane_recorder"):
@@ -219,4 +204,4 @@ def test_nodes_run_from_the_installed_layout(install: Path, installed_env: dict[
             f.close()
     meta = yaml.safe_load((bag / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
     counts = {t["topic_metadata"]["name"]: t["message_count"] for t in meta["topics_with_message_count"]}
-    assert counts.get("/joint_states", 0) > 100 and counts.get("/diagnostics", 0) > 0, counts
+    assert counts.get("/joint_states", 0) == len(samples) and counts.get("/diagnostics", 0) > 0, counts

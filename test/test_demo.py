@@ -2,9 +2,7 @@
 
 from __future__ import annotations
 
-import itertools
 import json
-import os
 import subprocess
 import sys
 from pathlib import Path
@@ -21,15 +19,6 @@ pytestmark = [pytest.mark.ros]
 
 FTSM_CRANE = Path(sys.executable).parent / "ftsm-crane"
 NODES = ("crane_sim", "ftsm_controller", "crane_recorder")
-_ids = itertools.count()
-
-
-def _env() -> dict[str, str]:
-    env = dict(os.environ)
-    env["ROS_DOMAIN_ID"] = str(70 + (os.getpid() + next(_ids)) % 10)
-    env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
-    return env
-
 
 def _leftovers(domain: str) -> list[str]:
     """Crane node processes still running on this test's DDS domain."""
@@ -48,8 +37,8 @@ def _leftovers(domain: str) -> list[str]:
 
 
 @pytest.mark.timeout(120)
-def test_demo_lockstep_records_and_meets_the_papers_bounds(tmp_path: Path) -> None:
-    env = _env()
+def test_demo_lockstep_records_and_meets_the_papers_bounds(ros_env: dict[str, str], tmp_path: Path) -> None:
+    env = ros_env
     out = tmp_path / "demo"
     duration = 5.0
     proc = subprocess.run([str(FTSM_CRANE), "demo", "--mode", "lockstep", "--duration", str(duration),
@@ -82,8 +71,8 @@ def test_demo_lockstep_records_and_meets_the_papers_bounds(tmp_path: Path) -> No
 
 
 @pytest.mark.timeout(60)
-def test_demo_fails_with_the_nodes_reason_and_stops_everything(tmp_path: Path) -> None:
-    env = _env()
+def test_demo_fails_with_the_nodes_reason_and_stops_everything(ros_env: dict[str, str], tmp_path: Path) -> None:
+    env = ros_env
     # 5 m is beyond the controller's soft track limits (2.1 m): it refuses to start.
     proc = subprocess.run([str(FTSM_CRANE), "demo", "--mode", "lockstep", "--target", "5", "--out",
                            str(tmp_path / "demo")], env=env, capture_output=True, text=True, timeout=55)
