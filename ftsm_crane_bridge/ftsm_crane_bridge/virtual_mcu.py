@@ -1,0 +1,702 @@
+"""`virtual_mcu`: the crane's microcontroller on a pseudo-terminal, for the hardware path without hardware.
+
+No ROS: a plain program (`virtual_mcu`, `python -m ftsm_crane_bridge.virtual_mcu`, or
+`ros2 run ftsm_crane_bridge virtual_mcu`). It creates a pty, prints the path of its serial end
+on stdout (optionally a symlink, `--link PATH`), and behaves there like the firmware of
+firmware/README.md, one tick per sampling period at absolute deadlines:
+
+1. decode the bytes the host sent since the previous tick (COMMAND feeds the watchdog, HELLO
+   asks for a HELLO back);
+2. the watchdog (default 50 ms) decides the voltage; the DAC quantises it (12 bit over
+   +-u_sat by default, the AD5726);
+3. the potentiometers are read (eq. 41 and the ADC, noise optional) and a SAMPLE goes out with
+   the MCU clock, the applied voltage and the flags (plus a HELLO when due);
+4. the plant (`ftsm_crane_sim.plant.Plant`, the simulator's options from crane_sim.yaml or
+   `--params`, `--set NAME=VALUE`) advances one period with that voltage.
+
+Fault injection for tests: corrupt or drop a fraction of the outgoing bytes, restart the MCU
+(`--restart-at`, or SIGUSR1: clock and sequence numbers from 0, watchdog idle, HELLO), close the
+pty and open a new one after a gap at the same `--link` path (`--reopen-at`, or SIGUSR2).
+`--log CSV` writes one row per tick with the true plant state; `--stats JSON` the counters.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import csv
+import json
+import math
+import os
+import random
+import signal
+import sys
+import time
+import tty
+from collections.abc import Iterator, Mapping, Sequence
+from dataclasses import asdict, dataclass, field, fields
+from pathlib import Path
+from types import FrameType
+from typing import IO, Any, Final
+
+from ftsm_crane_bridge.protocol import (
+    PROTOCOL_VERSION,
+    Command,
+    FrameDecoder,
+    Heartbeat,
+    Hello,
+    Sample,
+    StatusFlags,
+    encode,
+    next_seq,
+)
+from ftsm_crane_bridge.watchdog import DEFAULT_TIMEOUT_US, Watchdog, WatchdogConfig, WatchdogMode
+from ftsm_crane_control.config import load_ros_params
+from ftsm_crane_control.model import CraneParams
+from ftsm_crane_control.resources import config_path
+from ftsm_crane_sim.config import CRANE_PREFIX, PLANT_OPTION_NAMES, PLANT_PREFIX, plant_from_params, sensors_from_params
+from ftsm_crane_sim.plant import Plant, PlantOptions, PlantState
+from ftsm_crane_sim.sensors import SensorOptions
+from ftsm_crane_sim.setup_run import SENSOR_NAMES, parse_assignment
+
+__all__ = ["McuOptions", "TickRecord", "VirtualMcu", "McuSetup", "load_setup", "Pty", "run", "main", "LOG_COLUMNS"]
+
+PROGRAM = "virtual_mcu"
+DEFAULT_DAC_BITS: Final = 12  # AD5726
+_CLOCK_MODULUS: Final = 1 << 32
+_CRANE_NAMES: Final = tuple(f.name for f in fields(CraneParams))
+_MCU_KEYS: Final = ("dt", "substeps", "seed", "initial.x", "initial.theta")
+LOG_COLUMNS: Final = ("t", "t_us", "x", "theta", "x_dot", "theta_dot", "cart_adc", "swing_adc", "applied_v",
+                      "flags", "wd_mode", "commands", "port_open")
+
+
+@dataclass(frozen=True)
+class McuOptions:
+    """The MCU's own settings (the plant's come from the simulator parameters)."""
+
+    period_us: int = 1000  # sampling period [µs]
+    watchdog_timeout_us: int = DEFAULT_TIMEOUT_US  # [µs]
+    dac_bits: int = DEFAULT_DAC_BITS  # DAC resolution over [-u_sat, u_sat]
+    corrupt: float = 0.0  # fraction of outgoing bytes replaced by another value
+    drop: float = 0.0  # fraction of outgoing bytes dropped
+    seed: int = 0  # noise and fault-injection seed
+
+    def __post_init__(self) -> None:
+        if isinstance(self.period_us, bool) or not isinstance(self.period_us, int) or not 1 <= self.period_us < 2**31:
+            raise ValueError(f"sampling period must be an integer number of µs in 1..2147483647, got "
+                             f"{self.period_us!r}")
+        WatchdogConfig(self.watchdog_timeout_us)  # raises with the watchdog's own message
+        if isinstance(self.dac_bits, bool) or not isinstance(self.dac_bits, int) or not 1 <= self.dac_bits <= 24:
+            raise ValueError(f"dac_bits must be an integer in 1..24, got {self.dac_bits!r}")
+        for name in ("corrupt", "drop"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and 0.0 <= v < 1.0):
+                raise ValueError(f"--{name} is a fraction of the bytes in [0, 1), got {v!r}")
+
+
+@dataclass(frozen=True, slots=True)
+class TickRecord:
+    """What happened at one tick (the log row)."""
+
+    t: float  # plant time since power-on [s]
+    t_us: int  # MCU clock [µs]
+    x: float  # true plant state at the tick
+    theta: float
+    x_dot: float
+    theta_dot: float
+    cart_adc: int
+    swing_adc: int
+    applied_v: float  # DAC output held until the next tick [V]
+    flags: int
+    wd_mode: int
+    commands: int  # COMMANDs received since power-on
+
+
+@dataclass
+class McuCounters:
+    ticks: int = 0
+    commands: int = 0
+    hellos: int = 0
+    heartbeats: int = 0
+    restarts: int = 0
+    watchdog_trips: int = 0
+    ticks_controlled: int = 0  # ticks since the first COMMAND
+    ticks_fresh_command: int = 0  # ... at which a new COMMAND had arrived since the previous tick
+    tx_frames: int = 0
+    tx_bytes: int = 0
+    bytes_corrupted: int = 0
+    bytes_dropped: int = 0
+
+
+class VirtualMcu:
+    """The firmware's behaviour, clocked by the caller: `receive(bytes)`, then `tick() -> bytes`."""
+
+    def __init__(
+        self,
+        crane: CraneParams,
+        plant: PlantOptions,
+        sensors: SensorOptions,
+        options: McuOptions,
+        *,
+        substeps: int = 1,
+        state: PlantState | None = None,
+    ) -> None:
+        self.options = options
+        self.sensors = sensors
+        self._dt = options.period_us * 1e-6
+        self._u_sat = plant.u_sat
+        self._lsb = 2.0 * plant.u_sat / (1 << options.dac_bits)
+        self._half = 1 << (options.dac_bits - 1)
+        # The DAC is the MCU's: the plant sees its output (saturation and deadband stay in the plant).
+        self.plant = Plant(crane, plant.replace(dac_bits=0), dt=self._dt, substeps=substeps, state=state)
+        self._noise = random.Random(options.seed)
+        self._faults = random.Random(options.seed + 1)
+        self.counters = McuCounters()
+        self.k = 0  # ticks since power-on
+        self._boot_k = 0  # tick of the last (re)start: the MCU clock counts from here
+        self._rx = bytearray()
+        self._decoder = FrameDecoder()
+        self._rx_errors_seen = 0
+        self._wd = Watchdog(WatchdogConfig(options.watchdog_timeout_us))
+        self._tx_seq = 0
+        self._hello_due = True  # announce ourselves after boot
+        self._tripped = False
+        self.first_command_k: int | None = None
+        self.last: TickRecord | None = None
+
+    @property
+    def decoder(self) -> FrameDecoder:
+        return self._decoder
+
+    @property
+    def watchdog_mode(self) -> WatchdogMode:
+        return self._wd.mode
+
+    @property
+    def t(self) -> float:
+        """Plant time of the next tick [s]."""
+        return self.k * self._dt
+
+    def dac(self, volts: float) -> float:
+        """The DAC's output for a set point: nearest code of `dac_bits` over [-u_sat, u_sat)."""
+        code = max(-self._half, min(self._half - 1, round(volts / self._lsb)))
+        return code * self._lsb
+
+    def receive(self, data: bytes) -> None:
+        """Bytes from the host; decoded at the next tick, as the firmware drains its RX ring."""
+        self._rx += data
+
+    def restart(self) -> None:
+        """Reset the MCU (not the crane): clock and sequence numbers from 0, watchdog idle, HELLO."""
+        self._boot_k = self.k
+        self._tx_seq = 0
+        self._rx.clear()
+        self._decoder = FrameDecoder()
+        self._rx_errors_seen = 0
+        self._wd = Watchdog(self._wd.config)
+        self._hello_due = True
+        self._tripped = False
+        self.counters.restarts += 1
+
+    def tick(self) -> bytes:
+        """One sampling period: returns the bytes the MCU sends (after fault injection)."""
+        c = self.counters
+        now_us = ((self.k - self._boot_k) * self.options.period_us) % _CLOCK_MODULUS
+        fresh = False
+        data = bytes(self._rx)
+        self._rx.clear()
+        for frame in self._decoder.feed(data):
+            msg = frame.msg
+            if isinstance(msg, Command):
+                self._wd.command(now_us, msg)
+                c.commands += 1
+                fresh = True
+                if self.first_command_k is None:
+                    self.first_command_k = self.k
+            elif isinstance(msg, Hello):
+                c.hellos += 1
+                self._hello_due = True
+            elif isinstance(msg, Heartbeat):
+                c.heartbeats += 1
+        if self.first_command_k is not None:
+            c.ticks_controlled += 1
+            c.ticks_fresh_command += fresh
+        out = self._wd.update(now_us)
+        if out.mode is WatchdogMode.TRIPPED and not self._tripped:
+            c.watchdog_trips += 1
+        self._tripped = out.mode is WatchdogMode.TRIPPED
+        volts = self.dac(out.voltage)
+        flags = out.flags
+        d = self._decoder.counters
+        dropped = d.crc_errors + d.framing_errors + d.oversize
+        if dropped != self._rx_errors_seen:
+            flags |= StatusFlags.RX_ERROR
+            self._rx_errors_seen = dropped
+        st = self.plant.state
+        sens = self.sensors
+        noise = sens.noise_counts
+        cart = sens.cart.to_raw(st.x, self._noise.gauss(0.0, noise) if noise else 0.0)
+        swing = sens.swing.to_raw(st.theta, self._noise.gauss(0.0, noise) if noise else 0.0)
+        out_bytes = encode(Sample(now_us, cart, swing, volts, flags), self._tx_seq)
+        self._tx_seq = next_seq(self._tx_seq)
+        c.tx_frames += 1
+        if self._hello_due:
+            out_bytes += encode(Hello(PROTOCOL_VERSION, self.options.period_us), self._tx_seq)
+            self._tx_seq = next_seq(self._tx_seq)
+            self._hello_due = False
+            c.tx_frames += 1
+        self.last = TickRecord(self.t, now_us, st.x, st.theta, st.x_dot, st.theta_dot, cart, swing, volts,
+                               int(flags), int(out.mode), c.commands)
+        self.plant.step(volts)
+        self.k += 1
+        c.ticks += 1
+        return self._impair(out_bytes)
+
+    def _impair(self, data: bytes) -> bytes:
+        o = self.options
+        if not (o.corrupt or o.drop):
+            self.counters.tx_bytes += len(data)
+            return data
+        rnd = self._faults.random
+        out = bytearray()
+        for b in data:
+            if o.drop and rnd() < o.drop:
+                self.counters.bytes_dropped += 1
+                continue
+            if o.corrupt and rnd() < o.corrupt:
+                b ^= self._faults.randrange(1, 256)  # any other value, 0x00 included
+                self.counters.bytes_corrupted += 1
+            out.append(b)
+        self.counters.tx_bytes += len(out)
+        return bytes(out)
+
+
+# --- configuration from the simulator's parameter file ---------------------------------------
+
+
+@dataclass(frozen=True)
+class McuSetup:
+    crane: CraneParams
+    plant: PlantOptions
+    sensors: SensorOptions
+    options: McuOptions
+    substeps: int = 1
+    x0: float = 0.0  # [m]
+    theta0: float = 0.0  # [rad]
+
+    def build(self) -> VirtualMcu:
+        return VirtualMcu(self.crane, self.plant, self.sensors, self.options, substeps=self.substeps,
+                          state=PlantState(x=self.x0, theta=self.theta0))
+
+
+def _known_names() -> str:
+    return (f"crane.<{'|'.join(_CRANE_NAMES)}>, plant.<option> ({', '.join(PLANT_OPTION_NAMES)}), "
+            f"sensors.<{'|'.join(SENSOR_NAMES)}>, {', '.join(_MCU_KEYS)}; crane constants and plant options "
+            "also without their prefix")
+
+
+def _resolve(name: str) -> str:
+    if name in _CRANE_NAMES:
+        return CRANE_PREFIX + name
+    if name in PLANT_OPTION_NAMES:
+        return PLANT_PREFIX + name
+    prefix, _, rest = name.partition(".")
+    ok = (name in _MCU_KEYS or (prefix == "crane" and rest in _CRANE_NAMES)
+          or (prefix == "plant" and rest in PLANT_OPTION_NAMES) or (prefix == "sensors" and rest in SENSOR_NAMES))
+    if not ok:
+        raise ValueError(f"unknown parameter {name!r} for --set; known: {_known_names()}")
+    return name
+
+
+def load_setup(
+    params: Mapping[str, Any],
+    overrides: Sequence[tuple[str, Any]] = (),
+    *,
+    period_us: int | None = None,
+    watchdog_ms: float | None = None,
+    dac_bits: int | None = None,
+    corrupt: float = 0.0,
+    drop: float = 0.0,
+) -> McuSetup:
+    """The MCU and its plant from flat simulator parameters (crane_sim.yaml) and --set overrides."""
+    values = dict(params)
+    for name, value in overrides:
+        values[_resolve(name)] = value
+    crane, plant = plant_from_params({k: v for k, v in values.items() if k.startswith((CRANE_PREFIX, PLANT_PREFIX))})
+    sensors = sensors_from_params(values)
+    if period_us is None:
+        dt = values.get("dt", 0.001)
+        if not (isinstance(dt, (int, float)) and math.isfinite(dt) and dt > 0.0):
+            raise ValueError(f"dt must be a sampling period in seconds, got {dt!r}")
+        period_us = round(dt * 1e6)
+        if abs(period_us * 1e-6 - dt) > 1e-12:
+            raise ValueError(f"dt={dt} s is not a whole number of microseconds; use --period-us")
+    if watchdog_ms is not None and not (math.isfinite(watchdog_ms) and watchdog_ms > 0.0):
+        raise ValueError(f"--watchdog-ms must be > 0, got {watchdog_ms}")
+    bits = dac_bits if dac_bits is not None else (plant.dac_bits or DEFAULT_DAC_BITS)
+    seed = values.get("seed", 0)
+    if isinstance(seed, bool) or not isinstance(seed, int):
+        raise ValueError(f"seed must be an integer, got {seed!r}")
+    options = McuOptions(
+        period_us=period_us,
+        watchdog_timeout_us=DEFAULT_TIMEOUT_US if watchdog_ms is None else round(watchdog_ms * 1000.0),
+        dac_bits=bits, corrupt=corrupt, drop=drop, seed=seed)
+    substeps = values.get("substeps", 1)
+    if isinstance(substeps, bool) or not isinstance(substeps, int) or not 1 <= substeps <= 1000:
+        raise ValueError(f"substeps must be an integer in 1..1000, got {substeps!r}")
+    x0, th0 = values.get("initial.x", 0.0), values.get("initial.theta", 0.0)
+    for name, v in (("initial.x", x0), ("initial.theta", th0)):
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+            raise ValueError(f"{name} must be a finite number, got {v!r}")
+    if abs(th0) >= math.pi / 2:
+        raise ValueError(f"initial.theta must be within (-pi/2, pi/2) rad, got {th0}")
+    return McuSetup(crane, plant, sensors, options, substeps, float(x0), float(th0))
+
+
+# --- the pseudo-terminal ---------------------------------------------------------------------
+
+
+class Pty:
+    """A pseudo-terminal: the MCU holds the master end, the host opens the slave (`path`).
+
+    The MCU keeps its own slave descriptor open, so the host may close and reopen the port
+    without the master seeing a hang-up; bytes written while nobody reads are dropped once the
+    tty's buffer is full, as on a UART with nothing attached.
+    """
+
+    def __init__(self, link: Path | None = None) -> None:
+        self.link = link
+        self.path: str | None = None
+        self._master = -1
+        self._slave = -1
+        self.tx_overflow = 0  # bytes dropped because the tty buffer was full
+
+    @property
+    def is_open(self) -> bool:
+        return self._master >= 0
+
+    def open(self) -> str:
+        master, slave = os.openpty()
+        tty.setraw(slave)
+        os.set_blocking(master, False)
+        self._master, self._slave = master, slave
+        self.path = os.ttyname(slave)
+        if self.link is not None:
+            tmp = self.link.with_name(f".{self.link.name}.{os.getpid()}")
+            with contextlib.suppress(FileNotFoundError):
+                tmp.unlink()
+            tmp.symlink_to(self.path)
+            os.replace(tmp, self.link)  # atomic: the path is either the old or the new pty
+        return self.path
+
+    def close(self) -> None:
+        if self.link is not None and self.path is not None:
+            with contextlib.suppress(OSError):
+                if os.readlink(self.link) == self.path:
+                    self.link.unlink()
+        for fd in (self._master, self._slave):
+            if fd >= 0:
+                os.close(fd)
+        self._master = self._slave = -1
+        self.path = None
+
+    def read(self) -> bytes:
+        chunks = []
+        while True:
+            try:
+                chunk = os.read(self._master, 4096)
+            except (BlockingIOError, InterruptedError):
+                break
+            except OSError:  # EIO: nothing at the other end
+                break
+            if not chunk:
+                break
+            chunks.append(chunk)
+        return b"".join(chunks)
+
+    def write(self, data: bytes) -> None:
+        try:
+            n = os.write(self._master, data)
+        except (BlockingIOError, InterruptedError):
+            n = 0
+        except OSError:
+            n = 0
+        self.tx_overflow += len(data) - n
+
+
+# --- the real-time loop ----------------------------------------------------------------------
+
+
+@dataclass
+class RunOptions:
+    duration: float = 0.0  # [s] of ticks after the epoch; 0 = until stopped
+    epoch_first_command: bool = False  # times count from the first COMMAND instead of power-on
+    restart_at: tuple[float, ...] = ()  # [s] after the epoch
+    reopen_at: tuple[float, ...] = ()  # [s] after the epoch
+    reopen_gap: float = 0.5  # [s] the port is absent
+    log: Path | None = None
+    stats: Path | None = None
+    link: Path | None = None
+    quiet: bool = False
+    max_behind: int = 100  # ticks behind the wall clock before the backlog is dropped
+    events: list[str] = field(default_factory=list)
+
+
+class _Flags:
+    stop = False
+    restart = False
+    reopen = False
+
+
+def _install_signals(flags: _Flags) -> None:
+    def on_stop(signum: int, frame: FrameType | None) -> None:
+        flags.stop = True
+
+    def on_restart(signum: int, frame: FrameType | None) -> None:
+        flags.restart = True
+
+    def on_reopen(signum: int, frame: FrameType | None) -> None:
+        flags.reopen = True
+
+    signal.signal(signal.SIGINT, on_stop)
+    signal.signal(signal.SIGTERM, on_stop)
+    signal.signal(signal.SIGUSR1, on_restart)
+    signal.signal(signal.SIGUSR2, on_reopen)
+
+
+@contextlib.contextmanager
+def _log_writer(path: Path | None) -> Iterator[Any]:
+    if path is None:
+        yield None
+        return
+    fh: IO[str] = open(path, "w", newline="")
+    try:
+        w = csv.writer(fh)
+        w.writerow(LOG_COLUMNS)
+        yield w
+    finally:
+        fh.close()
+
+
+def _say(opts: RunOptions, text: str) -> None:
+    if not opts.quiet:
+        print(f"{PROGRAM}: {text}", file=sys.stderr, flush=True)
+
+
+def run(mcu: VirtualMcu, opts: RunOptions) -> dict[str, Any]:
+    """Play the MCU on a pty in real time until stopped or `duration`; returns the counters."""
+    flags = _Flags()
+    _install_signals(flags)
+    pty = Pty(opts.link)
+    path = pty.open()
+    print(path, flush=True)
+    o = mcu.options
+    _say(opts, f"serial port {path}{f' (link {opts.link})' if opts.link else ''}: {o.period_us} µs period, "
+               f"watchdog {o.watchdog_timeout_us / 1000:g} ms, DAC {o.dac_bits} bit over +-{mcu.plant.options.u_sat} V")
+    period_ns = o.period_us * 1000
+    gap_ticks = max(1, round(opts.reopen_gap * 1e9 / period_ns))
+    restart_ticks = sorted(round(t * 1e9 / period_ns) for t in opts.restart_at)
+    reopen_ticks = sorted(round(t * 1e9 / period_ns) for t in opts.reopen_at)
+    end_ticks = round(opts.duration * 1e9 / period_ns) if opts.duration > 0 else None
+    reopen_k: int | None = None  # tick at which a closed pty comes back
+    late = stalls = 0
+    max_late_ns = 0
+    lost_port_down = 0
+    reopens = 0
+    t_start = time.monotonic_ns()
+    deadline = t_start
+    with _log_writer(opts.log) as log:
+        while not flags.stop:
+            delay = deadline - time.monotonic_ns()
+            if delay > 0:
+                time.sleep(delay * 1e-9)
+            elif -delay > opts.max_behind * period_ns:  # machine stalled: pause the crane rather than race
+                stalls += 1
+                deadline = time.monotonic_ns()
+            elif -delay > period_ns // 2:
+                late += 1
+                max_late_ns = max(max_late_ns, -delay)
+            deadline += period_ns
+            epoch = 0 if not opts.epoch_first_command else mcu.first_command_k
+            run_k = None if epoch is None else mcu.k - epoch
+            due = bool(restart_ticks) and run_k is not None and run_k >= restart_ticks[0]
+            if flags.restart or due:
+                if due:
+                    restart_ticks.pop(0)
+                flags.restart = False
+                mcu.restart()
+                opts.events.append(f"restart at t={mcu.t:.3f} s")
+                _say(opts, opts.events[-1])
+            due = bool(reopen_ticks) and run_k is not None and run_k >= reopen_ticks[0]
+            if pty.is_open and (flags.reopen or due):
+                if due:
+                    reopen_ticks.pop(0)
+                flags.reopen = False
+                pty.close()
+                reopen_k = mcu.k + gap_ticks
+                opts.events.append(f"port closed at t={mcu.t:.3f} s for {opts.reopen_gap:g} s")
+                _say(opts, opts.events[-1])
+            elif not pty.is_open and reopen_k is not None and mcu.k >= reopen_k:
+                path = pty.open()
+                reopens += 1
+                reopen_k = None
+                print(path, flush=True)
+                opts.events.append(f"port reopened as {path} at t={mcu.t:.3f} s")
+                _say(opts, opts.events[-1])
+            if pty.is_open:
+                mcu.receive(pty.read())
+            out = mcu.tick()
+            if pty.is_open:
+                pty.write(out)
+            else:
+                lost_port_down += len(out)
+            if log is not None and mcu.last is not None:
+                r = mcu.last
+                log.writerow((f"{r.t:.6f}", r.t_us, f"{r.x:.9g}", f"{r.theta:.9g}", f"{r.x_dot:.9g}",
+                              f"{r.theta_dot:.9g}", r.cart_adc, r.swing_adc, f"{r.applied_v:.6g}", r.flags,
+                              r.wd_mode, r.commands, int(pty.is_open)))
+            if end_ticks is not None and run_k is not None and run_k + 1 >= end_ticks:
+                break
+    pty.close()
+    c = mcu.counters
+    d = mcu.decoder.counters
+    stats: dict[str, Any] = {
+        **asdict(c),
+        "rx": asdict(d),
+        "late_ticks": late,
+        "max_late_us": max_late_ns / 1000.0,
+        "stalls": stalls,
+        "wall_time_s": (time.monotonic_ns() - t_start) * 1e-9,
+        "plant_time_s": mcu.t,
+        "on_time_share": c.ticks_fresh_command / c.ticks_controlled if c.ticks_controlled else None,
+        "tx_overflow_bytes": pty.tx_overflow,
+        "tx_lost_port_down_bytes": lost_port_down,
+        "reopens": reopens,
+        "events": opts.events,
+    }
+    if opts.stats is not None:
+        opts.stats.write_text(json.dumps(stats, indent=2) + "\n")
+    _say(opts, f"stopped after {c.ticks} ticks ({mcu.t:.3f} s): {c.commands} commands, {c.hellos} hellos, "
+               f"rx crc/framing errors {d.crc_errors}/{d.framing_errors}, late ticks {late}, stalls {stalls}")
+    return stats
+
+
+# --- calibration readings --------------------------------------------------------------------
+
+
+def write_calibration_readings(path: Path, sensors: SensorOptions, seed: int, repeats: int = 5) -> int:
+    """Raw readings at known positions and angles, as measured on a bench (`ftsm-crane calibrate` input)."""
+    rng = random.Random(seed)
+    noise = sensors.noise_counts
+    rows = 0
+    with open(path, "w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(("joint", "position", "raw"))
+        for joint, pot, points in (("cart", sensors.cart, [0.1 * i for i in range(21)]),
+                                   ("swing", sensors.swing, [-0.6 + 0.1 * i for i in range(13)])):
+            for q in points:
+                for _ in range(repeats):
+                    w.writerow((joint, f"{q:.6g}", pot.to_raw(q, rng.gauss(0.0, noise) if noise else 0.0)))
+                    rows += 1
+    return rows
+
+
+# --- command line ----------------------------------------------------------------------------
+
+
+def _fraction(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+    if not 0.0 <= v < 1.0:
+        raise argparse.ArgumentTypeError(f"a fraction of the bytes in [0, 1), got {text!r}")
+    return v
+
+
+def _seconds(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number of seconds: {text!r}") from None
+    if not (math.isfinite(v) and v >= 0.0):
+        raise argparse.ArgumentTypeError(f"must be a finite time >= 0 s, got {text!r}")
+    return v
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str) -> None:  # type: ignore[override]
+        self.exit(2, f"{self.prog}: error: {message}\n")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = _Parser(prog=PROGRAM, description="The crane's microcontroller on a pseudo-terminal: plant in real time, "
+                                          "potentiometers, ADC, DAC and watchdog, speaking docs/protocol.md.")
+    p.add_argument("--params", type=Path,
+                   help="simulator parameter file (ROS 2 YAML as crane_sim.yaml; default: the shipped one)")
+    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="NAME=VALUE",
+                   help="override a simulator parameter: crane.l=0.8, plant.friction=true, "
+                        "sensors.noise_counts=2, initial.x=0.2, ...; repeatable")
+    p.add_argument("--link", type=Path, help="also make this symlink to the pty (kept across --reopen-at)")
+    p.add_argument("--period-us", type=int, help="sampling period [µs] (default: dt of the parameter file, 1000)")
+    p.add_argument("--watchdog-ms", type=float, help="command watchdog timeout [ms] (default 50)")
+    p.add_argument("--dac-bits", type=int, help=f"DAC resolution (default plant.dac_bits, or {DEFAULT_DAC_BITS})")
+    p.add_argument("--corrupt", type=_fraction, default=0.0, metavar="FRACTION",
+                   help="replace this fraction of the outgoing bytes by other values (e.g. 0.01)")
+    p.add_argument("--drop", type=_fraction, default=0.0, metavar="FRACTION",
+                   help="drop this fraction of the outgoing bytes")
+    p.add_argument("--restart-at", type=_seconds, action="append", default=[], metavar="S",
+                   help="restart the MCU S seconds after the epoch (repeatable; SIGUSR1 restarts now)")
+    p.add_argument("--reopen-at", type=_seconds, action="append", default=[], metavar="S",
+                   help="close the pty S seconds after the epoch and open a new one after --reopen-gap "
+                        "(repeatable; SIGUSR2 does it now)")
+    p.add_argument("--reopen-gap", type=_seconds, default=0.5, metavar="S", help="how long the port is gone")
+    p.add_argument("--duration", type=_seconds, default=0.0, metavar="S",
+                   help="stop S seconds after the epoch (default: run until SIGINT/SIGTERM)")
+    p.add_argument("--epoch", choices=("boot", "first-command"), default="boot",
+                   help="origin of --duration, --restart-at, --reopen-at: power-on or the first COMMAND")
+    p.add_argument("--log", type=Path, help=f"CSV, one row per tick: {','.join(LOG_COLUMNS)}")
+    p.add_argument("--stats", type=Path, help="write the counters as JSON on exit")
+    p.add_argument("--calibration-readings", type=Path, metavar="CSV",
+                   help="write raw potentiometer readings at known positions (input of `ftsm-crane calibrate`) "
+                        "and exit")
+    p.add_argument("--quiet", action="store_true", help="no status lines on stderr")
+    return p
+
+
+def _strip_ros_args(argv: list[str]) -> list[str]:
+    """`ros2 run` and launch files may append --ros-args ...; this program has no ROS arguments."""
+    if "--ros-args" not in argv:
+        return argv
+    i = argv.index("--ros-args")
+    rest = argv[i + 1:]
+    return argv[:i] + (rest[rest.index("--") + 1:] if "--" in rest else [])
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(_strip_ros_args(list(sys.argv[1:] if argv is None else argv)))
+    try:
+        params = (load_ros_params(args.params, "crane_sim") if args.params is not None
+                  else load_ros_params(config_path("ftsm_crane_sim", "crane_sim.yaml"), "crane_sim"))
+        setup = load_setup(params, [parse_assignment(a) for a in args.overrides], period_us=args.period_us,
+                           watchdog_ms=args.watchdog_ms, dac_bits=args.dac_bits, corrupt=args.corrupt,
+                           drop=args.drop)
+        if args.calibration_readings is not None:
+            n = write_calibration_readings(args.calibration_readings, setup.sensors, setup.options.seed)
+            print(f"{PROGRAM}: {n} readings written to {args.calibration_readings}", file=sys.stderr)
+            return 0
+        if args.link is not None and not args.link.parent.is_dir():
+            raise ValueError(f"--link {args.link}: directory {args.link.parent} does not exist")
+        mcu = setup.build()
+    except ValueError as exc:
+        print(f"{PROGRAM}: error: {exc}", file=sys.stderr)
+        return 2
+    opts = RunOptions(duration=args.duration, epoch_first_command=args.epoch == "first-command",
+                      restart_at=tuple(args.restart_at), reopen_at=tuple(args.reopen_at), reopen_gap=args.reopen_gap,
+                      log=args.log, stats=args.stats, link=args.link, quiet=args.quiet)
+    run(mcu, opts)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
