@@ -161,6 +161,7 @@ class Probe:
     def __init__(self, node: Node, executor: SingleThreadedExecutor) -> None:
         self.node = node
         self.executor = executor
+        self._subs: dict[str, Any] = {}
 
     def spin_for(self, seconds: float) -> None:
         end = time.monotonic() + seconds
@@ -179,10 +180,14 @@ class Probe:
     def collect(self, msg_type: Any, topic: str, qos: QoSProfile | int | None = None) -> list[Any]:
         """A list that fills with every message received on `topic` (reliable, deep queue by default)."""
         box: list[Any] = []
-        self.node.create_subscription(msg_type, topic, box.append,
-                                      qos if qos is not None else QoSProfile(depth=10000,
-                                                                             reliability=ReliabilityPolicy.RELIABLE))
+        self._subs[topic] = self.node.create_subscription(
+            msg_type, topic, box.append,
+            qos if qos is not None else QoSProfile(depth=10000, reliability=ReliabilityPolicy.RELIABLE))
         return box
+
+    def matched(self, topic: str) -> int:
+        """Publishers matched with the `collect` subscription of `topic`."""
+        return int(self._subs[topic].get_publisher_count())
 
     def call(self, srv_type: Any, name: str, request: Any, timeout: float = 10.0) -> Any:
         client = self.node.create_client(srv_type, name)

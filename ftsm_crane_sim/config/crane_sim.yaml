@@ -55,3 +55,4 @@ crane_sim:
     qos_reliability: reliable  # reliable | best_effort (joint_states, voltage_cmd)
     qos_depth: 1            # keep-last depth: only the newest sample matters
     diagnostics_period: 1.0 # [s]
+    trace_file: ""          # CSV of every step written at exit (t, state, applied u, ...); "" = none

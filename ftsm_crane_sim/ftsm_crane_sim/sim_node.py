@@ -4,7 +4,8 @@ Each step publishes sample k on joint_states (stamped t_k = k dt) and /clock, th
 command that answers it over [t_k, t_k + dt) (zero-order hold, the order of `simulate`):
 - realtime: a dedicated thread wakes at absolute wall-clock deadlines t_start + k dt and uses the
   latest voltage_cmd. Counted: late steps (woke more than dt/2 after the deadline) and missed
-  commands (no new command since the previous sample).
+  commands (no new command since the previous sample). After a stall of more than dt the
+  deadlines are re-anchored: sim time falls behind the wall clock instead of catching up in a burst.
 - lockstep: the next step is taken when the command answering sample k arrives, or after
   `lockstep_timeout` with the last command (counted). Sim time advances only per step: the run
   is deterministic and as fast as the loop allows.
@@ -18,6 +19,7 @@ too so it accepts the restarted stamps. ~/pause (SetBool) freezes the sim and it
 
 from __future__ import annotations
 
+import csv
 import enum
 import math
 import sys
@@ -59,9 +61,13 @@ from ftsm_crane_sim.plant import PlantOptions
 from ftsm_crane_sim.sampled_plant import Sample, SampledPlant
 from ftsm_crane_sim.sensors import SensorOptions
 
-__all__ = ["SimMode", "SimNodeSettings", "SimConfig", "SIM_SPECS", "build_sim", "SimNode", "main"]
+__all__ = ["SimMode", "SimNodeSettings", "SimConfig", "SIM_SPECS", "TRACE_COLUMNS", "build_sim", "SimNode", "main"]
 
 NODE_NAME = "crane_sim"
+# trace_file columns: sample time, true state at it, the command held over [t, t + dt), what was
+# published as measured positions, and 1 if that command arrived after this sample went out.
+TRACE_COLUMNS = ("t", "x", "theta", "x_dot", "theta_dot", "u", "x_measured", "theta_measured", "fresh")
+_TRACE_LIMIT = 3_600_000  # rows kept (an hour at 1 kHz); later steps are not traced
 
 
 class SimMode(enum.Enum):
@@ -89,6 +95,7 @@ class SimNodeSettings:
     qos_reliability: Reliability = Reliability.RELIABLE
     qos_depth: int = 1
     diagnostics_period: float = 1.0  # [s]
+    trace_file: str = ""  # CSV of every step (TRACE_COLUMNS), written when the node stops; "" = none
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "mode", as_enum(SimMode, self.mode, "mode"))
@@ -189,6 +196,7 @@ _NODE_TABLE: dict[str, Range | str] = {
     "qos_reliability": "QoS of joint_states and voltage_cmd: reliable or best_effort",
     "qos_depth": (1, 10000, "QoS keep-last depth of joint_states and voltage_cmd"),
     "diagnostics_period": (0.0, 3600.0, "period of /diagnostics [s]"),
+    "trace_file": "CSV of every step (t, true state, applied command, measurements), written at exit; '' = none",
 }
 _NODE_LIVE = ("lockstep_timeout", "duration")  # node settings that may change at run time
 
@@ -241,6 +249,8 @@ class SimNode(Node):
             self._resume.set()
         self._reset_requested = False
         self._finished = False
+        self._trace: list[tuple[float, ...]] | None = [] if s.trace_file else None
+        self._last_sample: Sample | None = None
 
         self._u = 0.0  # latest command [V]
         self._cmd_seq = 0  # commands received
@@ -291,6 +301,7 @@ class SimNode(Node):
 
     def _publish_sample(self, smp: Sample) -> None:
         """Publish sample k; caller holds the lock."""
+        self._last_sample = smp
         msg = JointState()
         msg.header.stamp = _stamp(smp.stamp_ns)
         msg.name = self._names
@@ -320,8 +331,10 @@ class SimNode(Node):
     def _step_and_publish(self) -> None:
         """Hold the latest command over one period, then publish the next sample; caller holds the lock."""
         run = self._run
-        if self._cmd_seq == self._answered_seq:
+        fresh = self._cmd_seq != self._answered_seq
+        if not fresh:
             self._counts["missed"] += 1
+        self._trace_row(fresh)
         run.step(self._u)
         self._counts["steps"] += 1
         self._win_steps += 1
@@ -329,6 +342,32 @@ class SimNode(Node):
         n = self._cfg.settings.steps
         if n and run.k >= n:
             self._finish()
+
+    def _trace_row(self, fresh: bool) -> None:
+        smp = self._last_sample
+        if self._trace is None or smp is None or len(self._trace) >= _TRACE_LIMIT:
+            return
+        st = self._run.state
+        self._trace.append((smp.stamp_ns * 1e-9, st.x, st.theta, st.x_dot, st.theta_dot, self._u, smp.x, smp.theta,
+                            float(fresh)))
+
+    def write_trace(self) -> None:
+        """Write trace_file (the last sample with the last command received)."""
+        path = self._cfg.settings.trace_file
+        if self._trace is None or not path:
+            return
+        with self._lock:
+            self._trace_row(self._cmd_seq != self._answered_seq)
+            rows = list(self._trace)
+        try:
+            with open(path, "w", newline="") as fh:
+                w = csv.writer(fh)
+                w.writerow(TRACE_COLUMNS)
+                w.writerows([f"{v:.17g}" for v in row] for row in rows)
+        except OSError as exc:
+            self._log.error(f"cannot write trace_file {path}: {exc.strerror}")
+            return
+        self._log.info(f"trace of {len(rows)} samples written to {path}")
 
     def _finish(self) -> None:
         if self._finished:
@@ -404,11 +443,15 @@ class SimNode(Node):
             delay = deadline - time.monotonic_ns()
             if delay > 0:
                 time.sleep(delay * 1e-9)
-            elif -delay > 100 * dt_ns:  # far behind (machine stalled): drop the backlog
-                deadline = time.monotonic_ns()
             with self._lock:
-                if time.monotonic_ns() - deadline > dt_ns // 2:
+                late = time.monotonic_ns() - deadline
+                if late > dt_ns // 2:
                     self._counts["late"] += 1
+                if late > dt_ns:
+                    # Fell behind (the machine was busy): re-anchor rather than burst through the
+                    # missed periods faster than the controller can answer; sim time falls behind
+                    # the wall clock instead (real_time_factor < 1), as Gazebo does.
+                    deadline += late
                 if self._paused:
                     continue
                 if self._reset_requested:
@@ -522,6 +565,8 @@ class SimNode(Node):
 def main(args: list[str] | None = None) -> int:
     if not init_rclpy(args, NODE_NAME):
         return 2
+    # The realtime thread must get the GIL back soon after its deadline (the default is 5 ms).
+    sys.setswitchinterval(0.0002)
     try:
         node = SimNode()
     except ValueError as exc:
@@ -535,6 +580,7 @@ def main(args: list[str] | None = None) -> int:
         pass
     finally:
         node.stop()
+        node.write_trace()
         node.destroy_node()  # type: ignore[no-untyped-call]
         rclpy.try_shutdown()
     return 0
