@@ -14,7 +14,8 @@ Parameters:
   topics    (string[]) topic names, relative to the node's namespace or absolute; crane topics by
             name, any other as 'name:pkg/msg/Type'
   duration  (double, s) stop by itself after this wall-clock time; 0 = until a signal
-  qos_depth (int) history depth of each subscription; deep enough for a 1 kHz burst
+  qos_depth (int) history depth of each subscription: 10 s of a 1 kHz topic, so a stalled
+            recorder (a loaded machine) catches up instead of losing samples
   qos_reliability (string) reliable (default, as the crane nodes publish; lost samples are resent) |
             best_effort (also matches best-effort publishers)
 """
@@ -80,7 +81,7 @@ class RecorderNode(Node):
         self.duration = float(self.declare_parameter("duration", 0.0, ParameterDescriptor(
             description="stop after this wall-clock time [s]; 0 = until SIGINT/SIGTERM", read_only=True,
             floating_point_range=[FloatingPointRange(from_value=0.0, to_value=1e9)])).value)
-        depth = int(self.declare_parameter("qos_depth", 1000, ParameterDescriptor(
+        depth = int(self.declare_parameter("qos_depth", 10000, ParameterDescriptor(
             description="history depth of each subscription", read_only=True,
             integer_range=[IntegerRange(from_value=1, to_value=100000)])).value)
         reliability = self.declare_parameter("qos_reliability", "reliable", ParameterDescriptor(
