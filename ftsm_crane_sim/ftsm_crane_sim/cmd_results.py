@@ -123,11 +123,6 @@ def _fmt(v: float, spec: str = ".3g") -> str:
     return "—" if v is None or (isinstance(v, float) and math.isnan(v)) else format(v, spec)
 
 
-def _nanmax(values: Sequence[float]) -> float:
-    finite = [v for v in values if not math.isnan(v)]
-    return max(finite) if finite else math.nan
-
-
 def _seconds(v: float) -> str:
     return "not settled" if math.isnan(v) else f"{v:.2f} s"
 
@@ -163,34 +158,60 @@ def _gains_table(columns: Sequence[tuple[str, ControllerConfig]]) -> str:
     return "\n".join(lines) + "\n"
 
 
+LATE = 2.0  # [s] "late swing": max |theta| over the last LATE seconds of a run (defined, settled or not)
+
+
 @dataclass(frozen=True)
 class _Robustness:
     label: str
     metrics: list[Metrics]  # per evaluation plant
+    late_swing: list[float]  # [rad] per evaluation plant
 
 
 def _evaluate_on_plants(label: str, cfg: ControllerConfig, base: Scenario,
                         plants: Sequence[PlantVariant]) -> _Robustness:
     scs = [replace(base, controller=cfg, plant_crane=v.crane, plant=v.options) for v in plants]
     batch = simulate_batch(scs)
-    return _Robustness(label, [batch.metrics(i) for i in range(len(scs))])
+    assert batch.signals is not None
+    late = batch.t >= batch.t[-1] - LATE
+    swing = np.abs(batch.signals["theta"][late]).max(axis=0)
+    return _Robustness(label, [batch.metrics(i) for i in range(len(scs))], [float(v) for v in swing])
 
 
 def _robust_table(rows: Sequence[_Robustness]) -> str:
-    lines = ["| gains | mean ITSE | worst ITSE | worst peak swing [rad] | worst residual swing [rad] | "
-             "worst settling [s] | not settled | worst peak \\|u\\| [V] | mean TV(u) [V] |",
-             "|---|---:|---:|---:|---:|---:|---:|---:|---:|"]
+    lines = [r"| gains | mean ITSE | worst ITSE | settled (2 % band) | worst settling [s] | worst \|final error\| [mm] "
+             rf"| worst peak swing [rad] | worst late swing [rad] (last {LATE:g} s) | worst peak \|u\| [V] "
+             "| mean TV(u) [V] |",
+             "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
     for r in rows:
         m = r.metrics
-        settle = [x.settling_time for x in m]
-        unsettled = sum(math.isnan(s) for s in settle)
-        settled = [s for s in settle if not math.isnan(s)]
+        settled = [x.settling_time for x in m if not math.isnan(x.settling_time)]
         lines.append(
             f"| {r.label} | {np.mean([x.itse for x in m]):.4g} | {max(x.itse for x in m):.4g} | "
-            f"{max(x.peak_swing for x in m):.4f} | {_fmt(_nanmax([x.residual_swing for x in m]), '.4f')} | "
-            f"{_fmt(max(settled) if settled else math.nan, '.3f')} | {unsettled} of {len(m)} | "
-            f"{max(x.peak_voltage for x in m):.2f} | {np.mean([x.chattering for x in m]):.4g} |")
+            f"{len(settled)} of {len(m)} | {_fmt(max(settled) if settled else math.nan, '.3f')} | "
+            f"{1e3 * max(abs(x.final_error) for x in m):.1f} | {max(x.peak_swing for x in m):.4f} | "
+            f"{max(r.late_swing):.4f} | {max(x.peak_voltage for x in m):.2f} | "
+            f"{np.mean([x.chattering for x in m]):.4g} |")
     return "\n".join(lines) + "\n"
+
+
+def _robust_notes(rows: Sequence[_Robustness], plants: Sequence[PlantVariant]) -> list[str]:
+    paper, nominal, robust = rows
+    worst = {r.label: max(m.itse for m in r.metrics) for r in rows}
+    settled = {r.label: sum(not math.isnan(m.settling_time) for m in r.metrics) for r in rows}
+    db_max = max(v.options.deadband for v in plants)
+    err = 1e3 * max(abs(m.final_error) for m, v in zip(paper.metrics, plants, strict=True)
+                    if v.options.deadband == db_max)
+    return [
+        f"- Worst-case ITSE: robust {worst[robust.label]:.3g}, nominal {worst[nominal.label]:.3g} "
+        f"({_pct(worst[robust.label], worst[nominal.label])}), paper {worst[paper.label]:.3g}; "
+        f"mean ITSE {np.mean([m.itse for m in robust.metrics]):.3g} against "
+        f"{np.mean([m.itse for m in nominal.metrics]):.3g}.",
+        f"- Runs that end inside the 2 % band: robust {settled[robust.label]}, nominal {settled[nominal.label]}, "
+        f"paper {settled[paper.label]} of {len(plants)}. A deadband swallows the small voltages of the last "
+        f"centimetres, so the cart stops short: with the paper's gains by up to {err:.0f} mm at "
+        f"Δ = {db_max:g} V.",
+    ]
 
 
 def _plot_robustness(rows: Sequence[_Robustness], plants: Sequence[PlantVariant], path: Path) -> None:
@@ -201,18 +222,20 @@ def _plot_robustness(rows: Sequence[_Robustness], plants: Sequence[PlantVariant]
 
     ropes = sorted({v.crane.l for v in plants})
     dbs = sorted({v.options.deadband for v in plants})
-    fig, (a1, a2) = plt.subplots(1, 2, figsize=(10, 4))
+    fig, (a1, a2, a3) = plt.subplots(1, 3, figsize=(13, 4))
     for r in rows:
-        itse = [max(m.itse for m, v in zip(r.metrics, plants, strict=True) if v.crane.l == lv) for lv in ropes]
-        res = [_nanmax([m.residual_swing for m, v in zip(r.metrics, plants, strict=True)
-                        if v.options.deadband == d]) for d in dbs]
-        a1.plot(ropes, itse, "o-", label=r.label)
-        a2.plot(dbs, res, "o-", label=r.label)
+        by = list(zip(r.metrics, r.late_swing, plants, strict=True))
+        a1.plot(ropes, [max(m.itse for m, _, v in by if v.crane.l == lv) for lv in ropes], "o-", label=r.label)
+        a2.plot(dbs, [1e3 * max(abs(m.final_error) for m, _, v in by if v.options.deadband == d) for d in dbs],
+                "o-", label=r.label)
+        a3.plot(dbs, [max(w for _, w, v in by if v.options.deadband == d) for d in dbs], "o-", label=r.label)
     a1.set_xlabel("plant rope length l [m] (controller model: 1 m)")
     a1.set_ylabel("worst ITSE over payload and deadband")
     a2.set_xlabel("plant deadband Δ [V]")
-    a2.set_ylabel("worst residual swing [rad]")
-    for a in (a1, a2):
+    a2.set_ylabel("worst |final cart error| [mm]")
+    a3.set_xlabel("plant deadband Δ [V]")
+    a3.set_ylabel(f"worst swing in the last {LATE:g} s [rad]")
+    for a in (a1, a2, a3):
         a.grid(True, alpha=0.3)
         a.legend(fontsize="small")
     fig.tight_layout()
@@ -357,6 +380,8 @@ def write_report(out: Path, st: ReportSettings, *, quiet: bool = False, command:
         "",
         _robust_table(evals),
         _gains_table(sets),
+        *_robust_notes(evals, eval_plants),
+        "",
         "![robustness](robust.png)",
         "",
         f"The plant where nominal tuning does worst (ITSE {evals[1].metrics[worst_i].itse:.3g}): {worst.label}. "
