@@ -107,7 +107,8 @@ class NodeProcess:
 
     @property
     def output(self) -> str:
-        self._fh.flush()
+        if not self._fh.closed:
+            self._fh.flush()
         return self.log.read_text(errors="replace")
 
     def running(self) -> bool:
@@ -162,6 +163,11 @@ class Probe:
         self.node = node
         self.executor = executor
         self._subs: dict[str, Any] = {}
+
+    def wait_exit(self, proc: NodeProcess, timeout: float) -> int:
+        """Spin (so this node keeps answering) until `proc` ends by itself; its exit code."""
+        self.spin_until(lambda: not proc.running(), timeout, f"{proc.exe} to end", proc.describe)
+        return proc.wait(1.0)
 
     def spin_for(self, seconds: float) -> None:
         end = time.monotonic() + seconds

@@ -45,7 +45,7 @@ class SampledPlant:
         seed: int = 0,
     ) -> None:
         dt_ns = round(dt * 1e9)
-        if dt_ns < 1000 or abs(dt_ns * 1e-9 - dt) > 1e-12:
+        if dt_ns < 1000 or abs(dt * 1e9 - dt_ns) > 1e-3:
             raise ValueError(f"dt must be a whole number of nanoseconds and at least 1 us, got {dt!r} s")
         self.dt = dt
         self.dt_ns = dt_ns

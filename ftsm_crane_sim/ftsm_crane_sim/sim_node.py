@@ -102,6 +102,8 @@ class SimNodeSettings:
         object.__setattr__(self, "qos_reliability", as_enum(Reliability, self.qos_reliability, "qos_reliability"))
         if not (math.isfinite(self.dt) and 1e-6 <= self.dt <= 0.1):
             raise ValueError(f"dt must be in [1e-6, 0.1] s, got {self.dt!r}")
+        if abs(self.dt * 1e9 - round(self.dt * 1e9)) > 1e-3:
+            raise ValueError(f"dt must be a whole number of nanoseconds (stamps are k * dt exactly), got {self.dt!r} s")
         if not 1 <= self.substeps <= 1000:
             raise ValueError(f"substeps must be in 1..1000, got {self.substeps}")
         for name in ("initial_x", "initial_theta"):
