@@ -334,6 +334,9 @@ class BridgeNode(Node):
 def main(args: list[str] | None = None) -> int:
     if not init_rclpy(args, NODE_NAME):
         return 2
+    # Two threads share the GIL (serial reader, executor); a thread that wants it otherwise waits
+    # up to the 5 ms default switch interval, which would delay samples and commands by as much.
+    sys.setswitchinterval(0.0002)
     try:
         node = BridgeNode()
     except ValueError as exc:

@@ -18,6 +18,10 @@ Fault injection for tests: corrupt or drop a fraction of the outgoing bytes, res
 (`--restart-at`, or SIGUSR1: clock and sequence numbers from 0, watchdog idle, HELLO), close the
 pty and open a new one after a gap at the same `--link` path (`--reopen-at`, or SIGUSR2).
 `--log CSV` writes one row per tick with the true plant state; `--stats JSON` the counters.
+
+A tick that wakes late is caught up at once (the crane keeps real time); when the process falls
+further behind than `--max-lag-ms` (not scheduled on a loaded machine) the backlog is dropped and
+the crane pauses, counted as a stall, so MCU time and physics stay consistent.
 """
 
 from __future__ import annotations
@@ -438,7 +442,7 @@ class RunOptions:
     stats: Path | None = None
     link: Path | None = None
     quiet: bool = False
-    max_behind: int = 100  # ticks behind the wall clock before the backlog is dropped
+    max_lag: float = 0.01  # [s] behind the wall clock before the backlog is dropped (the crane pauses)
     events: list[str] = field(default_factory=list)
 
 
@@ -499,7 +503,8 @@ def run(mcu: VirtualMcu, opts: RunOptions) -> dict[str, Any]:
     reopen_ticks = sorted(round(t * 1e9 / period_ns) for t in opts.reopen_at)
     end_ticks = round(opts.duration * 1e9 / period_ns) if opts.duration > 0 else None
     reopen_k: int | None = None  # tick at which a closed pty comes back
-    late = stalls = 0
+    late = stalls = stalled_ns = 0
+    max_lag_ns = max(round(opts.max_lag * 1e9), period_ns)
     max_late_ns = 0
     lost_port_down = 0
     reopens = 0
@@ -510,8 +515,12 @@ def run(mcu: VirtualMcu, opts: RunOptions) -> dict[str, Any]:
             delay = deadline - time.monotonic_ns()
             if delay > 0:
                 time.sleep(delay * 1e-9)
-            elif -delay > opts.max_behind * period_ns:  # machine stalled: pause the crane rather than race
+            elif -delay > max_lag_ns:
+                # This process was not scheduled for a while (a loaded machine, never a real MCU). Racing
+                # through the missed ticks would hold one command over all of them with no chance for the
+                # host to answer, and trip the watchdog; instead the crane pauses and MCU time stretches.
                 stalls += 1
+                stalled_ns += -delay
                 deadline = time.monotonic_ns()
             elif -delay > period_ns // 2:
                 late += 1
@@ -553,7 +562,7 @@ def run(mcu: VirtualMcu, opts: RunOptions) -> dict[str, Any]:
             if log is not None and mcu.last is not None:
                 r = mcu.last
                 log.writerow((f"{r.t:.6f}", r.t_us, f"{r.x:.9g}", f"{r.theta:.9g}", f"{r.x_dot:.9g}",
-                              f"{r.theta_dot:.9g}", r.cart_adc, r.swing_adc, f"{r.applied_v:.6g}", r.flags,
+                              f"{r.theta_dot:.9g}", r.cart_adc, r.swing_adc, f"{r.applied_v:.12g}", r.flags,
                               r.wd_mode, r.commands, int(pty.is_open)))
             if end_ticks is not None and run_k is not None and run_k + 1 >= end_ticks:
                 break
@@ -566,6 +575,7 @@ def run(mcu: VirtualMcu, opts: RunOptions) -> dict[str, Any]:
         "late_ticks": late,
         "max_late_us": max_late_ns / 1000.0,
         "stalls": stalls,
+        "stalled_s": stalled_ns * 1e-9,
         "wall_time_s": (time.monotonic_ns() - t_start) * 1e-9,
         "plant_time_s": mcu.t,
         "on_time_share": c.ticks_fresh_command / c.ticks_controlled if c.ticks_controlled else None,
@@ -660,6 +670,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--calibration-readings", type=Path, metavar="CSV",
                    help="write raw potentiometer readings at known positions (input of `ftsm-crane calibrate`) "
                         "and exit")
+    p.add_argument("--max-lag-ms", type=float, default=10.0, metavar="MS",
+                   help="when this process falls further behind its deadlines than this (a loaded machine), "
+                        "the crane pauses instead of racing through the missed ticks (default 10)")
     p.add_argument("--quiet", action="store_true", help="no status lines on stderr")
     return p
 
@@ -685,6 +698,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             n = write_calibration_readings(args.calibration_readings, setup.sensors, setup.options.seed)
             print(f"{PROGRAM}: {n} readings written to {args.calibration_readings}", file=sys.stderr)
             return 0
+        if not (math.isfinite(args.max_lag_ms) and args.max_lag_ms > 0.0):
+            raise ValueError(f"--max-lag-ms must be > 0, got {args.max_lag_ms}")
         if args.link is not None and not args.link.parent.is_dir():
             raise ValueError(f"--link {args.link}: directory {args.link.parent} does not exist")
         mcu = setup.build()
@@ -693,7 +708,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     opts = RunOptions(duration=args.duration, epoch_first_command=args.epoch == "first-command",
                       restart_at=tuple(args.restart_at), reopen_at=tuple(args.reopen_at), reopen_gap=args.reopen_gap,
-                      log=args.log, stats=args.stats, link=args.link, quiet=args.quiet)
+                      log=args.log, stats=args.stats, link=args.link, quiet=args.quiet,
+                      max_lag=args.max_lag_ms * 1e-3)
     run(mcu, opts)
     return 0
 

@@ -1,0 +1,326 @@
+"""The hardware path end to end over a real pseudo-terminal: virtual_mcu <-pty-> serial_bridge <-DDS-> ftsm_controller.
+
+Every run is the paper's 1.5 m step with the Table 1 gains. The virtual MCU logs the true plant
+state and the voltage it applied at every tick; the metrics come from that log, from the first
+COMMAND on (the move starts at the controller's first state). Faults are injected by the
+virtual MCU (corrupted or dropped bytes, a restart, the port closing and coming back) or by
+the test (the bridge killed, NaN/inf/too large voltages on voltage_cmd). The assertions are on
+physics and behaviour; the waits are generous deadlines for a loaded machine.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import signal
+import subprocess
+import sys
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+import pytest
+from diagnostic_msgs.msg import DiagnosticArray
+from rclpy.qos import QoSProfile, ReliabilityPolicy
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64
+
+from ftsm_crane_bridge.protocol import StatusFlags
+from ftsm_crane_bridge.watchdog import WatchdogMode
+from ftsm_crane_control.metrics import Metrics, compute_metrics
+from ftsm_crane_control.model import CraneParams
+from ftsm_crane_control.resources import config_path
+from ftsm_crane_sim.simulator import Scenario, simulate
+
+pytestmark = [pytest.mark.ros, pytest.mark.timeout(90)]
+
+BIN = Path(sys.executable).parent
+FTSM_YAML = config_path("ftsm_crane_control", "ftsm.yaml")
+BRIDGE_YAML = config_path("ftsm_crane_bridge", "serial_bridge.yaml")
+TARGET = 1.5  # [m]
+RUN = 6.5  # [s] of MCU time after the first command: the move settles in about 3.5 s
+LSB = 20.0 / 4096  # the virtual MCU's 12-bit DAC over +-10 V [V]
+TRIPPED = int(StatusFlags.WATCHDOG_TRIPPED)
+
+# The paper's simulation figures, as the task states them (sec. 4 of the paper notes).
+SETTLE = (3.0, 4.0)  # [s]
+PEAK_SPEED = (0.9, 1.4)  # [m/s]
+PEAK_SWING = (0.2, 0.35)  # [rad]
+PEAK_VOLTAGE = (6.0, 10.0)  # [V]
+
+
+@dataclass
+class McuLog:
+    t: npt.NDArray[np.float64]
+    x: npt.NDArray[np.float64]
+    theta: npt.NDArray[np.float64]
+    x_dot: npt.NDArray[np.float64]
+    theta_dot: npt.NDArray[np.float64]
+    u: npt.NDArray[np.float64]
+    flags: npt.NDArray[np.int64]
+    mode: npt.NDArray[np.int64]
+    commands: npt.NDArray[np.int64]
+    port_open: npt.NDArray[np.int64]
+
+    @property
+    def start(self) -> int:
+        """Row of the first COMMAND: the move starts there."""
+        idx = np.nonzero(self.commands > 0)[0]
+        assert len(idx), "the virtual MCU never received a COMMAND"
+        return int(idx[0])
+
+    def energy(self) -> npt.NDArray[np.float64]:
+        """Mechanical energy of the crane [J] (as Plant.energy), zero at rest with the payload hanging."""
+        p = CraneParams()
+        kin = 0.5 * (p.mc + p.mp) * self.x_dot**2 + p.mp * p.l * np.cos(self.theta) * self.x_dot * self.theta_dot
+        kin += 0.5 * p.mp * p.l**2 * self.theta_dot**2
+        return np.asarray(kin + p.mp * p.g * p.l * (1.0 - np.cos(self.theta)), dtype=np.float64)
+
+    def metrics(self) -> Metrics:
+        i = self.start
+        return compute_metrics(self.t[i:], self.x[i:], self.theta[i:], self.x_dot[i:], self.u[i:],
+                               np.full(len(self.t) - i, TARGET), target=TARGET, start=float(self.x[i]))
+
+
+class VirtualMcu:
+    """The virtual_mcu program, with a symlinked pty, a tick log and its counters."""
+
+    def __init__(self, tmp: Path, *args: str, run: float = RUN) -> None:
+        self.link = tmp / "mcu"
+        self.log_path, self.stats_path = tmp / "mcu.csv", tmp / "mcu_stats.json"
+        self.err_path = tmp / "virtual_mcu.log"
+        self._err = open(self.err_path, "w")
+        self.proc = subprocess.Popen(
+            [str(BIN / "virtual_mcu"), "--link", str(self.link), "--log", str(self.log_path), "--stats",
+             str(self.stats_path), "--epoch", "first-command", "--duration", str(run), *args],
+            stdout=subprocess.PIPE, stderr=self._err, text=True)
+        assert self.proc.stdout is not None
+        self.path = self.proc.stdout.readline().strip()
+        assert self.path.startswith("/dev/pts/"), self.output()
+
+    def done(self) -> bool:
+        return self.proc.poll() is not None
+
+    def stop(self) -> int:
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGINT)
+            try:
+                self.proc.wait(10)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait()
+        self._err.close()
+        return self.proc.returncode
+
+    def output(self) -> str:
+        self._err.flush()
+        return self.err_path.read_text()
+
+    def stats(self) -> dict[str, Any]:
+        data: dict[str, Any] = json.loads(self.stats_path.read_text())
+        return data
+
+    def log(self) -> McuLog:
+        with open(self.log_path) as fh:
+            rows = list(csv.DictReader(fh))
+        col = {k: np.array([float(r[k]) for r in rows]) for k in rows[0]}
+        i = {k: col[k].astype(np.int64) for k in ("flags", "wd_mode", "commands", "port_open")}
+        return McuLog(col["t"], col["x"], col["theta"], col["x_dot"], col["theta_dot"], col["applied_v"], i["flags"],
+                      i["wd_mode"], i["commands"], i["port_open"])
+
+@pytest.fixture
+def mcu_factory(tmp_path: Path) -> Iterator[Any]:
+    made: list[VirtualMcu] = []
+
+    def make(*args: str, run: float = RUN) -> VirtualMcu:
+        m = VirtualMcu(tmp_path, *args, run=run)
+        made.append(m)
+        return m
+
+    yield make
+    for m in made:
+        m.stop()
+
+
+class Diagnostics:
+    """Every /diagnostics status of one node, oldest first, as {key: value} plus level and message."""
+
+    def __init__(self, probe: Any) -> None:
+        self.box: list[DiagnosticArray] = probe.collect(DiagnosticArray, "/diagnostics")
+
+    def of(self, node: str) -> list[dict[str, str]]:
+        out = []
+        for arr in self.box:
+            for st in arr.status:
+                if st.name == node:
+                    d = {kv.key: kv.value for kv in st.values}
+                    d["_message"], d["_level"] = st.message, str(st.level[0])
+                    out.append(d)
+        return out
+
+    def last(self, node: str, **where: str) -> dict[str, str]:
+        matching = [d for d in self.of(node) if all(d.get(k) == v for k, v in where.items())]
+        assert matching, f"no /diagnostics from {node} with {where}; got {self.of(node)[-3:]}"
+        return matching[-1]
+
+
+def start_loop(start_node: Any, mcu: VirtualMcu, **bridge: object) -> tuple[Any, Any]:
+    b = start_node("serial_bridge", params_file=BRIDGE_YAML, params={"port": str(mcu.link), **bridge})
+    c = start_node("ftsm_controller", params_file=FTSM_YAML, params={"enabled": True, "initial_target": TARGET})
+    return b, c
+
+
+def run_to_end(probe: Any, mcu: VirtualMcu, *nodes: Any, timeout: float = 60.0) -> None:
+    probe.spin_until(mcu.done, timeout, "the virtual MCU to finish its run",
+                     lambda: mcu.output()[-2000:] + "".join(n.output[-1500:] for n in nodes))
+    assert mcu.proc.returncode == 0, mcu.output()
+    probe.spin_for(0.3)  # the bridge reports the lost port at once; take that report too
+
+
+def assert_paper_bounds(m: Metrics) -> None:
+    assert SETTLE[0] <= m.settling_time <= SETTLE[1], m
+    assert PEAK_SPEED[0] <= m.peak_speed <= PEAK_SPEED[1], m
+    assert PEAK_SWING[0] <= m.peak_swing <= PEAK_SWING[1], m
+    assert PEAK_VOLTAGE[0] <= m.peak_voltage <= PEAK_VOLTAGE[1], m
+    assert abs(m.final_error) < 0.02 * TARGET, m
+
+
+@pytest.fixture(scope="module")
+def simulated() -> Metrics:
+    """The in-process simulator's run of the same step (ideal sensors, no delay)."""
+    r = simulate(Scenario(target=TARGET, duration=RUN))
+    return compute_metrics(r.t, r.x, r.theta, r.x_dot, r.u, r.x_ref, target=TARGET, start=0.0)
+
+
+def test_closed_loop_over_the_pty_settles_like_the_simulator(start_node: Any, probe: Any, mcu_factory: Any,
+                                                             simulated: Metrics) -> None:
+    mcu = mcu_factory()
+    diag = Diagnostics(probe)
+    bridge, ctrl = start_loop(start_node, mcu)
+    run_to_end(probe, mcu, bridge, ctrl)
+    m = mcu.log().metrics()
+    assert_paper_bounds(m)
+    # Like the simulator: 12-bit ADC and DAC, estimated velocities and a one-period delay change little.
+    assert abs(m.settling_time - simulated.settling_time) < 0.4, (m, simulated)
+    for name in ("peak_speed", "peak_swing", "peak_voltage"):
+        assert getattr(m, name) == pytest.approx(getattr(simulated, name), rel=0.15), name
+    b = diag.last("/serial_bridge", state="connected")
+    assert b["crc_errors_total"] == "0" and b["framing_errors_total"] == "0" and b["mcu_restarts_total"] == "0"
+    assert int(b["states_published_total"]) > 1000 and b["mcu_protocol_version"] == "1"
+    assert diag.last("/ftsm_controller")["stamp_backwards_total"] == "0"
+
+
+@pytest.mark.parametrize("fault", ["corrupt", "drop"])
+def test_loop_settles_through_one_percent_bad_bytes(start_node: Any, probe: Any, mcu_factory: Any,
+                                                    fault: str) -> None:
+    mcu = mcu_factory(f"--{fault}", "0.01")
+    diag = Diagnostics(probe)
+    bridge, ctrl = start_loop(start_node, mcu)
+    run_to_end(probe, mcu, bridge, ctrl)
+    assert_paper_bounds(mcu.log().metrics())
+    b = diag.last("/serial_bridge", state="connected")
+    st = mcu.stats()
+    assert st["bytes_corrupted" if fault == "corrupt" else "bytes_dropped"] > 0
+    assert int(b["frames_lost_total"]) > 0 and int(b["sequence_gaps_total"]) > 0
+    assert int(b["bytes_discarded_total"]) > 0
+    if fault == "corrupt":
+        assert int(b["crc_errors_total"]) > 0, "bad CRCs are counted"
+    assert int(b["crc_errors_total"]) + int(b["framing_errors_total"]) > 0
+
+
+def test_mcu_restart_mid_move_is_ridden_through(start_node: Any, probe: Any, mcu_factory: Any) -> None:
+    mcu = mcu_factory("--restart-at", "1.5")
+    diag = Diagnostics(probe)
+    bridge, ctrl = start_loop(start_node, mcu)
+    run_to_end(probe, mcu, bridge, ctrl)
+    assert mcu.stats()["restarts"] == 1
+    assert_paper_bounds(mcu.log().metrics())
+    b = diag.last("/serial_bridge", state="connected")
+    assert b["mcu_restarts_total"] == "1" and b["reconnects_total"] == "0"
+    assert diag.last("/ftsm_controller")["stamp_backwards_total"] == "0", "stamps stay monotonic across the reboot"
+
+
+def test_port_closing_and_reappearing_is_recovered_by_itself(start_node: Any, probe: Any, mcu_factory: Any) -> None:
+    mcu = mcu_factory("--reopen-at", "1.5", "--reopen-gap", "0.5", run=8.0)
+    diag = Diagnostics(probe)
+    bridge, ctrl = start_loop(start_node, mcu)
+    run_to_end(probe, mcu, bridge, ctrl)
+    log = mcu.log()
+    gone = np.nonzero(log.port_open == 0)[0]
+    assert len(gone) > 400, "the port was gone for 0.5 s"
+    tripped = gone[(log.flags[gone] & TRIPPED) != 0]
+    assert len(tripped) and log.t[tripped[0]] - log.t[gone[0]] <= 0.051, "the MCU watchdog stopped the motor"
+    assert np.all(log.u[tripped[0]:gone[-1] + 1] == 0.0)
+    i = log.start
+    assert abs(log.x[-1] - TARGET) < 0.02 * TARGET, "the move completed after the port came back"
+    assert np.max(np.abs(log.theta[-500:])) < 0.03
+    assert log.commands[-1] > log.commands[gone[-1]] + 1000, "commands flowed again"
+    b = diag.last("/serial_bridge", state="connected", reconnects_total="1")
+    assert b["link_losses_total"] == "1" and int(b["io_errors_total"]) >= 1
+    lost = [d for d in diag.of("/serial_bridge") if d["state"] == "disconnected"]
+    assert lost and lost[0]["_level"] == "2" and "port lost" in lost[0]["_message"], "reported when it happened"
+    assert log.t[-1] - log.t[i] >= 7.9
+
+
+def test_killed_bridge_lets_the_mcu_watchdog_zero_the_voltage(start_node: Any, probe: Any,
+                                                              mcu_factory: Any) -> None:
+    mcu = mcu_factory(run=3.0)
+    bridge, ctrl = start_loop(start_node, mcu)
+    seen: list[JointState] = []
+    probe.node.create_subscription(JointState, "joint_states", seen.append,
+                                   QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT))
+    probe.spin_until(lambda: bool(seen) and seen[-1].position[0] > 0.3, 40, "the cart to be moving",
+                     lambda: bridge.output[-1500:] + ctrl.output[-1500:] + mcu.output())
+    bridge.proc.kill()  # no goodbye: no 0 V command from the bridge
+    run_to_end(probe, mcu, ctrl)
+    log = mcu.log()
+    last = int(np.nonzero(np.diff(log.commands) > 0)[0][-1]) + 1  # row of the last COMMAND received
+    held = log.u[last]
+    assert abs(held) > 0.5, "the motor was driven when the bridge died"
+    trip = last + int(np.argmax(log.flags[last:] & TRIPPED))
+    assert log.flags[trip] & TRIPPED and log.mode[trip] == WatchdogMode.TRIPPED
+    assert log.t[trip] - log.t[last] == pytest.approx(0.050, abs=0.0015), "within the 50 ms timeout"
+    assert np.all(log.u[last:trip] == held), "the last command is held until the timeout"
+    assert np.all(log.u[trip:] == 0.0) and np.all(log.flags[trip:] & TRIPPED), "latched"
+    e = log.energy()[trip:]
+    assert np.all(np.diff(e) <= 1e-6), "at 0 V the crane only loses energy (back-EMF braking)"
+    assert e[-1] < 0.5 * e[0]
+
+
+def test_nan_inf_and_too_large_commands_never_reach_the_motor(start_node: Any, probe: Any, mcu_factory: Any) -> None:
+    # Generous timeouts: a stalled test process must not look like a stale command here.
+    mcu = mcu_factory("--watchdog-ms", "500", run=3.0)
+    diag = Diagnostics(probe)
+    bridge = start_node("serial_bridge", params_file=BRIDGE_YAML,
+                        params={"port": str(mcu.link), "voltage_max": 5.0, "command_timeout": 0.2})
+    pub = probe.node.create_publisher(Float64, "voltage_cmd", QoSProfile(depth=1,
+                                                                          reliability=ReliabilityPolicy.RELIABLE))
+    probe.spin_until(lambda: pub.get_subscription_count() > 0 and any(
+        d["state"] == "connected" for d in diag.of("/serial_bridge")), 40, "the bridge, connected",
+        lambda: bridge.output[-2000:])
+    plan = [(2.0, 0.4), (float("nan"), 0.3), (50.0, 0.3), (float("inf"), 0.3), (1.0, 0.3)]
+    for volts, seconds in plan:
+        n = int(seconds / 0.005)
+        for _ in range(n):  # a command every 5 ms
+            pub.publish(Float64(data=volts))
+            probe.spin_for(0.005)
+    run_to_end(probe, mcu, bridge)
+    log = mcu.log()
+    i = log.start
+    runs = []  # (watchdog mode, applied voltage) in the order they occurred
+    for mode, u in zip(log.mode[i:], log.u[i:], strict=True):
+        if not runs or runs[-1] != (mode, u):
+            runs.append((int(mode), float(u)))
+    enabled, disabled = int(WatchdogMode.ENABLED), int(WatchdogMode.DISABLED)
+    dac2 = 410 * LSB  # 2.0 V through the DAC
+    expected = [(enabled, dac2), (disabled, 0.0), (enabled, 5.0), (disabled, 0.0), (enabled, 1.0009765625)]
+    assert runs[:5] == expected, f"mode/voltage runs seen by the MCU: {runs}"
+    assert np.max(np.abs(log.u)) <= 5.0, "nothing above voltage_max ever applied"
+    assert runs[5:6] == [(disabled, 0.0)] and runs[-1] == (int(WatchdogMode.TRIPPED), 0.0), \
+        "then the stale command gives 0 V at once, and the watchdog trips later"
+    b = diag.last("/serial_bridge", state="connected")
+    assert int(b["commands_nonfinite_total"]) >= 2 and int(b["commands_clamped_total"]) >= 1
+    assert int(b["stale_zero_commands_total"]) == 1
