@@ -41,6 +41,8 @@ from ftsm_crane_control.ros_params import (
     control_qos,
     declare_parameters,
     init_rclpy,
+    side_pub_events,
+    side_sub_events,
 )
 
 __all__ = ["ControllerNode", "main"]
@@ -86,12 +88,14 @@ class ControllerNode(Node):
 
         qos = control_qos(settings.qos_reliability, settings.qos_depth)
         self._pub_u = self.create_publisher(Float64, itf.VOLTAGE_CMD, qos)
-        self._pub_state = self.create_publisher(Float64MultiArray, itf.CONTROLLER_STATE, qos)
-        self._pub_diag = self.create_publisher(DiagnosticArray, itf.DIAGNOSTICS, 10)
+        self._pub_state = self.create_publisher(Float64MultiArray, itf.CONTROLLER_STATE, qos,
+                                                event_callbacks=side_pub_events())
+        self._pub_diag = self.create_publisher(DiagnosticArray, itf.DIAGNOSTICS, 10, event_callbacks=side_pub_events())
         self.create_subscription(JointState, itf.JOINT_STATES, self._on_state, qos)
-        self.create_subscription(Float64, itf.TARGET_STEP, lambda m: self._on_target(ReferenceKind.STEP, m), 10)
-        self.create_subscription(
-            Float64, itf.TARGET_TRAPEZOID, lambda m: self._on_target(ReferenceKind.TRAPEZOID, m), 10)
+        self.create_subscription(Float64, itf.TARGET_STEP, lambda m: self._on_target(ReferenceKind.STEP, m), 10,
+                                 event_callbacks=side_sub_events())
+        self.create_subscription(Float64, itf.TARGET_TRAPEZOID, lambda m: self._on_target(ReferenceKind.TRAPEZOID, m),
+                                 10, event_callbacks=side_sub_events())
         self.create_service(SetBool, "~/enable", self._on_enable)
         self.create_service(Trigger, "~/reset", self._on_reset)
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)

@@ -20,6 +20,7 @@ from typing import Any, Generic, TypeVar
 
 import rclpy
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
+from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
 from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
@@ -42,6 +43,8 @@ __all__ = [
     "LiveParameters",
     "Reliability",
     "control_qos",
+    "side_pub_events",
+    "side_sub_events",
     "ControllerNodeSettings",
     "CONTROLLER_SPECS",
     "build_controller",
@@ -222,6 +225,21 @@ def control_qos(reliability: Reliability, depth: int) -> QoSProfile:
                      else ReliabilityPolicy.BEST_EFFORT),
         durability=DurabilityPolicy.VOLATILE,
     )
+
+
+def side_pub_events() -> PublisherEventCallbacks:
+    """Event callbacks for a side publisher (diagnostics, controller_state, /clock): none.
+
+    rclpy's default QoS-event handlers are waitables the executor re-adds on every wake; on the
+    low-rate topics they cost ~15 % of a lockstep step's CPU for nothing. The control topics
+    (joint_states, voltage_cmd) keep them, so an incompatible QoS there is still reported.
+    """
+    return PublisherEventCallbacks(use_default_callbacks=False)
+
+
+def side_sub_events() -> SubscriptionEventCallbacks:
+    """Event callbacks for a side subscription (targets): none, see side_pub_events."""
+    return SubscriptionEventCallbacks(use_default_callbacks=False)
 
 
 def as_enum(kind: type[enum.Enum], value: Any, name: str) -> Any:

@@ -54,6 +54,7 @@ from ftsm_crane_control.ros_params import (
     control_qos,
     declare_parameters,
     init_rclpy,
+    side_pub_events,
     specs_from_dataclass,
 )
 from ftsm_crane_sim.config import CRANE_PREFIX, PLANT_PREFIX, plant_from_params, sensors_from_params
@@ -271,8 +272,9 @@ class SimNode(Node):
         qos = control_qos(s.qos_reliability, s.qos_depth)
         self._names = [s.cart_joint, s.swing_joint]
         self._pub_js = self.create_publisher(JointState, itf.JOINT_STATES, qos)
-        self._pub_clock = self.create_publisher(ClockMsg, itf.CLOCK, 10) if s.publish_clock else None
-        self._pub_diag = self.create_publisher(DiagnosticArray, itf.DIAGNOSTICS, 10)
+        self._pub_clock = (self.create_publisher(ClockMsg, itf.CLOCK, 10, event_callbacks=side_pub_events())
+                           if s.publish_clock else None)
+        self._pub_diag = self.create_publisher(DiagnosticArray, itf.DIAGNOSTICS, 10, event_callbacks=side_pub_events())
         self._sub_u = self.create_subscription(Float64, itf.VOLTAGE_CMD, self._on_command, qos)
         self.create_service(Trigger, "~/reset", self._on_reset)
         self.create_service(SetBool, "~/pause", self._on_pause)
