@@ -143,7 +143,7 @@ def declare_parameters(node: Node, specs: Sequence[ParamSpec]) -> dict[str, Any]
             given = _override(node, spec.name)
             hint = f": write {float(given)!r}, not {given!r}" if isinstance(given, int) and isinstance(
                 spec.default, float) and not isinstance(given, bool) else f", got {given!r}"
-            problems.append(f"parameter {spec.name} must be {spec.kind}{hint}")
+            problems.append(f"parameter {spec.name} must be {spec.kind}{hint} ({spec.description})")
         except InvalidParameterValueException:
             problems.append(
                 f"parameter {spec.name} = {_override(node, spec.name)!r} is outside its range "
