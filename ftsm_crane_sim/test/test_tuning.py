@@ -43,7 +43,9 @@ def test_seeded_tuning_from_poor_gains_beats_the_start_and_table_1(tmp_path: Pat
     rc = main(["tune", "--duration", "6", "--dt", "0.002", "--population", "12", "--generations", "6",
                "--seed", "1", "--quiet", "--out", str(out), *sets])
     assert rc == 0
-    tuned = controller_config_from_params(load_ros_params(out))  # exactly what the controller node loads
+    params = load_ros_params(out)
+    tuned = controller_config_from_params(params)  # what `simulate --params` and the controller node build
+    _assert_the_controller_node_accepts(params)
     assert tuned.gains.law is Law.FTSM
     assert (tuned.gains.q1, tuned.gains.p1, tuned.gains.eta, tuned.gains.K) == (9, 11, 0.5, 1.0)
     start = replace(ControllerConfig(), gains=Gains(**POOR))
@@ -52,6 +54,20 @@ def test_seeded_tuning_from_poor_gains_beats_the_start_and_table_1(tmp_path: Pat
     assert j_tuned < j_table1
     assert (tmp_path / "tuned_convergence.png").stat().st_size > 10_000
     assert "Fitness (ITSE + penalties)" in out.read_text()
+
+
+def _assert_the_controller_node_accepts(params: dict[str, object]) -> None:
+    """Every written parameter is one the node declares, within its declared range or choices."""
+    from ftsm_crane_control.ros_params import CONTROLLER_SPECS, build_controller
+
+    specs = {spec.name: spec for spec in CONTROLLER_SPECS}
+    for name, value in params.items():
+        spec = specs[name]
+        if spec.lo is not None and spec.hi is not None:
+            assert spec.lo <= value <= spec.hi, name  # type: ignore[operator]
+        if spec.choices:
+            assert value in spec.choices, name
+    build_controller(params)
 
 
 def _tiny_problem(**kw: object) -> TuningProblem:
