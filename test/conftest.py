@@ -31,7 +31,8 @@ from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 
 BIN = Path(sys.executable).parent
-_counter = itertools.count()
+_counter = itertools.count()  # domain ids
+_logs = itertools.count()  # log file names
 
 
 def _domain_range() -> tuple[int, int]:
@@ -101,7 +102,7 @@ class NodeProcess:
         args += list(ros_args)
         self.exe = exe
         self.args = args
-        self.log = log_dir / f"{exe}{namespace.replace('/', '_') if namespace else ''}-{next(_counter)}.log"
+        self.log = log_dir / f"{exe}{namespace.replace('/', '_') if namespace else ''}-{next(_logs)}.log"
         self._fh = open(self.log, "wb")
         self.proc = subprocess.Popen(args, env=dict(env), stdout=self._fh, stderr=subprocess.STDOUT)
 
