@@ -74,7 +74,6 @@ class ControllerNode(Node):
         self._joint_names: tuple[str, ...] = ()
         self._joint_idx: tuple[int, int] | None = None
         self._last_stamp: float | None = None
-        self._last_x = math.nan
         self._last_receipt: int | None = None  # time.monotonic_ns() of the last state
         self._stale = False
         self._counts = dict.fromkeys(
@@ -210,7 +209,6 @@ class ControllerNode(Node):
         if not self._enabled:
             u = 0.0
             guard |= itf.GUARD_DISABLED
-        self._last_x = x
         self._output(stamp, xr, vr, out.s1, out.s2, out.S, guard, t_in, u)
 
     def _output(self, stamp: float, xr: float, vr: float, s1: float, s2: float, S: float, guard: int,
