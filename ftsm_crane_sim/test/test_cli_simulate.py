@@ -22,7 +22,7 @@ def test_files_and_metrics(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -
     assert "settling_time" in out
     metrics = json.loads(js.read_text())
     assert set(metrics) == {"settling_time", "peak_speed", "peak_swing", "residual_swing", "peak_voltage",
-                            "final_error", "ise", "itse"}
+                            "final_error", "ise", "itse", "iae", "overshoot", "control_effort", "chattering"}
     assert 3.0 <= metrics["settling_time"] <= 4.0
     header = csv.read_text().splitlines()[0]
     assert header == "t,x,theta,x_dot,theta_dot,u,x_ref,s1,s2,S"
