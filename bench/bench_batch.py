@@ -57,9 +57,13 @@ def main() -> None:
     steps = scs[0].steps
     member_steps = MEMBERS * steps
     simulate_batch(scs[:2], record=False)  # warm-up: imports, allocator
-    rec_off = best_of(lambda: simulate_batch(scs, record=False), repeats=3)
-    rec_on = best_of(lambda: simulate_batch(scs, record=True), repeats=2)
-    scalar = best_of(lambda: [simulate(sc) for sc in scs[:SCALAR_MEMBERS]], repeats=2) / (SCALAR_MEMBERS * steps)
+    # Interleaved, best of each: on a shared machine the load drifts; both sides see the same drift.
+    rec_off = rec_on = scalar = float("inf")
+    for _ in range(3):
+        scalar = min(scalar, best_of(lambda: [simulate(sc) for sc in scs[:SCALAR_MEMBERS]], 1)
+                     / (SCALAR_MEMBERS * steps))
+        rec_off = min(rec_off, best_of(lambda: simulate_batch(scs, record=False), 1))
+        rec_on = min(rec_on, best_of(lambda: simulate_batch(scs, record=True), 1))
     base_rate = 1.0 / scalar
     rows = [
         ("scalar simulate in a loop (baseline)", f"{scalar * 1e6:.2f} us", f"{base_rate / 1e6:.3f} M", "1x"),
