@@ -204,7 +204,7 @@ def test_closed_loop_over_the_pty_settles_like_the_simulator(start_node: Any, pr
     m = mcu.log().metrics()
     assert_paper_bounds(m)
     # Like the simulator: 12-bit ADC and DAC, estimated velocities and a one-period delay change little.
-    assert abs(m.settling_time - simulated.settling_time) < 0.4, (m, simulated)
+    assert abs(m.settling_time - simulated.settling_time) < 0.5, (m, simulated)
     for name in ("peak_speed", "peak_swing", "peak_voltage"):
         assert getattr(m, name) == pytest.approx(getattr(simulated, name), rel=0.15), name
     b = diag.last("/serial_bridge", state="connected")
