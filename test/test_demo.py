@@ -3,8 +3,10 @@
 from __future__ import annotations
 
 import json
+import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -77,7 +79,7 @@ def test_demo_fails_with_the_nodes_reason_and_stops_everything(ros_env: dict[str
     proc = subprocess.run([str(FTSM_CRANE), "demo", "--mode", "lockstep", "--target", "5", "--out",
                            str(tmp_path / "demo")], env=env, capture_output=True, text=True, timeout=55)
     assert proc.returncode == 1, proc.stdout + proc.stderr
-    assert "ftsm_controller stopped while waiting for the controller and the recorder to connect" in proc.stderr
+    assert "ftsm_controller stopped while waiting for the simulator, the controller and the recorder" in proc.stderr
     assert "initial_target=5.0 m is outside the soft track limits" in proc.stderr  # the node's own output
     assert _leftovers(env["ROS_DOMAIN_ID"]) == []
 
@@ -90,3 +92,29 @@ def test_demo_rejects_bad_options(tmp_path: Path, capsys: pytest.CaptureFixture[
     (tmp_path / "d" / "bag").mkdir(parents=True)
     assert main(["demo", "--out", str(tmp_path / "d")]) == 2
     assert "exists already; choose another --out" in capsys.readouterr().err
+
+
+@pytest.mark.timeout(90)
+def test_demo_interrupted_stops_everything_and_closes_the_bag(ros_env: dict[str, str], tmp_path: Path) -> None:
+    out = tmp_path / "demo"
+    proc = subprocess.Popen([str(FTSM_CRANE), "demo", "--mode", "lockstep", "--duration", "60", "--out", str(out)],
+                            env=ros_env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        end = time.monotonic() + 60.0
+        sim_log = out / "crane_sim.log"
+        while not (sim_log.exists() and "sim clock starts" in sim_log.read_text(errors="replace")):
+            assert proc.poll() is None and time.monotonic() < end, proc.communicate()
+            time.sleep(0.1)
+        time.sleep(1.0)  # mid-run
+        proc.send_signal(signal.SIGINT)
+        _, err = proc.communicate(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert proc.returncode == 130, err
+    assert "interrupted; every process stopped" in err
+    assert _leftovers(ros_env["ROS_DOMAIN_ID"]) == []
+    meta = yaml.safe_load((out / "bag" / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+    counts = {t["topic_metadata"]["name"]: t["message_count"] for t in meta["topics_with_message_count"]}
+    assert counts["/joint_states"] > 0  # the bag was closed with what had been recorded

@@ -3,7 +3,7 @@
 Three separate processes with the shipped parameter files: `crane_recorder`, `ftsm_controller`
 (enabled, the move starts at its first state) and `crane_sim` (runs `--duration` s and stops by
 itself). The simulator's clock starts only once the controller, the recorder and this command's own
-monitor subscribe to joint_states, so every sample from t = 0 is seen by all three. The metrics are
+monitor are connected to it (and each other), so every sample from t = 0 reaches all three. The metrics are
 computed live from what the monitor receives, and again from the bag; both go beside the paper's figures.
 Every process is stopped with SIGINT (SIGKILL after a grace period), also on Ctrl-C or an error.
 """
@@ -55,7 +55,11 @@ _ROWS = (  # metric, label, unit
     ("control_effort", "control effort (int u^2)", "V^2 s"),
     ("chattering", "chattering (sum |du|)", "V"),
 )
-_SIM_SUBSCRIBERS = 3  # joint_states readers the simulator waits for: controller, recorder, monitor
+# joint_states readers the simulator waits for: controller, recorder, monitor, and a last one this
+# command adds once everyone is connected (see _Monitor.release_simulator).
+_SIM_SUBSCRIBERS = 4
+_MATCH_GRACE = 0.5  # [s] after the graph shows every endpoint, for the other processes' matching
+_PUBLISHER_DEPTH = 1000  # history of the simulator (and of the controller in lockstep), for resending
 _LOCKSTEP_STATE_TIMEOUT = 5.0  # [s] controller's wall-clock stale-state timeout in lockstep runs
 
 
@@ -187,15 +191,39 @@ class _Monitor:
             self.trace.add_controller_state(msg.data)
             self.received += 1
 
-        subscribe_draining(self.node, JointState, JOINT_STATES, on_state, qos)
-        subscribe_draining(self.node, Float64, VOLTAGE_CMD, on_command, qos)
-        subscribe_draining(self.node, Float64MultiArray, CONTROLLER_STATE, on_controller, qos)
+        self._subs = [subscribe_draining(self.node, JointState, JOINT_STATES, on_state, qos),
+                      subscribe_draining(self.node, Float64, VOLTAGE_CMD, on_command, qos),
+                      subscribe_draining(self.node, Float64MultiArray, CONTROLLER_STATE, on_controller, qos)]
+        self._msg_type = JointState
+        self._trigger: Any = None
+
+    def matched(self) -> bool:
+        """This process's readers know the simulator's and the controller's writers."""
+        return all(sub.get_publisher_count() >= 1 for sub in self._subs)
+
+    def release_simulator(self) -> None:
+        """The simulator's last awaited joint_states reader: its clock starts when this one is matched.
+
+        A publisher can match a reader before the reader has matched it; samples sent in between
+        are lost to that reader (and a keep-last-1 writer cannot resend them). Starting the clock
+        only after every process has had time to match makes sample 0 reach everyone.
+        """
+        self._trigger = self.node.create_subscription(self._msg_type, JOINT_STATES, lambda data: None, 1, raw=True)
+
+    def drop_trigger(self) -> None:
+        if self._trigger is not None:
+            self.node.destroy_subscription(self._trigger)
+            self._trigger = None
 
     def subscribers(self, topic: str) -> int:
         return int(self.node.count_subscribers(topic))
 
     def publishers(self, topic: str) -> int:
         return int(self.node.count_publishers(topic))
+
+
+def _interrupt(signum: int, frame: object) -> None:
+    raise KeyboardInterrupt
 
 
 def _check_finite(name: str, value: float, lo: float, hi: float) -> float:
@@ -269,18 +297,29 @@ def run(args: argparse.Namespace) -> int:
         # than the 50 ms real-time timeout on a loaded machine, and the watchdog's 0 V would then
         # race with the answer to the pending sample. Lockstep has its own timeout in the simulator.
         ctrl_args += ["-p", f"state_timeout:={_LOCKSTEP_STATE_TIMEOUT!r}"]
+        # One state is outstanding at a time in lockstep, so a deep queue changes nothing for the
+        # loop, but lets the reliable protocol resend what a stalled recorder or monitor missed.
+        ctrl_args += ["-p", f"qos_depth:={_PUBLISHER_DEPTH}"]
     controller = NodeProcess("ftsm_controller", [
         str(exes["ftsm_controller"]), "--ros-args", "--params-file", str(ctrl_file), *ctrl_args], env, out)
     sim = NodeProcess("crane_sim", [
         str(exes["crane_sim"]), "--ros-args", "--params-file", str(sim_file), "-p", f"mode:={args.mode}",
-        "-p", f"duration:={duration!r}", "-p", f"wait_for_subscribers:={_SIM_SUBSCRIBERS}"], env, out)
+        "-p", f"duration:={duration!r}", "-p", f"wait_for_subscribers:={_SIM_SUBSCRIBERS}",
+        # Keep-last 1 cannot resend a sample a stalled reader missed (the shared-memory queue of a
+        # process descheduled for ~0.3 s overflows on a loaded machine); the loop uses the newest anyway.
+        "-p", f"qos_depth:={_PUBLISHER_DEPTH}"], env, out)
 
     import rclpy
     from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+    from rclpy.signals import SignalHandlerOptions
 
     print(f"{args.controller} step to {target:g} m, {args.mode}, {duration:g} s; "
           f"ROS_DOMAIN_ID={env.get('ROS_DOMAIN_ID', '0')}; output in {out}", flush=True)
-    rclpy.init()
+    # Ctrl-C and SIGTERM become KeyboardInterrupt here (not rclpy's context shutdown), so the
+    # children are always stopped in order below.
+    rclpy.init(signal_handler_options=SignalHandlerOptions.NO)
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, _interrupt)
     monitor = _Monitor()
     executor = SingleThreadedExecutor()
     executor.add_node(monitor.node)
@@ -292,13 +331,18 @@ def run(args: argparse.Namespace) -> int:
     interrupted = False
     started = time.monotonic()
     try:
-        recorder.start()
-        controller.start()
-        _wait(lambda: (monitor.subscribers(JOINT_STATES) >= 3 and monitor.subscribers(VOLTAGE_CMD) >= 2
-                       and monitor.subscribers(CONTROLLER_STATE) >= 2
-                       and monitor.publishers(VOLTAGE_CMD) >= 1 and monitor.publishers(CONTROLLER_STATE) >= 1),
-              spin, [recorder, controller], startup, "the controller and the recorder to connect")
-        sim.start()
+        for p in (recorder, controller, sim):
+            p.start()
+        # readers: joint_states controller + recorder + monitor, voltage_cmd sim + recorder + monitor
+        _wait(lambda: (monitor.subscribers(JOINT_STATES) >= 3 and monitor.subscribers(VOLTAGE_CMD) >= 3
+                       and monitor.subscribers(CONTROLLER_STATE) >= 2 and monitor.matched()),
+              spin, [recorder, controller, sim], startup, "the simulator, the controller and the recorder to connect")
+        end = time.monotonic() + _MATCH_GRACE
+        while time.monotonic() < end:
+            spin()
+        monitor.release_simulator()
+        _wait(lambda: monitor.received > 0, spin, [recorder, controller, sim], startup, "the first sample")
+        monitor.drop_trigger()
         _wait(lambda: not sim.running, spin, [recorder, controller], startup + 3.0 * duration + 30.0,
               f"{duration:g} s of simulated time")
         if sim.returncode != 0:
@@ -334,7 +378,8 @@ def _agreement(live_trace: Trace, bag_trace: Trace, live: Metrics, from_bag: Met
         return "its analysis gives the same metrics as the live ones"
     if len(live_trace) != len(bag_trace):
         return f"WARNING: the bag has {len(bag_trace)} samples of the move, the live monitor {len(live_trace)}"
-    return "WARNING: its analysis differs from the live metrics (see metrics.json)"
+    return (f"WARNING: its analysis differs from the live metrics (see metrics.json): unanswered samples "
+            f"{bag_trace.unmatched} in the bag, {live_trace.unmatched} live; the recorder or the monitor lost messages")
 
 
 def _report(controller: str, builder: TraceBuilder, bag: Path, out: Path, wall: float) -> int:
@@ -345,16 +390,18 @@ def _report(controller: str, builder: TraceBuilder, bag: Path, out: Path, wall: 
     n = len(live_trace)
     print(f"\n{controller.upper()} step over ROS 2: {n} samples, "
           f"{live_trace.t[-1] - live_trace.t[0]:.3g} s simulated in {wall:.1f} s wall clock; the controller "
-          f"answered {n - live_trace.unmatched} of them, {live_trace.late_commands} answers came after the "
-          f"next sample\n")
+          f"answered {n - live_trace.unmatched}; {live_trace.late_commands} voltage_cmd reached this monitor "
+          f"after the next sample\n")
     print(format_table(controller, live, from_bag))
     print(f"\nbag {bag}: {len(bag_trace)} samples; {_agreement(live_trace, bag_trace, live, from_bag)}")
     (out / "metrics.json").write_text(json.dumps({"live": live.as_dict(), "bag": from_bag.as_dict()}, indent=2)
                                       + "\n")
+    live_trace.to_csv(out / "live.csv")
     cols = live_trace.columns()
     cols["t"] = live_trace.t - live_trace.t[0]
     plot_runs([(controller.upper(), cols)], out / "demo.png", signals=("x", "theta", "u", "S"),
               title=f"{controller.upper()}: step to {live_trace.x_ref[-1]:g} m over ROS 2")
-    print(f"metrics: {out / 'metrics.json'}, plot: {out / 'demo.png'}, node logs: {out}/*.log")
+    print(f"metrics: {out / 'metrics.json'}, live samples: {out / 'live.csv'}, plot: {out / 'demo.png'}, "
+          f"node logs: {out}/*.log")
     print(f"again from the bag: ftsm-crane analyze {bag} --plot {out / 'bag.png'}")
     return 0
