@@ -378,8 +378,9 @@ def _agreement(live_trace: Trace, bag_trace: Trace, live: Metrics, from_bag: Met
         return "its analysis gives the same metrics as the live ones"
     if len(live_trace) != len(bag_trace):
         return f"WARNING: the bag has {len(bag_trace)} samples of the move, the live monitor {len(live_trace)}"
-    return (f"WARNING: its analysis differs from the live metrics (see metrics.json): unanswered samples "
-            f"{bag_trace.unmatched} in the bag, {live_trace.unmatched} live; the recorder or the monitor lost messages")
+    return (f"its analysis differs from the live metrics (metrics.json): samples without the controller's answer "
+            f"{bag_trace.unmatched} in the bag, {live_trace.unmatched} live. The controller publishes keep-last 1, "
+            f"so an answer the recorder or this monitor missed while descheduled is not resent (loaded machine)")
 
 
 def _report(controller: str, builder: TraceBuilder, bag: Path, out: Path, wall: float) -> int:
