@@ -181,8 +181,18 @@ class BridgeNode(Node):
         return self._link
 
     def stop(self) -> None:
-        """0 V to the MCU, then close the port (before destroy_node)."""
+        """0 V to the MCU, then close the port (before destroy_node); logs a summary of the counters."""
         self._link.stop()
+        c = self._link.counters
+        summary = (f"{c.samples} samples ({c.late_samples} late, {c.frames_lost} frames lost in {c.sequence_gaps} "
+                   f"gaps, {c.crc_errors} bad CRC, {c.framing_errors} framing errors), {c.commands_sent} commands "
+                   f"({c.commands_clamped} clamped, {c.commands_nonfinite} non-finite, {c.stale_zero_commands} "
+                   f"stale -> 0 V, {c.commands_dropped} dropped), {c.mcu_restarts} MCU restarts, {c.reconnects} "
+                   f"reconnects, {c.watchdog_trips} MCU watchdog trips")
+        if rclpy.ok(context=self.context):
+            self._log.info(summary)
+        else:
+            print(f"[{NODE_NAME}] {summary}", file=sys.stderr)
 
     def _apply(self, built: tuple[BridgeSettings, BridgeNodeSettings]) -> None:
         core, _ = built

@@ -103,7 +103,7 @@ class LinkConfig:
     sample_period_us: int = DEFAULT_SAMPLE_PERIOD_US  # [µs] expected in the MCU's HELLO
     voltage_min: float = -10.0  # [V] commands below are clamped to this
     voltage_max: float = 10.0  # [V] commands above are clamped to this
-    command_timeout: float = 0.02  # [s] no voltage_cmd for this long: COMMAND(0 V, enable=0)
+    command_timeout: float = 0.04  # [s] no voltage_cmd for this long: COMMAND(0 V, enable=0); < MCU watchdog
     late_threshold: float = 0.001  # [s] a SAMPLE received later than this after it was taken is late
     hello_interval: float = 0.1  # [s] HELLO repeat while the MCU has not answered
     handshake_timeout: float = 2.0  # [s] no MCU HELLO for this long: close the port and retry
