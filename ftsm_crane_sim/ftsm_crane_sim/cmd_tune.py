@@ -114,10 +114,10 @@ def problem_from_args(args: argparse.Namespace) -> TuningProblem:
 class Progress:
     """One stderr line: a bar over the generations and the best fitness so far."""
 
-    def __init__(self, label: str, generations: int, stream: TextIO = sys.stderr, *, enabled: bool = True) -> None:
+    def __init__(self, label: str, generations: int, stream: TextIO | None = None, *, enabled: bool = True) -> None:
         self.label = label
         self.total = generations
-        self.stream = stream
+        self.stream = stream = stream if stream is not None else sys.stderr  # the stream of now, not of import
         self.enabled = enabled
         self.tty = stream.isatty()
         self.t0 = time.perf_counter()
