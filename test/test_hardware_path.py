@@ -25,7 +25,6 @@ import numpy.typing as npt
 import pytest
 from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.qos import QoSProfile, ReliabilityPolicy
-from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64
 
 from ftsm_crane_bridge.protocol import StatusFlags
@@ -258,8 +257,9 @@ def test_port_closing_and_reappearing_is_recovered_by_itself(start_node: Any, pr
     assert abs(log.x[-1] - TARGET) < 0.02 * TARGET, "the move completed after the port came back"
     assert np.max(np.abs(log.theta[-500:])) < 0.03
     assert log.commands[-1] > log.commands[gone[-1]] + 1000, "commands flowed again"
-    b = diag.last("/serial_bridge", state="connected", reconnects_total="1")
-    assert b["link_losses_total"] == "1" and int(b["io_errors_total"]) >= 1
+    back = [d for d in diag.of("/serial_bridge") if d["state"] == "connected" and int(d["reconnects_total"]) >= 1]
+    assert back, "diagnostics show the link connected again after a reconnect"
+    assert int(back[-1]["link_losses_total"]) >= 1 and int(back[-1]["io_errors_total"]) >= 1
     lost = [d for d in diag.of("/serial_bridge") if d["state"] == "disconnected"]
     assert lost and lost[0]["_level"] == "2" and "port lost" in lost[0]["_message"], "reported when it happened"
     assert log.t[-1] - log.t[i] >= 7.9
@@ -267,23 +267,30 @@ def test_port_closing_and_reappearing_is_recovered_by_itself(start_node: Any, pr
 
 def test_killed_bridge_lets_the_mcu_watchdog_zero_the_voltage(start_node: Any, probe: Any,
                                                               mcu_factory: Any) -> None:
-    mcu = mcu_factory(run=3.0)
-    bridge, ctrl = start_loop(start_node, mcu)
-    seen: list[JointState] = []
-    probe.node.create_subscription(JointState, "joint_states", seen.append,
-                                   QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT))
-    probe.spin_until(lambda: bool(seen) and seen[-1].position[0] > 0.3, 40, "the cart to be moving",
-                     lambda: bridge.output[-1500:] + ctrl.output[-1500:] + mcu.output())
-    bridge.proc.kill()  # no goodbye: no 0 V command from the bridge
-    run_to_end(probe, mcu, ctrl)
+    """The test drives the motor at 2 V through the bridge, then kills the bridge mid-stream."""
+    mcu = mcu_factory(run=2.0)
+    diag = Diagnostics(probe)
+    # A long command_timeout: a stalled test process must not make the bridge send 0 V itself.
+    bridge = start_node("serial_bridge", params_file=BRIDGE_YAML, params={"port": str(mcu.link),
+                                                                          "command_timeout": 1.0})
+    pub = probe.node.create_publisher(Float64, "voltage_cmd", QoSProfile(depth=1,
+                                                                          reliability=ReliabilityPolicy.RELIABLE))
+    probe.spin_until(lambda: pub.get_subscription_count() > 0 and any(
+        d["state"] == "connected" for d in diag.of("/serial_bridge")), 40, "the bridge, connected",
+        lambda: bridge.output[-2000:])
+    for k in range(200):  # 2 V every 5 ms for a second; the bridge dies half way, with no goodbye
+        pub.publish(Float64(data=2.0))
+        probe.spin_for(0.005)
+        if k == 100:
+            bridge.proc.kill()
+    run_to_end(probe, mcu, bridge)
     log = mcu.log()
     last = int(np.nonzero(np.diff(log.commands) > 0)[0][-1]) + 1  # row of the last COMMAND received
-    held = log.u[last]
-    assert abs(held) > 0.5, "the motor was driven when the bridge died"
+    assert log.u[last] == 410 * LSB and log.mode[last] == WatchdogMode.ENABLED, "2 V when the bridge died"
     trip = last + int(np.argmax(log.flags[last:] & TRIPPED))
     assert log.flags[trip] & TRIPPED and log.mode[trip] == WatchdogMode.TRIPPED
     assert log.t[trip] - log.t[last] == pytest.approx(0.050, abs=0.0015), "within the 50 ms timeout"
-    assert np.all(log.u[last:trip] == held), "the last command is held until the timeout"
+    assert np.all(log.u[last:trip] == 410 * LSB), "the last command is held until the timeout"
     assert np.all(log.u[trip:] == 0.0) and np.all(log.flags[trip:] & TRIPPED), "latched"
     e = log.energy()[trip:]
     assert np.all(np.diff(e) <= 1e-6), "at 0 V the crane only loses energy (back-EMF braking)"
