@@ -86,8 +86,9 @@ class ControllerNode(Node):
         self._last_out: tuple[float, float, float] = (math.nan, math.nan, math.nan)  # x_ref, u, stamp
 
         qos = control_qos(settings.qos_reliability, settings.qos_depth)
-        self._pub_u = self.create_publisher(Float64, itf.VOLTAGE_CMD, qos)
-        self._pub_state = self.create_publisher(Float64MultiArray, itf.CONTROLLER_STATE, qos,
+        pub_qos = control_qos(settings.qos_reliability, settings.qos_depth, publisher=True)
+        self._pub_u = self.create_publisher(Float64, itf.VOLTAGE_CMD, pub_qos)
+        self._pub_state = self.create_publisher(Float64MultiArray, itf.CONTROLLER_STATE, pub_qos,
                                                 event_callbacks=side_pub_events())
         self._pub_diag = self.create_publisher(DiagnosticArray, itf.DIAGNOSTICS, 10, event_callbacks=side_pub_events())
         self.create_subscription(JointState, itf.JOINT_STATES, self._on_state, qos)

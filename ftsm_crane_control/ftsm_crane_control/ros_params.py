@@ -216,11 +216,20 @@ class Reliability(enum.Enum):
     BEST_EFFORT = "best_effort"
 
 
-def control_qos(reliability: Reliability, depth: int) -> QoSProfile:
-    """QoS of the control topics: keep-last `depth` (1 = only the newest sample matters), volatile."""
+PUBLISHER_HISTORY = 100  # samples a control-topic writer keeps for resends (100 ms at 1 kHz)
+
+
+def control_qos(reliability: Reliability, depth: int, *, publisher: bool = False) -> QoSProfile:
+    """QoS of the control topics: keep-last `depth` (1 = only the newest sample matters), volatile.
+
+    A reliable writer can only resend what it still holds, so publishers keep at least
+    PUBLISHER_HISTORY samples: a reader that was descheduled, or matched a moment after the
+    writer saw it, still gets every sample. Readers keep `depth`, so a late reader takes the
+    newest sample and adds no latency.
+    """
     return QoSProfile(
         history=HistoryPolicy.KEEP_LAST,
-        depth=depth,
+        depth=max(depth, PUBLISHER_HISTORY) if publisher else depth,
         reliability=(ReliabilityPolicy.RELIABLE if reliability is Reliability.RELIABLE
                      else ReliabilityPolicy.BEST_EFFORT),
         durability=DurabilityPolicy.VOLATILE,

@@ -271,7 +271,8 @@ class SimNode(Node):
 
         qos = control_qos(s.qos_reliability, s.qos_depth)
         self._names = [s.cart_joint, s.swing_joint]
-        self._pub_js = self.create_publisher(JointState, itf.JOINT_STATES, qos)
+        self._pub_js = self.create_publisher(
+            JointState, itf.JOINT_STATES, control_qos(s.qos_reliability, s.qos_depth, publisher=True))
         self._pub_clock = (self.create_publisher(ClockMsg, itf.CLOCK, 10, event_callbacks=side_pub_events())
                            if s.publish_clock else None)
         self._pub_diag = self.create_publisher(DiagnosticArray, itf.DIAGNOSTICS, 10, event_callbacks=side_pub_events())
