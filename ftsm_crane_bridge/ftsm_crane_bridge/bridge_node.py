@@ -54,6 +54,7 @@ from ftsm_crane_control.ros_params import (
     control_qos,
     declare_parameters,
     init_rclpy,
+    side_pub_events,
     specs_from_dataclass,
 )
 
@@ -163,8 +164,11 @@ class BridgeNode(Node):
         qos = control_qos(node_settings.qos_reliability, node_settings.qos_depth)
         self._msg = JointState()
         self._msg.name = [core.cart_joint, core.swing_joint]
-        self._pub_js = self.create_publisher(JointState, itf.JOINT_STATES, qos)
-        self._pub_diag = self.create_publisher(DiagnosticArray, itf.DIAGNOSTICS, 10)
+        # As the simulator: the writer keeps history for resends, the reader only the newest sample.
+        self._pub_js = self.create_publisher(
+            JointState, itf.JOINT_STATES,
+            control_qos(node_settings.qos_reliability, node_settings.qos_depth, publisher=True))
+        self._pub_diag = self.create_publisher(DiagnosticArray, itf.DIAGNOSTICS, 10, event_callbacks=side_pub_events())
         self.create_subscription(Float64, itf.VOLTAGE_CMD, self._on_command, qos)
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
         self.create_timer(node_settings.diagnostics_period, self._publish_diagnostics, clock=self._steady)
