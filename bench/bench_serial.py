@@ -13,12 +13,14 @@ B. The bridge at 1 kHz for BRIDGE_S: this process plays the MCU on the pty (SAMP
    sample. Figures: zero loss (every frame decoded, every state published), sample -> state and
    voltage_cmd -> serial bytes (from outside: our pty write / the echo's receive, all on the one
    monotonic clock; and the bridge's own histograms), the loop (sample written -> its COMMAND read),
-   and the share of COMMANDs back before the next sample.
+   and the share of samples whose own COMMAND was back before the next sample (strict: a loop
+   slower than one period scores low even when a command arrives every period).
 C. Rate ceiling: the same bridge fed at RATES for RATE_S each: decoded and published per second,
    with or without loss.
 D. The whole hardware path: virtual_mcu + serial_bridge + ftsm_controller for LOOP_S (1.5 m step,
-   then holding): share of MCU ticks that had a new COMMAND (on-time at 1 kHz), against the same
-   controller driving crane_sim over DDS for the same time (baseline).
+   then holding): share of MCU ticks at which a new COMMAND had arrived since the previous tick
+   (on time at 1 kHz; crane_sim's definition), against the same controller driving crane_sim over
+   DDS for the same time (baseline).
 """
 
 from __future__ import annotations
