@@ -48,6 +48,7 @@ crane_sim:
     lockstep_timeout: 0.5   # lockstep: reuse the last command after this long without one [s]
     duration: 0.0           # stop by itself after this sim time [s]; 0 = run until stopped
     wait_for_subscribers: 1 # the clock starts when this many joint_states subscribers are matched
+    start_delay: 0.25       # then wait this long [s], so late-matching readers miss no sample
     start_paused: false     # resume with `ros2 service call ~/pause std_srvs/srv/SetBool "{data: false}"`
     publish_clock: true     # /clock with the sim time (for use_sim_time)
     cart_joint: cart

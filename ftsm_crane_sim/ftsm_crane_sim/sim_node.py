@@ -91,6 +91,7 @@ class SimNodeSettings:
     lockstep_timeout: float = 0.5  # wait for the answering command before using the last one [s]
     duration: float = 0.0  # stop after this sim time [s]; 0 = run until stopped
     wait_for_subscribers: int = 1  # joint_states subscribers to wait for before the clock starts
+    start_delay: float = 0.25  # wall time between the match and the first sample [s]
     start_paused: bool = False
     publish_clock: bool = True
     qos_reliability: Reliability = Reliability.RELIABLE
@@ -116,6 +117,8 @@ class SimNodeSettings:
             raise ValueError(f"lockstep_timeout must be > 0 s, got {self.lockstep_timeout!r}")
         if not (math.isfinite(self.duration) and self.duration >= 0.0):
             raise ValueError(f"duration must be >= 0 s (0 = run until stopped), got {self.duration!r}")
+        if not (math.isfinite(self.start_delay) and 0.0 <= self.start_delay <= 60.0):
+            raise ValueError(f"start_delay must be in [0, 60] s, got {self.start_delay!r}")
         if self.wait_for_subscribers < 0:
             raise ValueError(f"wait_for_subscribers must be >= 0, got {self.wait_for_subscribers}")
         if not self.cart_joint.strip() or not self.swing_joint.strip() or self.cart_joint == self.swing_joint:
@@ -194,6 +197,8 @@ _NODE_TABLE: dict[str, Range | str] = {
     "lockstep_timeout": (0.0, 60.0, "lockstep: wait this long for the command, then reuse the last one [s]"),
     "duration": (0.0, 1e6, "stop by itself after this sim time [s]; 0 = run until stopped"),
     "wait_for_subscribers": (0, 1000, "joint_states subscribers to wait for before the clock starts"),
+    "start_delay": (0.0, 60.0, "wall time from the subscribers' match to the first sample, for the readers' "
+                               "side of discovery to finish [s]"),
     "start_paused": "start paused (resume with ~/pause false)",
     "publish_clock": "publish /clock with the sim time",
     "qos_reliability": "QoS of joint_states and voltage_cmd: reliable or best_effort",
@@ -280,6 +285,7 @@ class SimNode(Node):
         self.create_service(Trigger, "~/reset", self._on_reset)
         self.create_service(SetBool, "~/pause", self._on_pause)
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
+        self._matched_ns: int | None = None
         self._start_timer = self.create_timer(0.01, self._try_start, clock=self._steady)
         if s.mode is SimMode.LOCKSTEP:
             self.create_timer(min(s.lockstep_timeout / 4.0, 0.05), self._check_lockstep, clock=self._steady)
@@ -388,6 +394,13 @@ class SimNode(Node):
         s = self._cfg.settings
         if s.wait_for_subscribers and (self._pub_js.get_subscription_count() < s.wait_for_subscribers
                                        or self._sub_u.get_publisher_count() < 1):
+            return
+        # The writer has matched its readers; a reader may match the writer a moment later, and a
+        # volatile reader drops what was written before that. Give discovery start_delay to finish.
+        now = time.monotonic_ns()
+        if self._matched_ns is None:
+            self._matched_ns = now
+        if now - self._matched_ns < s.start_delay * 1e9:
             return
         self.destroy_timer(self._start_timer)
         self._log.info("subscribers matched: sim clock starts")
