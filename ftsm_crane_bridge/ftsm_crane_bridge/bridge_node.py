@@ -27,7 +27,6 @@ import rclpy
 from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.clock import Clock, ClockType
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64
@@ -44,16 +43,16 @@ from ftsm_crane_bridge.link import (
 )
 from ftsm_crane_bridge.protocol import StatusFlags
 from ftsm_crane_control import interface as itf
+from ftsm_crane_control.choices import as_enum
 from ftsm_crane_control.diagnostics import LatencyHistogram, Level, make_array, make_status
 from ftsm_crane_control.ros_params import (
     LiveParameters,
     ParamSpec,
     Range,
     Reliability,
-    as_enum,
     control_qos,
     declare_parameters,
-    init_rclpy,
+    run_node,
     side_pub_events,
     specs_from_dataclass,
 )
@@ -346,26 +345,10 @@ class BridgeNode(Node):
 
 
 def main(args: list[str] | None = None) -> int:
-    if not init_rclpy(args, NODE_NAME):
-        return 2
     # Two threads share the GIL (serial reader, executor); a thread that wants it otherwise waits
     # up to the 5 ms default switch interval, which would delay samples and commands by as much.
     sys.setswitchinterval(0.0002)
-    try:
-        node = BridgeNode()
-    except ValueError as exc:
-        rclpy.logging.get_logger(NODE_NAME).fatal(f"invalid parameters, not starting: {exc}")
-        rclpy.try_shutdown()
-        return 2
-    try:
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        node.stop()
-        node.destroy_node()  # type: ignore[no-untyped-call]
-        rclpy.try_shutdown()
-    return 0
+    return run_node(NODE_NAME, BridgeNode, args, cleanup=BridgeNode.stop)
 
 
 if __name__ == "__main__":

@@ -18,10 +18,8 @@ import time
 from collections.abc import Sequence
 from typing import Any
 
-import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.clock import Clock, ClockType
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.timer import Timer
 from sensor_msgs.msg import JointState
@@ -40,7 +38,7 @@ from ftsm_crane_control.ros_params import (
     build_controller,
     control_qos,
     declare_parameters,
-    init_rclpy,
+    run_node,
     side_pub_events,
     side_sub_events,
 )
@@ -342,22 +340,7 @@ class ControllerNode(Node):
 
 
 def main(args: list[str] | None = None) -> int:
-    if not init_rclpy(args, NODE_NAME):
-        return 2
-    try:
-        node = ControllerNode()
-    except ValueError as exc:
-        rclpy.logging.get_logger(NODE_NAME).fatal(f"invalid parameters, not starting: {exc}")
-        rclpy.try_shutdown()
-        return 2
-    try:
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        node.destroy_node()  # type: ignore[no-untyped-call]
-        rclpy.try_shutdown()
-    return 0
+    return run_node(NODE_NAME, ControllerNode, args)
 
 
 if __name__ == "__main__":

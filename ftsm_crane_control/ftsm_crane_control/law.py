@@ -23,6 +23,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass, fields
 from typing import Any, NamedTuple
 
+from ftsm_crane_control.choices import as_enum
 from ftsm_crane_control.model import CraneParams, terms_function
 
 __all__ = ["Law", "Switching", "Guard", "Gains", "ControllerConfig", "ControlOutput", "SlidingModeController"]
@@ -81,10 +82,9 @@ class Gains:
     phi: float = 0.05  # boundary-layer width for sat(S/phi)
 
     def __post_init__(self) -> None:
-        law = self.law if isinstance(self.law, Law) else _enum(Law, self.law, "law")
+        law = as_enum(Law, self.law, "law")
         object.__setattr__(self, "law", law)
-        sw = self.switching if isinstance(self.switching, Switching) else _enum(Switching, self.switching, "switching")
-        object.__setattr__(self, "switching", sw)
+        object.__setattr__(self, "switching", as_enum(Switching, self.switching, "switching"))
         for f in fields(self):
             if f.name in ("law", "switching"):
                 continue
@@ -123,14 +123,6 @@ class Gains:
         if unknown:
             raise ValueError(f"unknown gain(s) {sorted(unknown)}; known: {[f.name for f in fields(self)]}")
         return Gains(**{**self.__dict__, **changes})
-
-
-def _enum(kind: type[enum.Enum], value: Any, name: str) -> Any:
-    try:
-        return kind(str(value).lower())
-    except ValueError:
-        options = ", ".join(str(m.value) for m in kind)
-        raise ValueError(f"{name} must be one of {options}, got {value!r}") from None
 
 
 @dataclass(frozen=True)

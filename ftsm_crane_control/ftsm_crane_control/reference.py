@@ -10,6 +10,8 @@ import enum
 import math
 from dataclasses import dataclass
 
+from ftsm_crane_control.choices import as_enum
+
 __all__ = ["ReferenceKind", "StepReference", "TrapezoidReference", "Reference", "make_reference"]
 
 
@@ -81,11 +83,7 @@ Reference = StepReference | TrapezoidReference
 def make_reference(
     kind: ReferenceKind | str, start: float, target: float, t0: float = 0.0, *, t1: float = 1.5, t2: float = 3.5
 ) -> Reference:
-    if not isinstance(kind, ReferenceKind):
-        try:
-            kind = ReferenceKind(str(kind).lower())
-        except ValueError:
-            raise ValueError(f"reference must be 'step' or 'trapezoid', got {kind!r}") from None
+    kind = as_enum(ReferenceKind, kind, "reference")
     if not (math.isfinite(start) and math.isfinite(target)):
         raise ValueError(f"reference start and target must be finite, got {start!r}, {target!r}")
     if kind is ReferenceKind.STEP:

@@ -22,11 +22,13 @@ import rclpy
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
 from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
 from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
+from rclpy.executors import ExternalShutdownException
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
+from ftsm_crane_control.choices import as_enum
 from ftsm_crane_control.config import LIMIT_NAMES, MODEL_PREFIX, controller_config_from_params
 from ftsm_crane_control.estimation import VelocitySource
 from ftsm_crane_control.interface import CART_JOINT, SWING_JOINT
@@ -37,8 +39,9 @@ from ftsm_crane_control.reference import ReferenceKind
 __all__ = [
     "ParamSpec",
     "Range",
-    "as_enum",
     "specs_from_dataclass",
+    "CRANE_TABLE",
+    "labelled",
     "declare_parameters",
     "LiveParameters",
     "Reliability",
@@ -49,6 +52,7 @@ __all__ = [
     "CONTROLLER_SPECS",
     "build_controller",
     "init_rclpy",
+    "run_node",
 ]
 
 Scalar = bool | int | float | str
@@ -251,17 +255,6 @@ def side_sub_events() -> SubscriptionEventCallbacks:
     return SubscriptionEventCallbacks(use_default_callbacks=False)
 
 
-def as_enum(kind: type[enum.Enum], value: Any, name: str) -> Any:
-    """`kind(value)` for a parameter string, case-insensitive; ValueError lists the choices."""
-    if isinstance(value, kind):
-        return value
-    try:
-        return kind(str(value).lower())
-    except ValueError:
-        options = ", ".join(str(m.value) for m in kind)
-        raise ValueError(f"{name} must be one of {options}, got {value!r}") from None
-
-
 @dataclass(frozen=True)
 class ControllerNodeSettings:
     """What the controller node needs besides the control law (units in the comments)."""
@@ -340,16 +333,24 @@ _GAINS_TABLE: dict[str, Range | str] = {
     "switching": "sw(S): sgn (the paper) or sat (S/phi, against chattering)",
     "phi": (0.0, 100.0, "boundary-layer width of sat(S/phi)"),
 }
-_MODEL_TABLE: dict[str, Range | str] = {
-    "mp": (0.0, 1000.0, "controller model: payload mass [kg]"),
-    "mc": (0.0, 1000.0, "controller model: cart mass [kg]"),
-    "l": (0.0, 100.0, "controller model: rope length [m]"),
-    "g": (0.0, 100.0, "controller model: gravity [m/s^2]"),
-    "kT": (0.0, 100.0, "controller model: motor torque constant [N m/A]"),
-    "kb": (0.0, 100.0, "controller model: back-EMF constant [V s/rad]"),
-    "Ra": (0.0, 10000.0, "controller model: armature resistance [ohm]"),
-    "r": (0.0, 10.0, "controller model: pinion radius [m]"),
+CRANE_TABLE: dict[str, Range | str] = {  # ranges and units of CraneParams, for every node that has one
+    "mp": (0.0, 1000.0, "payload mass [kg]"),
+    "mc": (0.0, 1000.0, "cart mass [kg]"),
+    "l": (0.0, 100.0, "rope length [m]"),
+    "g": (0.0, 100.0, "gravity [m/s^2]"),
+    "kT": (0.0, 100.0, "motor torque constant [N m/A]"),
+    "kb": (0.0, 100.0, "back-EMF constant [V s/rad]"),
+    "Ra": (0.0, 10000.0, "armature resistance [ohm]"),
+    "r": (0.0, 10.0, "pinion radius [m]"),
 }
+
+
+def labelled(table: Mapping[str, Range | str], label: str) -> dict[str, Range | str]:
+    """The same table with `label` in front of every description."""
+    return {k: (label + v if isinstance(v, str) else (v[0], v[1], label + v[2])) for k, v in table.items()}
+
+
+_MODEL_TABLE = labelled(CRANE_TABLE, "controller model: ")
 _LIMITS_TABLE: dict[str, Range | str] = {
     "u_max": (0.0, 100.0, "output voltage limit |u| <= u_max [V]"),
     "theta_max": (0.0, 1.5707963, "swing range over which condition (14) must hold [rad]"),
@@ -398,3 +399,36 @@ def init_rclpy(args: list[str] | None, program: str) -> bool:
         print(f"{program}: cannot start: {exc}".split(", at /")[0], file=sys.stderr)
         return False
     return True
+
+
+NodeT = TypeVar("NodeT", bound=Node)
+
+
+def run_node(
+    name: str,
+    make: Callable[[], NodeT],
+    args: list[str] | None,
+    *,
+    spin: Callable[[NodeT], None] = rclpy.spin,
+    cleanup: Callable[[NodeT], None] | None = None,
+) -> int:
+    """The Jazzy main() of every node: init, build (ValueError = refused parameters: exit 2 with
+    the reason), spin until Ctrl-C or shutdown, then `cleanup`, destroy and shut down."""
+    if not init_rclpy(args, name):
+        return 2
+    try:
+        node = make()
+    except ValueError as exc:
+        rclpy.logging.get_logger(name).fatal(f"invalid parameters, not starting: {exc}")
+        rclpy.try_shutdown()
+        return 2
+    try:
+        spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if cleanup is not None:
+            cleanup(node)
+        node.destroy_node()  # type: ignore[no-untyped-call]
+        rclpy.try_shutdown()
+    return 0

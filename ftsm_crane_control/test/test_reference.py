@@ -34,8 +34,8 @@ def test_step_switches_at_t0() -> None:
 
 
 def test_make_reference_refuses_unknown_kinds_and_bad_times() -> None:
-    with pytest.raises(ValueError, match="step' or 'trapezoid"):
-        make_reference("ramp", 0.0, 1.0)
+    with pytest.raises(ValueError, match="reference must be one of step, trapezoid"):
+        make_reference("ramp", 0.0, 1.0)  # the message lists the choices
     with pytest.raises(ValueError, match="t1"):
         TrapezoidReference(0.0, 1.0, t1=4.0, t2=3.0)
     with pytest.raises(ValueError, match="finite"):

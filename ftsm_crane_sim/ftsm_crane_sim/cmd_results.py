@@ -32,6 +32,7 @@ from ftsm_crane_sim.batch import simulate_batch
 from ftsm_crane_sim.cmd_compare import metrics_table, plot_compare
 from ftsm_crane_sim.cmd_tune import Progress, plot_convergence, write_result
 from ftsm_crane_sim.config import plant_from_params
+from ftsm_crane_sim.plotting import pyplot, save_figure
 from ftsm_crane_sim.runs import Run, run_from_columns
 from ftsm_crane_sim.setup_run import controller_file, default_sim_params
 from ftsm_crane_sim.simulator import Scenario, simulate
@@ -215,14 +216,9 @@ def _robust_notes(rows: Sequence[_Robustness], plants: Sequence[PlantVariant]) -
 
 
 def _plot_robustness(rows: Sequence[_Robustness], plants: Sequence[PlantVariant], path: Path) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
     ropes = sorted({v.crane.l for v in plants})
     dbs = sorted({v.options.deadband for v in plants})
-    fig, (a1, a2, a3) = plt.subplots(1, 3, figsize=(13, 4))
+    fig, (a1, a2, a3) = pyplot().subplots(1, 3, figsize=(13, 4))
     for r in rows:
         by = list(zip(r.metrics, r.late_swing, plants, strict=True))
         a1.plot(ropes, [max(m.itse for m, _, v in by if v.crane.l == lv) for lv in ropes], "o-", label=r.label)
@@ -238,9 +234,7 @@ def _plot_robustness(rows: Sequence[_Robustness], plants: Sequence[PlantVariant]
     for a in (a1, a2, a3):
         a.grid(True, alpha=0.3)
         a.legend(fontsize="small")
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    save_figure(fig, path)
 
 
 def write_report(out: Path, st: ReportSettings, *, quiet: bool = False, command: str = "") -> Path:

@@ -18,6 +18,7 @@ from typing import Any, TextIO
 
 from ftsm_crane_control.config import controller_params_to_yaml
 from ftsm_crane_sim.cmd_simulate import add_scenario_arguments, scenario_from_args
+from ftsm_crane_sim.plotting import pyplot, save_figure
 from ftsm_crane_sim.tuning import (
     DEFAULT_BOUNDS,
     Generation,
@@ -141,12 +142,7 @@ class Progress:
 def plot_convergence(histories: Sequence[tuple[str, Sequence[Generation]]], path: str | Path, *,
                      title: str | None = None) -> Path:
     """Best fitness so far (solid) and each generation's best (dots) against the generation."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, ax = plt.subplots(figsize=(7, 4))
+    fig, ax = pyplot().subplots(figsize=(7, 4))
     for label, hist in histories:
         gens = [g.index for g in hist]
         (line,) = ax.plot(gens, [g.best for g in hist], lw=1.6, label=f"{label}: best so far")
@@ -158,12 +154,7 @@ def plot_convergence(histories: Sequence[tuple[str, Sequence[Generation]]], path
     ax.legend(fontsize="small")
     if title:
         ax.set_title(title)
-    fig.tight_layout()
-    out = Path(path)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out, dpi=110)
-    plt.close(fig)
-    return out
+    return save_figure(fig, path)
 
 
 def write_result(result: TuningResult, path: str | Path, *, node_name: str = "ftsm_controller") -> Path:

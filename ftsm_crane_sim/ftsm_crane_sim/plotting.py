@@ -4,11 +4,12 @@ from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import numpy.typing as npt
 
-__all__ = ["plot_runs", "SIGNAL_LABELS"]
+__all__ = ["plot_runs", "pyplot", "save_figure", "SIGNAL_LABELS"]
 
 SIGNAL_LABELS = {
     "x": "cart x [m]",
@@ -24,6 +25,26 @@ SIGNAL_LABELS = {
 Run = Mapping[str, npt.NDArray[np.float64]]
 
 
+def pyplot() -> Any:
+    """matplotlib.pyplot on the file-only Agg backend (no display needed), imported on first use."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def save_figure(fig: Any, path: str | Path) -> Path:
+    """Lay out, write as PNG (creating the folder) and free the figure."""
+    fig.tight_layout()
+    out = Path(path)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=110)
+    pyplot().close(fig)
+    return out
+
+
 def plot_runs(
     runs: Sequence[tuple[str, Run]],
     path: str | Path,
@@ -34,12 +55,7 @@ def plot_runs(
     xlim: tuple[float, float] | None = None,
 ) -> Path:
     """One subplot per signal, one line per run; `x` also shows each run's x_ref dashed."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, axes = plt.subplots(len(signals), 1, sharex=True, figsize=(8, 2.0 + 1.8 * len(signals)), squeeze=False)
+    fig, axes = pyplot().subplots(len(signals), 1, sharex=True, figsize=(8, 2.0 + 1.8 * len(signals)), squeeze=False)
     for ax, name in zip(axes[:, 0], signals, strict=False):
         for label, run in runs:
             if name not in run:
@@ -55,9 +71,4 @@ def plot_runs(
         axes[-1, 0].set_xlim(*xlim)
     if title:
         fig.suptitle(title)
-    fig.tight_layout()
-    out = Path(path)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out, dpi=110)
-    plt.close(fig)
-    return out
+    return save_figure(fig, path)

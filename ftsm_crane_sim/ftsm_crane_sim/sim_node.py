@@ -34,7 +34,6 @@ from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.clock import Clock, ClockType
 from rclpy.duration import Duration
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.task import Future
 from rosgraph_msgs.msg import Clock as ClockMsg
@@ -43,17 +42,19 @@ from std_msgs.msg import Float64
 from std_srvs.srv import SetBool, Trigger
 
 from ftsm_crane_control import interface as itf
+from ftsm_crane_control.choices import as_enum
 from ftsm_crane_control.diagnostics import LatencyHistogram, Level, make_array, make_status
 from ftsm_crane_control.model import CraneParams
 from ftsm_crane_control.ros_params import (
+    CRANE_TABLE,
     LiveParameters,
     ParamSpec,
     Range,
     Reliability,
-    as_enum,
     control_qos,
     declare_parameters,
-    init_rclpy,
+    labelled,
+    run_node,
     side_pub_events,
     specs_from_dataclass,
 )
@@ -145,16 +146,7 @@ class SimConfig:
 
 _RENAME = {"initial_x": "initial.x", "initial_theta": "initial.theta"}
 
-_CRANE_TABLE: dict[str, Range | str] = {
-    "mp": (0.0, 1000.0, "plant payload mass [kg]"),
-    "mc": (0.0, 1000.0, "plant cart mass [kg]"),
-    "l": (0.0, 100.0, "plant rope length [m]"),
-    "g": (0.0, 100.0, "gravity [m/s^2]"),
-    "kT": (0.0, 100.0, "motor torque constant [N m/A]"),
-    "kb": (0.0, 100.0, "back-EMF constant [V s/rad]"),
-    "Ra": (0.0, 10000.0, "armature resistance [ohm]"),
-    "r": (0.0, 10.0, "pinion radius [m]"),
-}
+_CRANE_TABLE = labelled(CRANE_TABLE, "plant: ")
 _PLANT_TABLE: dict[str, Range | str] = {
     "friction": "LuGre cart friction (paper eq. 2)",
     "friction_fc": (0.0, 1000.0, "Coulomb friction [N]"),
@@ -581,27 +573,18 @@ class SimNode(Node):
 
 
 def main(args: list[str] | None = None) -> int:
-    if not init_rclpy(args, NODE_NAME):
-        return 2
     # The realtime thread must get the GIL back soon after its deadline (the default is 5 ms).
     sys.setswitchinterval(0.0002)
-    try:
-        node = SimNode()
-    except ValueError as exc:
-        rclpy.logging.get_logger(NODE_NAME).fatal(f"invalid parameters, not starting: {exc}")
-        rclpy.try_shutdown()
-        return 2
-    try:
+
+    def spin(node: SimNode) -> None:
         rclpy.spin_until_future_complete(node, node.done)
         node.flush()
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
+
+    def cleanup(node: SimNode) -> None:
         node.stop()
         node.write_trace()
-        node.destroy_node()  # type: ignore[no-untyped-call]
-        rclpy.try_shutdown()
-    return 0
+
+    return run_node(NODE_NAME, SimNode, args, spin=spin, cleanup=cleanup)
 
 
 if __name__ == "__main__":
