@@ -96,18 +96,22 @@ class Trace:
     def move_start(self) -> int:
         """Index where the last move starts: the reference leaves a hold (jumps, or starts to ramp).
 
-        Without such a departure, the first sample with the controller enabled (or 0). A step
+        Without such a departure, the first sample the controller answered enabled (or 0). A step
         starts at the sample that carries the new target; a trapezoid at its last resting sample.
         """
         xr, vr = self.x_ref, self.x_ref_dot
-        enabled = (self.guard & GUARD_DISABLED) == 0
+        # Samples before the controller's first answer only carry back-filled values (a recording
+        # that began before the controller did): no move can start there.
+        answered = np.nonzero(self.answered)[0]
+        lead = int(answered[0]) if len(answered) else 0
+        live = ((self.guard & GUARD_DISABLED) == 0) & (np.arange(len(xr)) >= lead)
         rest = np.concatenate(([True], vr[:-1] == 0.0))
         jump = np.abs(np.diff(xr, prepend=xr[:1])) > MOVE_TOLERANCE
-        departs = np.nonzero(jump & rest & enabled)[0]
+        departs = np.nonzero(jump & rest & live)[0]
         if len(departs):
             k = int(departs[-1])
-            return k - 1 if vr[k] != 0.0 and k > 0 else k
-        first = np.nonzero(enabled)[0]
+            return k - 1 if vr[k] != 0.0 and k > lead else k
+        first = np.nonzero(live)[0]
         return int(first[0]) if len(first) else 0
 
     def move(self) -> Trace:

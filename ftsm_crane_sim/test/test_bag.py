@@ -199,6 +199,19 @@ def test_move_window_skips_the_disabled_lead_in(tmp_path: Path) -> None:
     assert_metrics_equal(move.metrics(), expected)
 
 
+def test_move_window_starts_where_the_controller_first_answers(tmp_path: Path, step_run: SimResult) -> None:
+    """The recorder ran 0.7 s before the controller (hardware path): no answers, then the initial step."""
+    res = step_run
+    lead = 700
+    cols = {n: np.concatenate((np.zeros(lead), getattr(res, n))) for n in CSV_COLUMNS}
+    cols["t"] = np.arange(len(cols["x"])) * 1e-3
+    write_run(tmp_path / "bag", SimResult(scenario=res.scenario, **cols), unanswered=frozenset(range(lead)))
+    trace = read_trace(tmp_path / "bag")
+    assert trace.move_start() == lead
+    assert_allclose(trace.move().metrics().settling_time, compute_metrics(
+        res.t, res.x, res.theta, res.x_dot, res.u, res.x_ref, target=1.5, start=0.0).settling_time)
+
+
 def test_move_window_finds_a_later_step(tmp_path: Path, step_run: SimResult) -> None:
     """Holding at 0 (enabled, x_ref = 0) for 0.5 s, then a step: the move starts at the new target."""
     res = step_run
