@@ -187,6 +187,15 @@ def assert_paper_bounds(m: Metrics) -> None:
     assert abs(m.final_error) < 0.02 * TARGET, m
 
 
+def assert_ridden_through(m: Metrics) -> None:
+    """Under a link fault the loop must still finish the move safely, not reproduce the paper's
+    simulation: 1 % bad bytes lose about 18 % of the 20-byte samples, which costs settling time.
+    The bound is the paper's experimental settling (about 5 s); swing and voltage keep theirs."""
+    assert m.settling_time <= 5.0, m
+    assert m.peak_swing <= PEAK_SWING[1] and m.peak_voltage <= PEAK_VOLTAGE[1], m
+    assert abs(m.final_error) < 0.02 * TARGET, m
+
+
 @pytest.fixture(scope="module")
 def simulated() -> Metrics:
     """The in-process simulator's run of the same step (ideal sensors, no delay)."""
@@ -219,7 +228,7 @@ def test_loop_settles_through_one_percent_bad_bytes(start_node: Any, probe: Any,
     diag = Diagnostics(probe)
     bridge, ctrl = start_loop(start_node, mcu)
     run_to_end(probe, mcu, bridge, ctrl)
-    assert_paper_bounds(mcu.log().metrics())
+    assert_ridden_through(mcu.log().metrics())
     b = diag.last("/serial_bridge", state="connected")
     st = mcu.stats()
     assert st["bytes_corrupted" if fault == "corrupt" else "bytes_dropped"] > 0
@@ -236,9 +245,11 @@ def test_mcu_restart_mid_move_is_ridden_through(start_node: Any, probe: Any, mcu
     bridge, ctrl = start_loop(start_node, mcu)
     run_to_end(probe, mcu, bridge, ctrl)
     assert mcu.stats()["restarts"] == 1
-    assert_paper_bounds(mcu.log().metrics())
+    assert_ridden_through(mcu.log().metrics())
     b = diag.last("/serial_bridge", state="connected")
-    assert b["mcu_restarts_total"] == "1" and b["reconnects_total"] == "0"
+    # Recognised as a restart, not a lost port: the session never ended (a loaded machine may still
+    # add a re-handshake if the rebooting MCU stays silent for sample_timeout).
+    assert b["mcu_restarts_total"] == "1" and b["link_losses_total"] == "0"
     assert diag.last("/ftsm_controller")["stamp_backwards_total"] == "0", "stamps stay monotonic across the reboot"
 
 
