@@ -46,6 +46,7 @@ from ftsm_crane_control import interface as itf
 from ftsm_crane_control.choices import as_enum
 from ftsm_crane_control.diagnostics import LatencyHistogram, Level, make_array, make_status
 from ftsm_crane_control.ros_params import (
+    NODE_COMMON_TABLE,
     LiveParameters,
     ParamSpec,
     Range,
@@ -102,9 +103,7 @@ _TABLE: dict[str, Range | str] = {
     "sample_timeout": (0.0, 60.0, "no SAMPLE for this long: handshake again [s]"),
     "reconnect_min": (0.0, 600.0, "first retry delay after a failed open or a lost port [s]"),
     "reconnect_max": (0.0, 600.0, "retry delays double up to this [s]"),
-    "qos_reliability": "QoS of joint_states and voltage_cmd: reliable or best_effort",
-    "qos_depth": (1, 10000, "QoS keep-last depth of joint_states and voltage_cmd"),
-    "diagnostics_period": (0.0, 3600.0, "period of /diagnostics [s]"),
+    **NODE_COMMON_TABLE,
 }
 _READ_ONLY = ("port", "baud", "sample_period_us", "cart_joint", "swing_joint", "qos_reliability", "qos_depth",
               "diagnostics_period")

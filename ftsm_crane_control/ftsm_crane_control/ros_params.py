@@ -41,6 +41,7 @@ __all__ = [
     "Range",
     "specs_from_dataclass",
     "CRANE_TABLE",
+    "NODE_COMMON_TABLE",
     "labelled",
     "declare_parameters",
     "LiveParameters",
@@ -351,6 +352,12 @@ def labelled(table: Mapping[str, Range | str], label: str) -> dict[str, Range | 
 
 
 _MODEL_TABLE = labelled(CRANE_TABLE, "controller model: ")
+
+NODE_COMMON_TABLE: dict[str, Range | str] = {  # the same three settings on every crane node
+    "qos_reliability": "QoS of the control topics (joint_states, voltage_cmd, ...): reliable or best_effort",
+    "qos_depth": (1, 10000, "QoS keep-last depth of the control topics' readers (writers keep at least 100)"),
+    "diagnostics_period": (0.0, 3600.0, "period of /diagnostics [s]"),
+}
 _LIMITS_TABLE: dict[str, Range | str] = {
     "u_max": (0.0, 100.0, "output voltage limit |u| <= u_max [V]"),
     "theta_max": (0.0, 1.5707963, "swing range over which condition (14) must hold [rad]"),
@@ -371,9 +378,7 @@ _NODE_TABLE: dict[str, Range | str] = {
     "reference": "profile of the initial move: step or trapezoid",
     "trapezoid_t1": (0.0, 1000.0, "trapezoid: end of acceleration after the move starts [s]"),
     "trapezoid_t2": (0.0, 1000.0, "trapezoid: start of deceleration after the move starts [s]"),
-    "qos_reliability": "QoS of joint_states/voltage_cmd/controller_state: reliable or best_effort",
-    "qos_depth": (1, 10000, "QoS keep-last depth of the control topics"),
-    "diagnostics_period": (0.0, 3600.0, "period of /diagnostics [s]"),
+    **NODE_COMMON_TABLE,
 }
 _NODE_READ_ONLY = ("enabled", "cart_joint", "swing_joint", "initial_target", "reference", "qos_reliability",
                    "qos_depth", "diagnostics_period")

@@ -47,6 +47,7 @@ from ftsm_crane_control.diagnostics import LatencyHistogram, Level, make_array, 
 from ftsm_crane_control.model import CraneParams
 from ftsm_crane_control.ros_params import (
     CRANE_TABLE,
+    NODE_COMMON_TABLE,
     LiveParameters,
     ParamSpec,
     Range,
@@ -193,9 +194,7 @@ _NODE_TABLE: dict[str, Range | str] = {
                                "side of discovery to finish [s]"),
     "start_paused": "start paused (resume with ~/pause false)",
     "publish_clock": "publish /clock with the sim time",
-    "qos_reliability": "QoS of joint_states and voltage_cmd: reliable or best_effort",
-    "qos_depth": (1, 10000, "QoS keep-last depth of joint_states and voltage_cmd"),
-    "diagnostics_period": (0.0, 3600.0, "period of /diagnostics [s]"),
+    **NODE_COMMON_TABLE,
     "trace_file": "CSV of every step (t, true state, applied command, measurements), written at exit; '' = none",
 }
 _NODE_LIVE = ("lockstep_timeout", "duration")  # node settings that may change at run time
