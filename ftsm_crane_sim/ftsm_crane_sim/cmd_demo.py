@@ -222,8 +222,13 @@ class _Monitor:
         return int(self.node.count_publishers(topic))
 
 
+_signals: list[int] = []  # SIGINT/SIGTERM received, checked between executor spins
+
+
 def _interrupt(signum: int, frame: object) -> None:
-    raise KeyboardInterrupt
+    # Only note it: raised inside rclpy's C++ take(), an exception surfaces as a RuntimeError
+    # from pybind11 instead; spin() raises KeyboardInterrupt between two spins.
+    _signals.append(signum)
 
 
 def _check_finite(name: str, value: float, lo: float, hi: float) -> float:
@@ -317,6 +322,7 @@ def run(args: argparse.Namespace) -> int:
           f"ROS_DOMAIN_ID={env.get('ROS_DOMAIN_ID', '0')}; output in {out}", flush=True)
     # Ctrl-C and SIGTERM become KeyboardInterrupt here (not rclpy's context shutdown), so the
     # children are always stopped in order below.
+    _signals.clear()
     rclpy.init(signal_handler_options=SignalHandlerOptions.NO)
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, _interrupt)
@@ -325,6 +331,8 @@ def run(args: argparse.Namespace) -> int:
     executor.add_node(monitor.node)
 
     def spin() -> None:
+        if _signals:
+            raise KeyboardInterrupt
         executor.spin_once(timeout_sec=0.02)
 
     failed: NodeFailed | None = None
