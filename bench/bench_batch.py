@@ -8,7 +8,7 @@ as in a robust tuning generation.
 
 from __future__ import annotations
 
-import time
+import timeit
 from collections.abc import Callable
 from dataclasses import replace
 
@@ -27,13 +27,9 @@ SCALAR_MEMBERS = 3  # timed one by one, then extrapolated
 SCALING = (300, 1000)  # further population sizes, for context
 
 
-def best_of(fn: Callable[[], object], repeats: int) -> float:
-    times = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t0)
-    return min(times)
+def best_of(fn: Callable[[], object], repeats: int = 5) -> float:
+    """Shortest of `repeats` timed calls [s] (the least disturbed by the rest of the machine)."""
+    return min(timeit.repeat(fn, number=1, repeat=repeats))
 
 
 def population(n: int) -> list[Scenario]:

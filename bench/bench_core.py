@@ -6,7 +6,8 @@ Not a test: prints figures measured in this run on this machine. Goals (issue 2)
 
 from __future__ import annotations
 
-import time
+import timeit
+from collections.abc import Callable
 
 from scipy.integrate import solve_ivp
 
@@ -19,13 +20,9 @@ DURATION = 10.0
 DT = 1e-3
 
 
-def best_of(fn, repeats: int = 5) -> float:  # type: ignore[no-untyped-def]
-    times = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t0)
-    return min(times)
+def best_of(fn: Callable[[], object], repeats: int = 5) -> float:
+    """Shortest of `repeats` timed calls [s] (the least disturbed by the rest of the machine)."""
+    return min(timeit.repeat(fn, number=1, repeat=repeats))
 
 
 def controller_step_time(n: int = 20000) -> float:

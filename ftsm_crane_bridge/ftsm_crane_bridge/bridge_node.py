@@ -43,7 +43,6 @@ from ftsm_crane_bridge.link import (
 )
 from ftsm_crane_bridge.protocol import StatusFlags
 from ftsm_crane_control import interface as itf
-from ftsm_crane_control.choices import as_enum
 from ftsm_crane_control.diagnostics import LatencyHistogram, Level, make_array, make_status
 from ftsm_crane_control.ros_params import (
     NODE_COMMON_TABLE,
@@ -51,6 +50,7 @@ from ftsm_crane_control.ros_params import (
     ParamSpec,
     Range,
     Reliability,
+    check_node_common,
     control_qos,
     declare_parameters,
     run_node,
@@ -75,11 +75,7 @@ class BridgeNodeSettings:
     diagnostics_period: float = 1.0  # [s]
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "qos_reliability", as_enum(Reliability, self.qos_reliability, "qos_reliability"))
-        if not 1 <= self.qos_depth <= 10000:
-            raise ValueError(f"qos_depth must be in 1..10000, got {self.qos_depth}")
-        if not (math.isfinite(self.diagnostics_period) and self.diagnostics_period > 0.0):
-            raise ValueError(f"diagnostics_period must be > 0 s, got {self.diagnostics_period!r}")
+        check_node_common(self)
 
 
 _TABLE: dict[str, Range | str] = {

@@ -332,7 +332,7 @@ class ControllerNode(Node):
 
     @staticmethod
     def _describe_guards(bits: int) -> str:
-        names = [g.name.lower() for g in Guard if g and int(g) & bits and g.name]
+        names = Guard(bits).names()  # the law's own bits; the node's extra bits follow
         extra = {itf.GUARD_DISABLED: "disabled", itf.GUARD_STALE: "stale", itf.GUARD_TRACK_LIMIT: "track_limit",
                  itf.GUARD_BAD_STATE: "bad_state"}
         names += [n for bit, n in extra.items() if bits & bit]

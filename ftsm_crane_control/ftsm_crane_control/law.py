@@ -49,9 +49,12 @@ class Guard(enum.IntFlag):
     SINGULAR = 4  # |k1 b1 + k2 b2| below its margin (condition 14): u = 0
     NONFINITE_OUTPUT = 8  # arithmetic overflow: u = 0
 
+    def names(self) -> list[str]:
+        """Lower-case names of the guards set, in bit order."""
+        return [str(g.name).lower() for g in _SINGLE_GUARDS if self & g]
+
     def describe(self) -> str:
-        names = [str(g.name).lower() for g in _SINGLE_GUARDS if self & g]
-        return "|".join(names) if names else "ok"
+        return "|".join(self.names()) or "ok"
 
 
 _SINGLE_GUARDS = (Guard.SATURATED, Guard.NONFINITE_INPUT, Guard.SINGULAR, Guard.NONFINITE_OUTPUT)

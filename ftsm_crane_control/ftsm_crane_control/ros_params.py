@@ -42,6 +42,7 @@ __all__ = [
     "specs_from_dataclass",
     "CRANE_TABLE",
     "NODE_COMMON_TABLE",
+    "check_node_common",
     "labelled",
     "declare_parameters",
     "LiveParameters",
@@ -280,14 +281,13 @@ class ControllerNodeSettings:
     def __post_init__(self) -> None:
         object.__setattr__(self, "velocity_source", as_enum(VelocitySource, self.velocity_source, "velocity_source"))
         object.__setattr__(self, "reference", as_enum(ReferenceKind, self.reference, "reference"))
-        object.__setattr__(self, "qos_reliability", as_enum(Reliability, self.qos_reliability, "qos_reliability"))
+        check_node_common(self)
         for name in ("cart_joint", "swing_joint"):
             if not str(getattr(self, name)).strip():
                 raise ValueError(f"{name} must be a non-empty joint name")
         if self.cart_joint == self.swing_joint:
             raise ValueError(f"cart_joint and swing_joint must differ, both are {self.cart_joint!r}")
-        for name in ("velocity_cutoff_hz", "dt", "state_timeout", "trapezoid_t1", "trapezoid_t2",
-                     "diagnostics_period"):
+        for name in ("velocity_cutoff_hz", "dt", "state_timeout", "trapezoid_t1", "trapezoid_t2"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0.0):
                 raise ValueError(f"{name} must be a positive number, got {v!r}")
@@ -309,8 +309,6 @@ class ControllerNodeSettings:
             )
         if self.trapezoid_t1 > self.trapezoid_t2:
             raise ValueError(f"trapezoid needs t1 <= t2, got t1={self.trapezoid_t1}, t2={self.trapezoid_t2}")
-        if not 1 <= self.qos_depth <= 10000:
-            raise ValueError(f"qos_depth must be in 1..10000, got {self.qos_depth}")
 
     @classmethod
     def from_mapping(cls, values: Mapping[str, Any]) -> ControllerNodeSettings:
@@ -352,6 +350,16 @@ def labelled(table: Mapping[str, Range | str], label: str) -> dict[str, Range | 
 
 
 _MODEL_TABLE = labelled(CRANE_TABLE, "controller model: ")
+
+def check_node_common(settings: Any) -> None:
+    """Normalise and check the NODE_COMMON_TABLE fields of a node's settings dataclass (frozen)."""
+    object.__setattr__(settings, "qos_reliability",
+                       as_enum(Reliability, settings.qos_reliability, "qos_reliability"))
+    if not 1 <= settings.qos_depth <= 10000:
+        raise ValueError(f"qos_depth must be in 1..10000, got {settings.qos_depth}")
+    if not (math.isfinite(settings.diagnostics_period) and settings.diagnostics_period > 0.0):
+        raise ValueError(f"diagnostics_period must be > 0 s, got {settings.diagnostics_period!r}")
+
 
 NODE_COMMON_TABLE: dict[str, Range | str] = {  # the same three settings on every crane node
     "qos_reliability": "QoS of the control topics (joint_states, voltage_cmd, ...): reliable or best_effort",

@@ -75,9 +75,7 @@ class SampledPlant:
             i = self.k % _NOISE_BLOCK
             if i == 0 or not self._noise:
                 self._noise = self._rng.normal(0.0, sens.noise_counts, size=(_NOISE_BLOCK, 2)).tolist()
-            nx, nth = self._noise[i]
-            xm = sens.cart.from_raw(sens.cart.to_raw(st.x, nx))
-            thm = sens.swing.from_raw(sens.swing.to_raw(st.theta, nth))
+            xm, thm = sens.measure(st.x, st.theta, *self._noise[i])
         else:
             xm, thm = st.x, st.theta
         return Sample(self.k, self.k * self.dt_ns, xm, thm, st.x_dot, st.theta_dot)

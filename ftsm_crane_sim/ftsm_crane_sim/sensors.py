@@ -62,6 +62,11 @@ class SensorOptions:
         if not (math.isfinite(self.noise_counts) and self.noise_counts >= 0.0):
             raise ValueError(f"noise_counts must be >= 0, got {self.noise_counts!r}")
 
+    def measure(self, x: float, theta: float, noise_x: float, noise_theta: float) -> tuple[float, float]:
+        """Positions as the host reads them: through each potentiometer's ADC count and back."""
+        return (self.cart.from_raw(self.cart.to_raw(x, noise_x)),
+                self.swing.from_raw(self.swing.to_raw(theta, noise_theta)))
+
 
 @dataclass(frozen=True)
 class Fit:

@@ -52,6 +52,7 @@ from ftsm_crane_control.ros_params import (
     ParamSpec,
     Range,
     Reliability,
+    check_node_common,
     control_qos,
     declare_parameters,
     labelled,
@@ -103,7 +104,7 @@ class SimNodeSettings:
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "mode", as_enum(SimMode, self.mode, "mode"))
-        object.__setattr__(self, "qos_reliability", as_enum(Reliability, self.qos_reliability, "qos_reliability"))
+        check_node_common(self)
         if not (math.isfinite(self.dt) and 1e-6 <= self.dt <= 0.1):
             raise ValueError(f"dt must be in [1e-6, 0.1] s, got {self.dt!r}")
         if abs(self.dt * 1e9 - round(self.dt * 1e9)) > 1e-3:
@@ -126,10 +127,6 @@ class SimNodeSettings:
         if not self.cart_joint.strip() or not self.swing_joint.strip() or self.cart_joint == self.swing_joint:
             raise ValueError(f"cart_joint and swing_joint must be two different non-empty names, got "
                              f"{self.cart_joint!r} and {self.swing_joint!r}")
-        if not 1 <= self.qos_depth <= 10000:
-            raise ValueError(f"qos_depth must be in 1..10000, got {self.qos_depth}")
-        if not (math.isfinite(self.diagnostics_period) and self.diagnostics_period > 0.0):
-            raise ValueError(f"diagnostics_period must be > 0 s, got {self.diagnostics_period!r}")
 
     @property
     def steps(self) -> int:

@@ -112,8 +112,7 @@ def simulate(sc: Scenario) -> SimResult:
         t = k * dt
         st = plant.state
         if sens.enabled:
-            xm = sens.cart.from_raw(sens.cart.to_raw(st.x, noise[k][0]))
-            thm = sens.swing.from_raw(sens.swing.to_raw(st.theta, noise[k][1]))
+            xm, thm = sens.measure(st.x, st.theta, *noise[k])
         else:
             xm, thm = st.x, st.theta
         if estimate:
