@@ -14,6 +14,9 @@ setup(
         ('share/' + package_name, ['package.xml']),
         (os.path.join('share', package_name, 'config'), glob('config/*.yaml')),
         (os.path.join('share', package_name, 'launch'), glob('launch/*.py')),
+        # the C firmware: firmware.py compiles these for software-in-the-loop runs when installed
+        (os.path.join('share', package_name, 'firmware'), glob('firmware/*.[ch]') + ['firmware/README.md']),
+        (os.path.join('share', package_name, 'firmware', 'test'), glob('firmware/test/*.c')),
     ],
     install_requires=['setuptools'],
     zip_safe=True,
