@@ -13,6 +13,7 @@ import ctypes
 import importlib.util
 import math
 import re
+import shutil
 import subprocess
 import sys
 from collections.abc import Callable
@@ -336,3 +337,43 @@ def test_firmware_law_stops_the_crane_at_the_track_limit(lib: ctypes.CDLL) -> No
             assert o.u == 0.0
         plant.step(o.u)
     assert guards & itf.GUARD_TRACK_LIMIT
+
+
+# --- what the object file needs: the firmware's rules, checked on the symbols ----------------
+
+ALLOWED_EXTERNALS = {"pow", "sin", "cos", "fabs", "memcpy", "memset"}  # struct copies may call mem*
+
+
+def undefined_symbols(cc: list[str], flags: list[str], tmp_path: Path) -> set[str]:
+    name = Path(cc[0]).name
+    nm = shutil.which(name[: -len("gcc")] + "nm" if name.endswith("-gcc") else "nm")  # arm-none-eabi-nm
+    if nm is None:
+        pytest.skip("no nm to list the object's symbols")
+    obj = tmp_path / "ftsm_law.o"
+    subprocess.run([*cc, *flags, "-c", str(FIRMWARE / "ftsm_law.c"), "-o", str(obj)], check=True,
+                   capture_output=True, text=True)
+    out = subprocess.run([nm, "-u", str(obj)], check=True, capture_output=True, text=True).stdout
+    return {line.split()[-1] for line in out.splitlines() if line.strip()}
+
+
+def test_law_uses_no_malloc_and_only_pow_sin_cos_fabs_from_libm(tmp_path: Path) -> None:
+    try:
+        cc = firmware.find_compiler()
+    except FirmwareError as exc:
+        pytest.skip(str(exc))
+    # -O0 -fno-builtin: every call the source makes stays a call (at -O2 GCC inlines fabs and merges
+    # sin and cos of one angle into glibc's sincos, which says nothing about the source)
+    flags = [*firmware.CFLAGS, "-Wconversion", "-O0", "-fno-builtin", "-fno-stack-protector"]
+    needed = undefined_symbols(cc, flags, tmp_path)
+    assert needed <= ALLOWED_EXTERNALS, needed - ALLOWED_EXTERNALS
+    assert {"pow", "sin", "cos"} <= needed  # the check sees the calls it is meant to see
+
+
+def test_law_builds_for_a_cortex_m4f_without_other_externals(tmp_path: Path) -> None:
+    cc = shutil.which("arm-none-eabi-gcc")
+    if cc is None:
+        pytest.skip("arm-none-eabi-gcc not installed (Debian: gcc-arm-none-eabi)")
+    flags = [*firmware.CFLAGS, "-Wconversion", "-Os", "-mcpu=cortex-m4", "-mthumb", "-mfpu=fpv4-sp-d16",
+             "-mfloat-abi=hard"]
+    needed = undefined_symbols([cc], flags, tmp_path)
+    assert {s for s in needed if not s.startswith("__aeabi_")} <= ALLOWED_EXTERNALS  # __aeabi_*: libgcc doubles
