@@ -324,9 +324,36 @@ void ftsm_law_terms(const ftsm_law_t *law, double theta, double x_dot, double th
     out[3] = -mpl * law->a * co / D;
 }
 
+double ftsm_counts_to_position(double raw, double gain, double offset)
+{
+    return (raw - offset) / gain;
+}
+
+int16_t ftsm_volts_to_mv(double volts)
+{
+    const double mv = volts * 1000.0;
+    double whole;
+    double frac;
+    if (!(mv > -32768.5)) { /* also NaN */
+        return mv != mv ? 0 : INT16_MIN;
+    }
+    if (mv >= 32767.5) {
+        return INT16_MAX;
+    }
+    whole = (double)(int32_t)mv; /* truncates towards zero; exact in this range */
+    frac = mv - whole;           /* exact: whole and mv are within 1 of each other */
+    if (frac > 0.5 || (frac == 0.5 && ((int32_t)whole % 2) != 0)) {
+        whole += 1.0;
+    } else if (frac < -0.5 || (frac == -0.5 && ((int32_t)whole % 2) != 0)) {
+        whole -= 1.0;
+    }
+    return (int16_t)whole;
+}
+
 static void set_out(ftsm_law_output_t *out, double u, double s1, double s2, double S, uint32_t guard)
 {
     out->u = u;
+    out->voltage_mv = ftsm_volts_to_mv(u);
     out->s1 = s1;
     out->s2 = s2;
     out->S = S;
@@ -442,6 +469,19 @@ void ftsm_law_step(ftsm_law_t *law, const ftsm_law_input_t *in, ftsm_law_output_
         out->u = 0.0;
         out->guard |= FTSM_GUARD_DISABLED;
     }
+    out->voltage_mv = ftsm_volts_to_mv(out->u);
+}
+
+void ftsm_law_step_adc(ftsm_law_t *law, const ftsm_calibration_t *cal, double t, uint16_t cart_adc,
+                       uint16_t swing_adc, ftsm_law_output_t *out)
+{
+    ftsm_law_input_t in;
+    in.t = t;
+    in.x = ftsm_counts_to_position((double)cart_adc, cal->cart_gain, cal->cart_offset);
+    in.theta = ftsm_counts_to_position((double)swing_adc, cal->swing_gain, cal->swing_offset);
+    in.x_dot = 0.0; /* no tachometers: used only when estimate_velocity = 0 */
+    in.theta_dot = 0.0;
+    ftsm_law_step(law, &in, out);
 }
 
 size_t ftsm_law_sizeof(int which)
@@ -459,6 +499,8 @@ size_t ftsm_law_sizeof(int which)
         return sizeof(ftsm_ref_t);
     case 5:
         return sizeof(ftsm_estimator_t);
+    case 6:
+        return sizeof(ftsm_calibration_t);
     default:
         return 0u;
     }

@@ -23,7 +23,7 @@
 extern "C" {
 #endif
 
-#define FTSM_LAW_ABI_VERSION 1u /* bumped whenever a struct below changes */
+#define FTSM_LAW_ABI_VERSION 2u /* bumped whenever a struct below changes */
 
 /* Guard bits of ftsm_law_output_t.guard: the law's own (law.py Guard) ... */
 #define FTSM_GUARD_SATURATED 0x0001u        /* |u| clipped to u_max */
@@ -114,11 +114,18 @@ typedef struct {
 
 typedef struct {
     double u;         /* voltage to apply [V]: finite, |u| <= u_max, 0 when a stopping guard fired */
+    int16_t voltage_mv; /* u in the protocol's unit: nearest mV, ties to even, clamped to int16 */
     double s1, s2, S; /* sliding variables */
     double x_ref, x_ref_dot; /* reference used [m] [m/s]; NaN before the first finite x */
     double x_dot, theta_dot; /* velocities used [m/s] [rad/s] */
     uint32_t guard;   /* FTSM_GUARD_* bits */
 } ftsm_law_output_t;
+
+/* eq. 41, raw = gain * q + offset, as the bridge's calibration parameters (ftsm-crane calibrate). */
+typedef struct {
+    double cart_gain, cart_offset;   /* [counts/m] [counts] */
+    double swing_gain, swing_offset; /* [counts/rad] [counts] */
+} ftsm_calibration_t;
 
 /* The law with everything derived from its configuration, the estimators and the move. */
 typedef struct {
@@ -158,6 +165,10 @@ bool ftsm_law_set_target(ftsm_law_t *law, ftsm_ref_kind_t kind, double target);
 void ftsm_law_reset(ftsm_law_t *law);
 /* One period: estimator, move start, reference, law, loop guards. */
 void ftsm_law_step(ftsm_law_t *law, const ftsm_law_input_t *in, ftsm_law_output_t *out);
+/* The same from raw ADC counts, as the MCU reads them: calibration (eq. 41), then ftsm_law_step
+ * with estimated velocities (configure estimate_velocity = 1: the MCU has no tachometers). */
+void ftsm_law_step_adc(ftsm_law_t *law, const ftsm_calibration_t *cal, double t, uint16_t cart_adc,
+                       uint16_t swing_adc, ftsm_law_output_t *out);
 
 /* ---- the pieces, for tests and for firmware that wants its own loop ---- */
 
@@ -174,8 +185,14 @@ double ftsm_est_update(ftsm_estimator_t *est, double q, double dt);
 /* out = {x_d [m], x_d' [m/s], x_d'' [m/s^2]} at time t [s]. */
 void ftsm_ref_eval(const ftsm_ref_t *ref, double t, double out[3]);
 
+/* Potentiometer.from_raw: (raw - offset) / gain [m or rad]. */
+double ftsm_counts_to_position(double raw, double gain, double offset);
+/* protocol.py's voltage unit: round(volts * 1000) to nearest, ties to even, clamped to
+ * -32768..32767 mV; NaN gives 0. */
+int16_t ftsm_volts_to_mv(double volts);
+
 /* sizeof of the structs, so a host loader (ctypes) can check its mirror of them. */
-size_t ftsm_law_sizeof(int which); /* 0 config, 1 law, 2 input, 3 output, 4 ref, 5 estimator */
+size_t ftsm_law_sizeof(int which); /* 0 config, 1 law, 2 input, 3 output, 4 ref, 5 estimator, 6 calibration */
 
 #ifdef __cplusplus
 }

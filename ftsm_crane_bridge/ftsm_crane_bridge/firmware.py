@@ -31,18 +31,19 @@ from typing import Final, NamedTuple
 from ftsm_crane_control.estimation import VelocitySource
 from ftsm_crane_control.law import ControllerConfig, ControlOutput, Guard, Law, Switching
 from ftsm_crane_control.reference import ReferenceKind
+from ftsm_crane_sim.sensors import Potentiometer
 
 __all__ = [
     "FirmwareError", "FIRMWARE_SOURCES", "FIRMWARE_HEADERS", "CFLAGS", "firmware_dir", "find_compiler",
     "cache_dir", "build_library", "load_library", "FirmwareLawSettings", "FirmwareOutput", "FirmwareLaw",
-    "FirmwareEstimator", "reference_eval", "GUARD_SWING_LIMIT", "GUARD_UNCONFIGURED",
+    "FirmwareEstimator", "reference_eval", "volts_to_mv", "GUARD_SWING_LIMIT", "GUARD_UNCONFIGURED",
 ]
 
 FIRMWARE_SOURCES: Final = ("ftsm_proto.c", "ftsm_law.c")
 FIRMWARE_HEADERS: Final = ("ftsm_proto.h", "ftsm_law.h")
 # The tests' strictness, plus no fused multiply-add so that the host build rounds like the Python.
 CFLAGS: Final = ("-std=c99", "-Wall", "-Wextra", "-Werror", "-pedantic", "-O2", "-ffp-contract=off")
-ABI_VERSION: Final = 1  # FTSM_LAW_ABI_VERSION in ftsm_law.h
+ABI_VERSION: Final = 2  # FTSM_LAW_ABI_VERSION in ftsm_law.h
 
 # Guard bits the MCU adds to the controller node's (interface.py GUARD_*, law.py Guard).
 GUARD_SWING_LIMIT: Final = 0x100  # |theta| beyond swing_limit: 0 V
@@ -174,8 +175,13 @@ class _Input(ctypes.Structure):
 
 
 class _Output(ctypes.Structure):
-    _fields_ = [*((n, ctypes.c_double) for n in ("u", "s1", "s2", "S", "x_ref", "x_ref_dot", "x_dot",
-                                                   "theta_dot")), ("guard", ctypes.c_uint32)]
+    _fields_ = [("u", ctypes.c_double), ("voltage_mv", ctypes.c_int16),
+                *((n, ctypes.c_double) for n in ("s1", "s2", "S", "x_ref", "x_ref_dot", "x_dot", "theta_dot")),
+                ("guard", ctypes.c_uint32)]
+
+
+class _Calibration(ctypes.Structure):
+    _fields_ = [(n, ctypes.c_double) for n in ("cart_gain", "cart_offset", "swing_gain", "swing_offset")]
 
 
 class _Ref(ctypes.Structure):
@@ -187,7 +193,7 @@ class _Estimator(ctypes.Structure):
                 ("rate", ctypes.c_double), ("primed", ctypes.c_int32)]
 
 
-_SIZEOF_CHECKS: Final = ((0, _Config), (2, _Input), (3, _Output), (4, _Ref), (5, _Estimator))
+_SIZEOF_CHECKS: Final = ((0, _Config), (2, _Input), (3, _Output), (4, _Ref), (5, _Estimator), (6, _Calibration))
 _P = ctypes.POINTER
 _D = ctypes.c_double
 
@@ -204,6 +210,10 @@ def _declare(lib: ctypes.CDLL) -> None:
         "ftsm_law_set_target": (ctypes.c_bool, [ctypes.c_void_p, ctypes.c_int, _D]),
         "ftsm_law_reset": (None, [ctypes.c_void_p]),
         "ftsm_law_step": (None, [ctypes.c_void_p, _P(_Input), _P(_Output)]),
+        "ftsm_law_step_adc": (None, [ctypes.c_void_p, _P(_Calibration), _D, ctypes.c_uint16, ctypes.c_uint16,
+                                     _P(_Output)]),
+        "ftsm_counts_to_position": (_D, [_D, _D, _D]),
+        "ftsm_volts_to_mv": (ctypes.c_int16, [_D]),
         "ftsm_law_compute": (None, [ctypes.c_void_p, _D, _D, _D, _D, _D, _D, _D, _P(_Output)]),
         "ftsm_law_terms": (None, [ctypes.c_void_p, _D, _D, _D, _P(_D)]),
         "ftsm_est_init": (None, [_P(_Estimator), _D, _D]),
@@ -278,6 +288,7 @@ class FirmwareOutput(NamedTuple):
     x_ref_dot: float  # [m/s]
     x_dot: float  # velocities the law used [m/s]
     theta_dot: float  # [rad/s]
+    voltage_mv: int  # u in the protocol's unit [mV] (nearest, ties to even, clamped to int16)
 
 
 class FirmwareLaw:
@@ -322,8 +333,20 @@ class FirmwareLaw:
         i = self._in
         i.t, i.x, i.theta, i.x_dot, i.theta_dot = t, x, theta, x_dot, theta_dot
         self._lib.ftsm_law_step(self._law, ctypes.byref(i), ctypes.byref(self._out))
+        return self._output()
+
+    def step_adc(self, t: float, cart_adc: int, swing_adc: int, cart: Potentiometer,
+                 swing: Potentiometer) -> FirmwareOutput:
+        """One period from raw ADC counts, as the MCU runs it: calibration (eq. 41) in C, then `step`
+        (configure with velocity ESTIMATED: the counts carry no velocities)."""
+        cal = _Calibration(cart.gain, cart.offset, swing.gain, swing.offset)
+        self._lib.ftsm_law_step_adc(self._law, ctypes.byref(cal), t, cart_adc, swing_adc, ctypes.byref(self._out))
+        return self._output()
+
+    def _output(self) -> FirmwareOutput:
         o = self._out
-        return FirmwareOutput(o.u, o.s1, o.s2, o.S, o.guard, o.x_ref, o.x_ref_dot, o.x_dot, o.theta_dot)
+        return FirmwareOutput(o.u, o.s1, o.s2, o.S, o.guard, o.x_ref, o.x_ref_dot, o.x_dot, o.theta_dot,
+                              o.voltage_mv)
 
     def compute(self, x: float, theta: float, x_dot: float, theta_dot: float, x_ref: float,
                 x_ref_dot: float = 0.0, x_ref_ddot: float = 0.0) -> ControlOutput:
@@ -353,6 +376,12 @@ class FirmwareEstimator:
 
     def update(self, q: float, dt: float | None = None) -> float:
         return float(self._lib.ftsm_est_update(ctypes.byref(self._est), q, 0.0 if dt is None else dt))
+
+
+def volts_to_mv(volts: float, *, library: ctypes.CDLL | None = None) -> int:
+    """The firmware's conversion to the protocol's millivolts (`ftsm_volts_to_mv`)."""
+    lib = library if library is not None else load_library()
+    return int(lib.ftsm_volts_to_mv(volts))
 
 
 def reference_eval(kind: ReferenceKind, start: float, target: float, t0: float, t1: float, t2: float, t: float,

@@ -33,6 +33,7 @@ from ftsm_crane_bridge.firmware import (
     FirmwareLaw,
     FirmwareLawSettings,
     reference_eval,
+    volts_to_mv,
 )
 from ftsm_crane_control import interface as itf
 from ftsm_crane_control.estimation import VelocitySource
@@ -41,7 +42,7 @@ from ftsm_crane_control.metrics import compute_metrics
 from ftsm_crane_control.model import CraneParams
 from ftsm_crane_control.reference import ReferenceKind
 from ftsm_crane_sim.plant import Plant, PlantOptions, PlantState
-from ftsm_crane_sim.sensors import SensorOptions
+from ftsm_crane_sim.sensors import Potentiometer, SensorOptions
 from ftsm_crane_sim.simulator import Scenario, SimResult, simulate
 
 FIRMWARE = Path(__file__).resolve().parents[1] / "firmware"
@@ -105,7 +106,8 @@ def test_c_program_agrees_with_fresh_python_vectors(law_test: Path, tmp_path: Pa
     assert rc == 0, err[-4000:]
     match = re.search(r"checks=(\d+) failures=0", out)
     assert match, out
-    per_record = {"CONST": 1, "CFG": 1, "LAW": 5, "TERMS": 4, "EST": 1, "REF": 3, "TARGET": 1, "STEP": 9}
+    per_record = {"CONST": 1, "CFG": 1, "LAW": 5, "TERMS": 4, "EST": 1, "REF": 3, "TARGET": 1, "STEP": 10,
+                  "ADC": 10, "MV": 1}
     assert int(match[1]) == sum(per_record.get(line.split(" ", 1)[0], 0) for line in lines)
 
 
@@ -125,8 +127,9 @@ def _bump(m: re.Match[str]) -> str:
 @pytest.mark.parametrize(
     ("pattern", "complaint"),
     [(r"^(LAW(?: \S+){7} )(\S+)", "u"), (r"^(STEP(?: \S+){5} \S+ )(\S+)", "s1"),
+     (r"^(ADC(?: \S+){3} )(\S+)", "u"),
      (r"^(EST \S+ \S+ )(\S+)", "estimated rate"), (r"^(REF(?: \S+){7} )(\S+)", "x_d")],
-    ids=["law", "step", "estimator", "reference"],
+    ids=["law", "step", "adc", "estimator", "reference"],
 )
 def test_c_program_detects_a_difference_above_tolerance(law_test: Path, tmp_path: Path, pattern: str,
                                                         complaint: str) -> None:
@@ -169,6 +172,7 @@ def test_ctypes_wrapper_agrees_with_python_vectors(lib: ctypes.CDLL) -> None:
     law = FirmwareLaw(library=lib)
     est = FirmwareEstimator(1e-3, 50.0, library=lib)
     kinds = list(ReferenceKind)
+    cal = (Potentiometer(1.0, 0.0), Potentiometer(1.0, 0.0))
     checked = 0
     bad: list[str] = []
 
@@ -207,9 +211,19 @@ def test_ctypes_wrapper_agrees_with_python_vectors(lib: ctypes.CDLL) -> None:
             check(n, (accepted,), t[3:4])
         elif t[0] == "STEP":
             o = law.step(*map(float, t[1:6]))
-            check(n, (o.u, o.s1, o.s2, o.S, o.guard, o.x_ref, o.x_ref_dot, o.x_dot, o.theta_dot), t[6:15])
+            check(n, (o.u, o.s1, o.s2, o.S, o.guard, o.x_ref, o.x_ref_dot, o.x_dot, o.theta_dot, o.voltage_mv),
+                  t[6:16])
+        elif t[0] == "CAL":
+            cal = (Potentiometer(float(t[1]), float(t[2])), Potentiometer(float(t[3]), float(t[4])))
+        elif t[0] == "ADC":
+            o = law.step_adc(float(t[1]), int(t[2]), int(t[3]), *cal)
+            check(n, (o.u, o.s1, o.s2, o.S, o.guard, o.x_ref, o.x_ref_dot, o.x_dot, o.theta_dot, o.voltage_mv),
+                  t[4:14])
+        elif t[0] == "MV":
+            check(n, (volts_to_mv(float(t[1]), library=lib),), t[2:3])
     assert not bad, "\n".join(bad[:20])
-    assert checked == sum(line.split(" ", 1)[0] in ("LAW", "TERMS", "EST", "REF", "TARGET", "STEP") for line in lines)
+    checked_kinds = ("LAW", "TERMS", "EST", "REF", "TARGET", "STEP", "ADC", "MV")
+    assert checked == sum(line.split(" ", 1)[0] in checked_kinds for line in lines)
 
 
 def test_refused_configuration_keeps_the_old_one(lib: ctypes.CDLL) -> None:
@@ -249,7 +263,7 @@ Columns = dict[str, npt.NDArray[np.float64]]
 
 
 def run_with_firmware(sc: Scenario, lib: ctypes.CDLL, settings: FirmwareLawSettings | None = None) -> Columns:
-    """`simulate`'s loop with the C law: sensors -> FirmwareLaw.step -> plant, one period a step."""
+    """`simulate`'s loop with the C law: sensors -> FirmwareLaw.step (or step_adc) -> plant, one period a step."""
     fw = FirmwareLaw(settings or FirmwareLawSettings(sc.controller, velocity=sc.velocity, ts=sc.dt,
                                                        velocity_cutoff_hz=sc.velocity_cutoff_hz,
                                                        trapezoid_t1=sc.trapezoid_t1, trapezoid_t2=sc.trapezoid_t2),
@@ -264,8 +278,11 @@ def run_with_firmware(sc: Scenario, lib: ctypes.CDLL, settings: FirmwareLawSetti
     for k in range(sc.steps + 1):
         t = k * sc.dt
         st = plant.state
-        xm, thm = sens.measure(st.x, st.theta, *noise[k]) if sens.enabled else (st.x, st.theta)
-        o = fw.step(t, xm, thm, st.x_dot, st.theta_dot)
+        if sens.enabled:  # the MCU's path: ADC counts, calibrated in C
+            ca, sa = sens.cart.to_raw(st.x, noise[k, 0]), sens.swing.to_raw(st.theta, noise[k, 1])
+            o = fw.step_adc(t, ca, sa, sens.cart, sens.swing)
+        else:
+            o = fw.step(t, st.x, st.theta, st.x_dot, st.theta_dot)
         rows.append((t, st.x, st.theta, st.x_dot, st.theta_dot, o.u, o.x_ref, o.s1, o.s2, o.S))
         if k < sc.steps:
             plant.step(o.u)
@@ -290,7 +307,7 @@ SCENARIOS: dict[str, Callable[[], Scenario]] = {
     "tsm_step": lambda: Scenario(controller=ControllerConfig(gains=Gains(law=Law.TSM))),
     "smc_step_sat": lambda: Scenario(controller=ControllerConfig(gains=Gains(law=Law.SMC, switching=Switching.SAT))),
     # the hardware path: potentiometers through 12-bit ADCs, velocities estimated, a 12-bit DAC
-    "ftsm_step_adc_estimated_dac": lambda: Scenario(
+    "ftsm_step_adc_estimated_dac": lambda: Scenario(  # step_adc: counts in, calibrated and estimated in C
         sensors=SensorOptions(enabled=True, noise_counts=0.5), velocity=VelocitySource.ESTIMATED,
         plant=PlantOptions(dac_bits=12)),
 }

@@ -19,7 +19,10 @@
  *   ENABLE <0|1>                    ftsm_law_enable
  *   TARGET <kind target> <accepted> ftsm_law_set_target
  *   RESET                           ftsm_law_reset
- *   STEP <t x th xd thd> <u s1 s2 S guard x_ref x_ref_dot x_dot theta_dot>  ftsm_law_step
+ *   STEP <t x th xd thd> <u s1 s2 S guard x_ref x_ref_dot x_dot theta_dot mv>  ftsm_law_step
+ *   CAL  <cart_gain cart_offset swing_gain swing_offset>  the calibration of ADC records
+ *   ADC  <t cart_adc swing_adc> <as STEP>                 ftsm_law_step_adc
+ *   MV   <volts> <mv>                                     ftsm_volts_to_mv
  *
  * Exit status 1 on any mismatch; the last line of stdout is "checks=N failures=M".
  */
@@ -173,6 +176,7 @@ static void check_output(const ftsm_law_output_t *o, int i, int full)
         check_real(o->x_ref_dot, num(i + 6), "x_ref_dot");
         check_real(o->x_dot, num(i + 7), "x_dot");
         check_real(o->theta_dot, num(i + 8), "theta_dot");
+        check_int((long)o->voltage_mv, (long)num(i + 9), "voltage_mv");
     }
 }
 
@@ -180,6 +184,7 @@ int main(int argc, char **argv)
 {
     static ftsm_law_t law;
     ftsm_estimator_t est;
+    ftsm_calibration_t cal = {1.0, 0.0, 1.0, 0.0};
     FILE *f;
 
     if (argc != 2) {
@@ -260,6 +265,17 @@ int main(int argc, char **argv)
             in.theta_dot = num(5);
             ftsm_law_step(&law, &in, &o);
             check_output(&o, 6, 1);
+        } else if (strcmp(kind, "CAL") == 0) {
+            cal.cart_gain = num(1);
+            cal.cart_offset = num(2);
+            cal.swing_gain = num(3);
+            cal.swing_offset = num(4);
+        } else if (strcmp(kind, "ADC") == 0) {
+            ftsm_law_output_t o;
+            ftsm_law_step_adc(&law, &cal, num(1), (uint16_t)inum(2), (uint16_t)inum(3), &o);
+            check_output(&o, 4, 1);
+        } else if (strcmp(kind, "MV") == 0) {
+            check_int((long)ftsm_volts_to_mv(num(1)), (long)num(2), "voltage_mv");
         } else {
             fprintf(stderr, "vectors line %ld: unknown record %s\n", line_no, kind);
             ++failures;

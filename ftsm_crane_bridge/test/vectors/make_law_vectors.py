@@ -4,7 +4,8 @@ Records (format at the top of firmware/test/test_ftsm_law.c) for random gains, c
 limits of all three laws and both switchings, random states and references, and every guard:
 non-finite inputs (each input, and sums that overflow), the singular band of condition (14),
 overflow inside the law, saturation, |e| below e_floor and at zero, the loop's track and swing
-limits, disabled, unconfigured, refused configurations and refused targets.
+limits, disabled, unconfigured, refused configurations and refused targets; the MCU's entry from
+raw ADC counts (eq. 41 calibration) and the protocol's millivolt rounding.
 
     python make_law_vectors.py [OUT]   # writes law_vectors.txt beside this file by default
 """
@@ -22,6 +23,7 @@ from ftsm_crane_control.estimation import VelocityEstimator, VelocitySource
 from ftsm_crane_control.law import ControllerConfig, ControlOutput, Gains, Law, SlidingModeController, Switching
 from ftsm_crane_control.model import CraneParams, crane_terms
 from ftsm_crane_control.reference import ReferenceKind, make_reference
+from ftsm_crane_sim.sensors import Potentiometer
 
 # Relative tolerance of every real number: |c - py| <= TOL * max(1, |py|). Why this size: the C
 # keeps the Python's operand order and no FMA contraction, so the only differences left are those
@@ -41,7 +43,7 @@ SWITCH_CODES = {Switching.SGN: 0, Switching.SAT: 1}
 REF_CODES = {ReferenceKind.STEP: 0, ReferenceKind.TRAPEZOID: 1}
 GUARD_DISABLED, GUARD_TRACK_LIMIT, GUARD_SWING_LIMIT = 16, 64, 256
 CONSTANTS = {
-    "ABI_VERSION": 1, "GUARD_SATURATED": 1, "GUARD_NONFINITE_INPUT": 2, "GUARD_SINGULAR": 4,
+    "ABI_VERSION": 2, "GUARD_SATURATED": 1, "GUARD_NONFINITE_INPUT": 2, "GUARD_SINGULAR": 4,
     "GUARD_NONFINITE_OUTPUT": 8, "GUARD_DISABLED": GUARD_DISABLED, "GUARD_TRACK_LIMIT": GUARD_TRACK_LIMIT,
     "GUARD_SWING_LIMIT": GUARD_SWING_LIMIT, "GUARD_UNCONFIGURED": 512,
     "LAW_FTSM": 0, "LAW_TSM": 1, "LAW_SMC": 2, "SWITCH_SGN": 0, "SWITCH_SAT": 1, "REF_STEP": 0, "REF_TRAPEZOID": 1,
@@ -119,6 +121,14 @@ class PyLoop:
         if not self.enabled:
             u, guard = 0.0, guard | GUARD_DISABLED
         return ControlOutput(u, out.s1, out.s2, out.S, guard), (xr, vr, xd, thd)  # type: ignore[arg-type]
+
+
+def millivolts(volts: float) -> int:
+    """protocol.py's wire unit (nearest mV, ties to even), clamped as the MCU clamps; NaN: 0."""
+    if math.isnan(volts):
+        return 0
+    mv = volts * 1000.0
+    return -0x8000 if mv < -0x8000 else (0x7FFF if mv > 0x7FFF else round(mv))
 
 
 def fmt(v: float | int) -> str:
@@ -247,7 +257,42 @@ def step_records(rng: random.Random, cfg: LoopConfig, n: int) -> Iterator[str]:
             ths = rng.choice([-1, 1]) * (cfg.swing_limit + 0.01)
         out, (xr, vr, xdu, thdu) = loop.step(t, xs, ths, xd, thd)
         yield "STEP " + " ".join(fmt(v) for v in (t, xs, ths, xd, thd, out.u, out.s1, out.s2, out.S, int(out.guard),
-                                                  xr, vr, xdu, thdu))
+                                                  xr, vr, xdu, thdu, millivolts(out.u)))
+
+
+def adc_records(rng: random.Random, cfg: LoopConfig, n: int) -> Iterator[str]:
+    """The MCU's own entry: raw counts through the calibration (Potentiometer.from_raw), estimated rates."""
+    cfg = replace(cfg, velocity=VelocitySource.ESTIMATED)
+    cart = Potentiometer(rng.uniform(500, 3000) * rng.choice([1, -1]), rng.uniform(0, 2000))
+    swing = Potentiometer(rng.uniform(300, 1500) * rng.choice([1, -1]), rng.uniform(1000, 3000))
+    loop = PyLoop(cfg)
+    loop.enabled = True
+    yield cfg_record(cfg)
+    yield "ENABLE 1"
+    yield f"CAL {cart.gain!r} {cart.offset!r} {swing.gain!r} {swing.offset!r}"
+    target = rng.uniform(cfg.track_min, cfg.track_max)
+    assert loop.set_target(ReferenceKind.TRAPEZOID, target)
+    yield f"TARGET {REF_CODES[ReferenceKind.TRAPEZOID]} {fmt(target)} 1"
+    x, th = rng.uniform(cfg.track_min, cfg.track_max), rng.uniform(-0.1, 0.1)
+    for k in range(n):
+        t = k * cfg.ts
+        x += rng.gauss(0, 0.002)
+        th += rng.gauss(0, 0.002)
+        ca, sa = cart.to_raw(x), swing.to_raw(th)
+        if rng.random() < 0.02:
+            ca = rng.choice([0, cart.full_scale])  # a pot at its end stop
+        out, (xr, vr, xdu, thdu) = loop.step(t, cart.from_raw(ca), swing.from_raw(sa), 0.0, 0.0)
+        yield "ADC " + " ".join(fmt(v) for v in (t, ca, sa, out.u, out.s1, out.s2, out.S, int(out.guard), xr, vr,
+                                                 xdu, thdu, millivolts(out.u)))
+
+
+def millivolt_records(rng: random.Random) -> Iterator[str]:
+    volts = [0.0, -0.0, 0.0005, -0.0005, 0.0015, -0.0015, 0.0025, 1.2345, -1.2355, 32.767, 32.7674, 32.7675,
+             32.768, 40.0, -32.768, -32.7685, -32.769, -40.0, math.inf, -math.inf, math.nan, 1e300]
+    volts += [k / 2000 for k in range(-41, 42)]  # every half-millivolt tie around zero
+    volts += [rng.uniform(-35, 35) for _ in range(200)]
+    for v in volts:
+        yield f"MV {fmt(v)} {millivolts(v)}"
 
 
 def estimator_records(rng: random.Random) -> Iterator[str]:
@@ -323,7 +368,7 @@ def all_records(seed: int = 20261216, *, configs: int = 40, states: int = 60, st
     rng = random.Random(seed)
     lines = ["# ftsm_law vectors, written by make_law_vectors.py from the Python control core",
              f"TOL {TOL!r}", *(f"CONST {k} {v}" for k, v in CONSTANTS.items())]
-    lines.append("STEP 0.0 0.5 0.0 0.0 0.0 0.0 0.0 0.0 0.0 528 nan 0.0 0.0 0.0")  # unconfigured and disabled
+    lines.append("STEP 0.0 0.5 0.0 0.0 0.0 0.0 0.0 0.0 0.0 528 nan 0.0 0.0 0.0 0")  # unconfigured and disabled
     lines += refused_records(rng)
     default = LoopConfig(ControllerConfig())
     lines += law_records(rng, default, states)
@@ -331,6 +376,8 @@ def all_records(seed: int = 20261216, *, configs: int = 40, states: int = 60, st
         cfg = random_config(rng)
         lines += law_records(rng, cfg, states)
         lines += step_records(rng, cfg, steps)
+        lines += adc_records(rng, cfg, steps)
+    lines += millivolt_records(rng)
     for _ in range(20):
         lines += estimator_records(rng)
         lines += reference_records(rng)
