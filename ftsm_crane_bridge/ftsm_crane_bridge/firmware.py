@@ -145,7 +145,7 @@ def build_library(*, source_dir: Path | None = None, cache: Path | None = None,
     cmd = [*cc, *CFLAGS, "-fPIC", "-shared", "-I", str(src), *(str(src / s) for s in FIRMWARE_SOURCES),
            "-o", str(tmp), "-lm"]
     result = subprocess.run(cmd, capture_output=True, text=True, timeout=300, check=False)
-    if result.returncode != 0 or result.stderr.strip():
+    if result.returncode != 0:  # -Werror: every compiler warning is an error already
         tmp.unlink(missing_ok=True)
         raise FirmwareError(f"building the firmware library failed:\n{shlex.join(cmd)}\n{result.stderr.strip()}")
     os.replace(tmp, lib)
