@@ -254,13 +254,9 @@ void ftsm_law_init(ftsm_law_t *law)
     law->enabled = 0;
 }
 
-ftsm_cfg_status_t ftsm_law_configure(ftsm_law_t *law, const ftsm_law_config_t *cfg)
+static void bind(ftsm_law_t *law, const ftsm_law_config_t *cfg)
 {
-    const ftsm_cfg_status_t status = check_config(cfg);
     const ftsm_law_config_t *c = &law->cfg;
-    if (status != FTSM_CFG_OK) {
-        return status;
-    }
     law->cfg = *cfg;
     law->configured = 1;
     law->r1 = c->law != FTSM_LAW_SMC ? (double)c->q1 / (double)c->p1 : 0.0;
@@ -276,9 +272,39 @@ ftsm_cfg_status_t ftsm_law_configure(ftsm_law_t *law, const ftsm_law_config_t *c
     law->mt = c->mp + c->mc;
     law->a = c->kT / (c->Ra * c->r);
     law->c = c->kT * c->kb / (c->Ra * c->r * c->r);
-    ftsm_est_init(&law->est_x, c->ts, c->cutoff_hz);
-    ftsm_est_init(&law->est_theta, c->ts, c->cutoff_hz);
+}
+
+ftsm_cfg_status_t ftsm_law_configure(ftsm_law_t *law, const ftsm_law_config_t *cfg)
+{
+    const ftsm_cfg_status_t status = check_config(cfg);
+    if (status != FTSM_CFG_OK) {
+        return status;
+    }
+    bind(law, cfg);
+    ftsm_est_init(&law->est_x, cfg->ts, cfg->cutoff_hz);
+    ftsm_est_init(&law->est_theta, cfg->ts, cfg->cutoff_hz);
     ftsm_law_reset(law);
+    return FTSM_CFG_OK;
+}
+
+ftsm_cfg_status_t ftsm_law_update(ftsm_law_t *law, const ftsm_law_config_t *cfg)
+{
+    const ftsm_cfg_status_t status = check_config(cfg);
+    bool restart_estimators;
+    if (status != FTSM_CFG_OK) {
+        return status;
+    }
+    if (!law->configured) {
+        return ftsm_law_configure(law, cfg);
+    }
+    /* as the controller node's parameter callback: new estimators only if their settings changed */
+    restart_estimators = law->cfg.ts != cfg->ts || law->cfg.cutoff_hz != cfg->cutoff_hz ||
+                         law->cfg.estimate_velocity != cfg->estimate_velocity;
+    bind(law, cfg);
+    if (restart_estimators) {
+        ftsm_est_init(&law->est_x, cfg->ts, cfg->cutoff_hz);
+        ftsm_est_init(&law->est_theta, cfg->ts, cfg->cutoff_hz);
+    }
     return FTSM_CFG_OK;
 }
 

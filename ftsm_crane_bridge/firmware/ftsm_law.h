@@ -150,6 +150,10 @@ void ftsm_law_default_config(ftsm_law_config_t *cfg);
 /* Check cfg; when valid, copy it into law, reset the estimators and hold the next position
  * (the law stays disabled or enabled as it was). When invalid the previous configuration is kept. */
 ftsm_cfg_status_t ftsm_law_configure(ftsm_law_t *law, const ftsm_law_config_t *cfg);
+/* A change at run time, as the controller node's parameter callback: the move in progress, the
+ * enable state and (unless ts, cutoff_hz or estimate_velocity change) the estimators are kept;
+ * trapezoid_t1/t2 apply to the next move. Refused: the previous configuration is kept. */
+ftsm_cfg_status_t ftsm_law_update(ftsm_law_t *law, const ftsm_law_config_t *cfg);
 /* One line naming what is wrong and how to fix it; "ok" for FTSM_CFG_OK. */
 const char *ftsm_law_config_error(ftsm_cfg_status_t status);
 /* Initialise an unconfigured, disabled law (its steps return 0 V with FTSM_GUARD_UNCONFIGURED). */

@@ -23,7 +23,7 @@ import shutil
 import subprocess
 import sys
 import tempfile
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Final, NamedTuple
@@ -205,6 +205,7 @@ def _declare(lib: ctypes.CDLL) -> None:
         "ftsm_law_init": (None, [ctypes.c_void_p]),
         "ftsm_law_default_config": (None, [_P(_Config)]),
         "ftsm_law_configure": (ctypes.c_int, [ctypes.c_void_p, _P(_Config)]),
+        "ftsm_law_update": (ctypes.c_int, [ctypes.c_void_p, _P(_Config)]),
         "ftsm_law_config_error": (ctypes.c_char_p, [ctypes.c_int]),
         "ftsm_law_enable": (None, [ctypes.c_void_p, ctypes.c_bool]),
         "ftsm_law_set_target": (ctypes.c_bool, [ctypes.c_void_p, ctypes.c_int, _D]),
@@ -308,11 +309,19 @@ class FirmwareLaw:
 
     def configure(self, settings: FirmwareLawSettings) -> None:
         """Apply settings (estimators reset, the next position held); ValueError keeps the old ones."""
-        status = self._lib.ftsm_law_configure(self._law, ctypes.byref(_to_c(settings)))
+        self._apply(self._lib.ftsm_law_configure, settings)
+
+    def _apply(self, fn: Callable[..., int], settings: FirmwareLawSettings) -> None:
+        status = fn(self._law, ctypes.byref(_to_c(settings)))
         if status != 0:
             message = self._lib.ftsm_law_config_error(status).decode()
             raise ValueError(f"firmware law configuration refused: {message}")
         self.settings = settings
+
+    def update(self, settings: FirmwareLawSettings) -> None:
+        """A change at run time: the move, the enable state and (unless their settings change) the
+        estimators are kept, as the controller node's parameter callback does; ValueError keeps the old."""
+        self._apply(self._lib.ftsm_law_update, settings)
 
     def enable(self, enabled: bool) -> None:
         self._lib.ftsm_law_enable(self._law, enabled)

@@ -106,7 +106,7 @@ def test_c_program_agrees_with_fresh_python_vectors(law_test: Path, tmp_path: Pa
     assert rc == 0, err[-4000:]
     match = re.search(r"checks=(\d+) failures=0", out)
     assert match, out
-    per_record = {"CONST": 1, "CFG": 1, "LAW": 5, "TERMS": 4, "EST": 1, "REF": 3, "TARGET": 1, "STEP": 10,
+    per_record = {"CONST": 1, "CFG": 1, "UPD": 1, "LAW": 5, "TERMS": 4, "EST": 1, "REF": 3, "TARGET": 1, "STEP": 10,
                   "ADC": 10, "MV": 1}
     assert int(match[1]) == sum(per_record.get(line.split(" ", 1)[0], 0) for line in lines)
 
@@ -185,8 +185,8 @@ def test_ctypes_wrapper_agrees_with_python_vectors(lib: ctypes.CDLL) -> None:
     lines = vectors.all_records()
     for n, line in enumerate(lines, start=1):
         t = line.split()
-        if t[0] == "CFG" and t[1] == "0":
-            law.configure(_settings_from(t[2:]))
+        if t[0] in ("CFG", "UPD") and t[1] == "0":
+            (law.configure if t[0] == "CFG" else law.update)(_settings_from(t[2:]))
         elif t[0] == "LAW":
             o = law.compute(*map(float, t[1:8]))
             check(n, (o.u, o.s1, o.s2, o.S, int(o.guard)), t[8:13])
@@ -394,3 +394,20 @@ def test_law_builds_for_a_cortex_m4f_without_other_externals(tmp_path: Path) -> 
              "-mfloat-abi=hard"]
     needed = undefined_symbols([cc], flags, tmp_path)
     assert {s for s in needed if not s.startswith("__aeabi_")} <= ALLOWED_EXTERNALS  # __aeabi_*: libgcc doubles
+
+
+def test_update_keeps_the_move_and_configure_restarts_it(lib: ctypes.CDLL) -> None:
+    law = FirmwareLaw(FirmwareLawSettings(), library=lib)
+    law.enable(True)
+    law.set_target(ReferenceKind.TRAPEZOID, 1.5)
+    for k in range(500):
+        law.step(k * 1e-3, 0.0, 0.0, 0.0, 0.0)
+    t = 0.5
+    expected = reference_eval(ReferenceKind.TRAPEZOID, 0.0, 1.5, 0.0, 1.5, 3.5, t, library=lib)
+    faster = FirmwareLawSettings(ControllerConfig(gains=Gains(K=2.0)))
+    law.update(faster)
+    out = law.step(t, 0.01, 0.0, 0.0, 0.0)
+    assert (out.x_ref, out.x_ref_dot) == expected[:2] and out.guard & itf.GUARD_DISABLED == 0
+    law.configure(faster)  # a fresh configuration holds where the cart is
+    out = law.step(t + 1e-3, 0.01, 0.0, 0.0, 0.0)
+    assert (out.x_ref, out.x_ref_dot) == (0.01, 0.0)

@@ -16,6 +16,7 @@
  *   ESTI <ts cutoff_hz>             ftsm_est_init
  *   EST  <q dt> <rate>              ftsm_est_update (dt 0: nominal)
  *   REF  <kind start target t0 t1 t2 t> <xd vd ad>       ftsm_ref_eval
+ *   UPD  <status> <35 fields>       ftsm_law_update, as CFG
  *   ENABLE <0|1>                    ftsm_law_enable
  *   TARGET <kind target> <accepted> ftsm_law_set_target
  *   RESET                           ftsm_law_reset
@@ -210,11 +211,11 @@ int main(int argc, char **argv)
             tol = num(1);
         } else if (strcmp(kind, "CONST") == 0) {
             check_int(constant(tok[1]), (long)num(2), "constant");
-        } else if (strcmp(kind, "CFG") == 0) {
+        } else if (strcmp(kind, "CFG") == 0 || strcmp(kind, "UPD") == 0) {
             ftsm_law_config_t c;
             long status;
             read_config(&c, 2);
-            status = (long)ftsm_law_configure(&law, &c);
+            status = (long)(kind[0] == 'C' ? ftsm_law_configure(&law, &c) : ftsm_law_update(&law, &c));
             if (num(1) < 0.0) { /* refused, whatever the reason */
                 check_int(status != 0, 1, "ftsm_law_configure refused");
             } else {

@@ -91,6 +91,15 @@ class PyLoop:
         self.hold = True
         self.ref = None
 
+    def apply(self, cfg: LoopConfig) -> None:
+        """A parameter change at run time (controller_node._apply): the move and the enable state stay."""
+        old = self.cfg
+        self.cfg = cfg
+        self.law = SlidingModeController(cfg.controller)
+        if (old.ts, old.cutoff_hz, old.velocity) != (cfg.ts, cfg.cutoff_hz, cfg.velocity):
+            self.est_x = VelocityEstimator(cfg.ts, cfg.cutoff_hz)
+            self.est_th = VelocityEstimator(cfg.ts, cfg.cutoff_hz)
+
     def reset(self) -> None:
         self.est_x.reset()
         self.est_th.reset()
@@ -241,6 +250,15 @@ def step_records(rng: random.Random, cfg: LoopConfig, n: int) -> Iterator[str]:
         elif r < 0.07:
             loop.reset()
             yield "RESET"
+        elif r < 0.08:  # new gains mid-move; sometimes the same estimator settings, so they are kept
+            new = random_config(rng)
+            if rng.random() < 0.5:
+                new = replace(new, ts=loop.cfg.ts, cutoff_hz=loop.cfg.cutoff_hz, velocity=loop.cfg.velocity)
+            loop.apply(new)
+            yield "UPD " + cfg_record(new)[4:]
+            if rng.random() < 0.3:
+                yield "UPD " + cfg_record(new, -1, {"k1": 0.0})[4:]  # refused: the new one stays
+        cfg = loop.cfg  # may have changed by an UPD
         t += cfg.ts
         x += rng.gauss(0, 0.01)
         th += rng.gauss(0, 0.01)
