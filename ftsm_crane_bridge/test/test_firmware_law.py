@@ -252,6 +252,8 @@ def test_guard_bits_match_the_python_numbers() -> None:
     expected |= {"DISABLED": itf.GUARD_DISABLED, "TRACK_LIMIT": itf.GUARD_TRACK_LIMIT,
                  "SWING_LIMIT": GUARD_SWING_LIMIT, "UNCONFIGURED": GUARD_UNCONFIGURED}
     assert defined == expected
+    abi = re.search(r"#define FTSM_LAW_ABI_VERSION (\d+)u", header)
+    assert abi and int(abi[1]) == firmware.ABI_VERSION == vectors.CONSTANTS["ABI_VERSION"]
     # the MCU's own bits do not collide with the controller node's
     assert not (GUARD_SWING_LIMIT | GUARD_UNCONFIGURED) & (itf.GUARD_STALE | itf.GUARD_BAD_STATE | 0xFF)
 
