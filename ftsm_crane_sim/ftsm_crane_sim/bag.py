@@ -1,20 +1,28 @@
 """rosbag2 bags of a crane run with `rosbags`: raw CDR in (recorder), signals out (analysis). No rclpy here.
 
-Bags are written as `ros2 bag record` writes them on Jazzy: rosbag2 metadata version 9, MCAP (or
-sqlite3) storage, CDR messages exactly as received, the receive time as log time, and per topic the
-type name (`sensor_msgs/msg/JointState`), its message definition and its RIHS01 type hash, so
-`ros2 bag info/play`, PlotJuggler and Foxglove open them.
+Bags are written as `ros2 bag record` writes them on Jazzy: `NAME/NAME_0.mcap` (or `.db3`) and
+`NAME/metadata.yaml` (version 9, `ros_distro: jazzy`), CDR messages exactly as received, the receive
+time as log time, and per topic the type name (`sensor_msgs/msg/JointState`), its `ros2msg`
+definition, its RIHS01 type hash and the offered QoS, so `ros2 bag info/play`, PlotJuggler and
+Foxglove open them. MCAP goes through the `mcap` library (the channel metadata rosbag2 writes),
+sqlite3 through rosbags; both are read back with rosbags.
 """
 
 from __future__ import annotations
 
 import enum
+import sqlite3
 from collections.abc import Iterable, Mapping, Sequence
+from contextlib import closing
 from dataclasses import dataclass
+from importlib.metadata import version
 from pathlib import Path
 from types import TracebackType
 from typing import Any, Literal
 
+import yaml
+from mcap.writer import CompressionType
+from mcap.writer import Writer as McapWriter
 from rosbags.highlevel import AnyReader, AnyReaderError
 from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, QosReliability, QosTime
 from rosbags.rosbag2 import StoragePlugin, Writer, WriterError
@@ -36,6 +44,7 @@ from ftsm_crane_sim.trace import Trace, TraceBuilder, stamp_seconds
 
 __all__ = [
     "BAG_VERSION",
+    "ROS_DISTRO",
     "CRANE_TOPIC_TYPES",
     "DEFAULT_TOPICS",
     "Storage",
@@ -43,6 +52,7 @@ __all__ = [
     "BagWriter",
     "parse_topic_spec",
     "qos_from_policies",
+    "qos_yaml",
     "resolve_topic",
     "read_trace",
     "bag_topics",
@@ -50,6 +60,7 @@ __all__ = [
 ]
 
 BAG_VERSION: Literal[9] = 9  # rosbag2 metadata version written by Jazzy
+ROS_DISTRO = "jazzy"  # the distro of the type store, hence of every type hash in the bag
 
 # Message type of each crane topic (relative names as in ftsm_crane_control.interface).
 CRANE_TOPIC_TYPES: Mapping[str, str] = {
@@ -148,50 +159,189 @@ def typestore() -> Typestore:
     return _TYPESTORE
 
 
+@dataclass
+class _Topic:
+    name: str  # absolute
+    msgtype: str
+    msgdef: str  # ros2msg text with its dependencies, as rosbag2 stores it
+    rihs01: str  # RIHS01_<sha256>: the type hash rclpy announces on the graph
+    qos: list[Qos]
+    count: int = 0
+    channel: Any = None  # the storage's handle of this topic
+
+
+def qos_yaml(profiles: Sequence[Qos]) -> list[dict[str, Any]]:
+    """Offered QoS profiles as rosbag2 Jazzy (metadata version 9) serializes them: policy names, {sec, nsec}."""
+
+    def time(t: QosTime) -> dict[str, int]:
+        return {"sec": t.sec, "nsec": t.nsec}
+
+    return [{
+        "history": q.history.name.lower(), "depth": q.depth, "reliability": q.reliability.name.lower(),
+        "durability": q.durability.name.lower(), "deadline": time(q.deadline), "lifespan": time(q.lifespan),
+        "liveliness": q.liveliness.name.lower(), "liveliness_lease_duration": time(q.liveliness_lease_duration),
+        "avoid_ros_namespace_conventions": q.avoid_ros_namespace_conventions,
+    } for q in profiles]
+
+
+def _dump(value: Any) -> str:
+    return yaml.safe_dump(value, default_flow_style=False, sort_keys=False)
+
+
+class _McapStorage:
+    """One MCAP file laid out as rosbag2_storage_mcap writes it (Jazzy): profile `ros2`, a `ros2msg`
+    schema per type, per channel the `offered_qos_profiles` and `topic_type_hash` metadata, and a
+    `rosbag2` metadata record holding ROS_DISTRO."""
+
+    def __init__(self, file: Path) -> None:
+        self._fh = file.open("xb")
+        # rosbag2's defaults: chunked, uncompressed.
+        self._mcap = McapWriter(self._fh, compression=CompressionType.NONE)
+        self._mcap.start(profile="ros2", library=f"ftsm_crane_sim (mcap {version('mcap')})")
+        self._schemas: dict[str, int] = {}
+
+    def add_topic(self, topic: _Topic) -> Any:
+        if topic.msgtype not in self._schemas:
+            self._schemas[topic.msgtype] = self._mcap.register_schema(
+                name=topic.msgtype, encoding="ros2msg", data=topic.msgdef.encode())
+        return self._mcap.register_channel(topic=topic.name, message_encoding="cdr",
+                                           schema_id=self._schemas[topic.msgtype], metadata={
+                                               "offered_qos_profiles": _dump(qos_yaml(topic.qos)),
+                                               "topic_type_hash": topic.rihs01})
+
+    def write(self, channel: Any, log_ns: int, data: bytes | memoryview) -> None:
+        # rosbag2 has no publish time of its own: it writes the receive time twice, sequence 0.
+        self._mcap.add_message(channel_id=channel, log_time=log_ns, data=bytes(data), publish_time=log_ns)
+
+    def close(self) -> None:
+        self._mcap.add_metadata("rosbag2", {"ROS_DISTRO": ROS_DISTRO})
+        self._mcap.finish()  # type: ignore[no-untyped-call]  # mcap leaves finish() unannotated
+        self._fh.close()
+
+
+class _Sqlite3Storage:
+    """rosbags' sqlite3 writer (the rosbag2 schema 4 tables), then the distro and the file name of rosbag2."""
+
+    def __init__(self, file: Path) -> None:
+        self._file = file
+        self._writer = Writer(file.parent, version=BAG_VERSION, storage_plugin=StoragePlugin.SQLITE3)
+        self._writer.open()
+
+    def add_topic(self, topic: _Topic) -> Any:
+        return self._writer.add_connection(topic.name, topic.msgtype, msgdef=topic.msgdef, rihs01=topic.rihs01,
+                                           offered_qos_profiles=topic.qos)
+
+    def write(self, channel: Any, log_ns: int, data: bytes | memoryview) -> None:
+        self._writer.write(channel, log_ns, data)
+
+    def close(self) -> None:
+        assert self._writer.storage is not None
+        written = self._writer.storage.path  # NAME.db3
+        self._writer.close()
+        written.replace(self._file)
+        with closing(sqlite3.connect(self._file)) as db, db:
+            db.execute("UPDATE schema SET ros_distro = ?", (ROS_DISTRO,))
+
+    def set_metadata(self, text: str) -> None:
+        with closing(sqlite3.connect(self._file)) as db, db:
+            db.execute("UPDATE metadata SET metadata = ?", (text,))
+
+
 class BagWriter:
-    """A new rosbag2 bag taking serialized (CDR) messages; topics are added when first seen."""
+    """A new rosbag2 bag taking serialized (CDR) messages; topics are added when first seen.
+
+    The bag is what `ros2 bag record` on Jazzy writes: `NAME/NAME_0.mcap` (or `.db3`) and
+    `NAME/metadata.yaml` (version 9, `ros_distro: jazzy`).
+    """
 
     def __init__(self, path: str | Path, *, storage: Storage = Storage.MCAP) -> None:
         self.path = Path(path)
         if self.path.exists():
             raise ValueError(f"bag {self.path} exists already; choose a new path or remove it")
+        self.storage = storage
+        self.file = self.path / f"{self.path.name}_0.{'mcap' if storage is Storage.MCAP else 'db3'}"
         self._store = typestore()
-        self._writer = Writer(self.path, version=BAG_VERSION, storage_plugin=storage.plugin)
-        self._connections: dict[str, Any] = {}
-        self.counts: dict[str, int] = {}
+        self._topics: dict[str, _Topic] = {}
+        self._start = 2**63 - 1
+        self._end = 0
         try:
-            self._writer.open()
+            if storage is Storage.MCAP:
+                self.path.mkdir(parents=True)
+            self._storage: _McapStorage | _Sqlite3Storage = (
+                _McapStorage(self.file) if storage is Storage.MCAP else _Sqlite3Storage(self.file))
         except (WriterError, OSError) as exc:
             raise ValueError(f"cannot create bag {self.path}: {exc}") from None
         self._open = True
 
+    @property
+    def counts(self) -> dict[str, int]:
+        """Messages written per topic."""
+        return {name: t.count for name, t in self._topics.items()}
+
     def add_topic(self, topic: str, msgtype: str, *, qos: Sequence[Qos] = ()) -> None:
         """Declare a topic (absolute name); `qos` are the publishers' offered profiles, for replay."""
-        if topic in self._connections:
+        if topic in self._topics:
             return
         if msgtype not in self._store.fielddefs:
             raise ValueError(f"message type {msgtype} of {topic} is not a ROS 2 Jazzy type known to rosbags")
-        self._connections[topic] = self._writer.add_connection(
-            topic, msgtype, typestore=self._store, offered_qos_profiles=list(qos),
-        )
-        self.counts[topic] = 0
+        msgdef, _ = self._store.generate_msgdef(msgtype, ros_version=2)
+        entry = _Topic(topic, msgtype, msgdef, self._store.hash_rihs01(msgtype), list(qos))
+        entry.channel = self._storage.add_topic(entry)
+        self._topics[topic] = entry
 
     def has_topic(self, topic: str) -> bool:
-        return topic in self._connections
+        return topic in self._topics
 
     def write(self, topic: str, log_ns: int, data: bytes | memoryview) -> None:
         try:
-            connection = self._connections[topic]
+            entry = self._topics[topic]
         except KeyError:
             raise ValueError(f"topic {topic} was not added to bag {self.path}") from None
-        self._writer.write(connection, int(log_ns), data)
-        self.counts[topic] += 1
+        log_ns = int(log_ns)
+        self._storage.write(entry.channel, log_ns, data)
+        entry.count += 1
+        self._start = min(self._start, log_ns)
+        self._end = max(self._end, log_ns)
 
     def close(self) -> None:
         """Write the index and metadata.yaml; idempotent."""
-        if self._open:
-            self._open = False
-            self._writer.close()
+        if not self._open:
+            return
+        self._open = False
+        self._storage.close()
+        info = self.metadata()
+        if isinstance(self._storage, _Sqlite3Storage):
+            self._storage.set_metadata(_dump(info))
+        tmp = self.path / "metadata.yaml.tmp"
+        tmp.write_text(_dump({"rosbag2_bagfile_information": info}))
+        tmp.replace(self.path / "metadata.yaml")
+
+    def metadata(self) -> dict[str, Any]:
+        """The rosbag2_bagfile_information of metadata.yaml, fields in rosbag2's order."""
+        count = sum(t.count for t in self._topics.values())
+        start = self._start if count else 0
+        duration = {"nanoseconds": self._end - start if count else 0}
+        return {
+            "version": BAG_VERSION,
+            "storage_identifier": self.storage.value,
+            "duration": duration,
+            "starting_time": {"nanoseconds_since_epoch": start},
+            "message_count": count,
+            "topics_with_message_count": [{
+                "topic_metadata": {
+                    "name": t.name, "type": t.msgtype, "serialization_format": "cdr",
+                    "offered_qos_profiles": qos_yaml(t.qos), "type_description_hash": t.rihs01,
+                },
+                "message_count": t.count,
+            } for t in self._topics.values()],
+            "compression_format": "",
+            "compression_mode": "",
+            "relative_file_paths": [self.file.name],
+            "files": [{"path": self.file.name, "starting_time": {"nanoseconds_since_epoch": start},
+                       "duration": duration, "message_count": count}],
+            "custom_data": None,
+            "ros_distro": ROS_DISTRO,
+        }
 
     def __enter__(self) -> BagWriter:
         return self

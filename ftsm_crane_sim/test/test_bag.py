@@ -3,14 +3,19 @@
 from __future__ import annotations
 
 import math
+import sqlite3
+from contextlib import closing
 from dataclasses import asdict
 from pathlib import Path
 
 import numpy as np
 import pytest
 import yaml
+from mcap.reader import make_reader
+from mcap_ros2.decoder import DecoderFactory
 from numpy.testing import assert_allclose, assert_array_equal
 from rosbags.highlevel import AnyReader
+from rosbags.interfaces import Qos
 
 from ftsm_crane_control.interface import CONTROLLER_STATE_LABEL, GUARD_DISABLED
 from ftsm_crane_control.metrics import Metrics, compute_metrics
@@ -304,3 +309,87 @@ def test_qos_durations_and_policies() -> None:
     assert (q.lifespan.sec, q.lifespan.nsec) == (1, 500_000_000)
     assert qos_from_policies(history=99, depth=1, reliability=1, durability=2, liveliness=1,
                              deadline_ns=0, lifespan_ns=0, lease_ns=0).history.name == "UNKNOWN"
+
+
+def _every_crane_topic(path: Path, storage: Storage, qos: list[Qos]) -> None:
+    """One message of each crane type (diagnostics and clock too), as the recorder writes them."""
+    ts = typestore()
+    T = ts.types
+    stamp = T["builtin_interfaces/msg/Time"](sec=3, nanosec=250)
+    status = T["diagnostic_msgs/msg/DiagnosticStatus"](
+        level=1, name="crane_sim: loop", message="late", hardware_id="",
+        values=[T["diagnostic_msgs/msg/KeyValue"](key="late", value="2")])
+    diag = T["diagnostic_msgs/msg/DiagnosticArray"](
+        header=T["std_msgs/msg/Header"](stamp=stamp, frame_id=""), status=[status])
+    with BagWriter(path, storage=storage) as bag:
+        bag.add_topic("/crane1/joint_states", "sensor_msgs/msg/JointState", qos=qos)
+        bag.add_topic("/diagnostics", "diagnostic_msgs/msg/DiagnosticArray", qos=qos)
+        bag.add_topic("/clock", "rosgraph_msgs/msg/Clock", qos=qos)
+        bag.write("/crane1/joint_states", 5 * MS, _joint_state(0.001, 0.25, -0.5, 1.0, 2.0, ("cart", "swing")))
+        bag.write("/diagnostics", 7 * MS, bytes(ts.serialize_cdr(diag, "diagnostic_msgs/msg/DiagnosticArray")))
+        bag.write("/clock", 6 * MS, _cdr("rosgraph_msgs/msg/Clock", clock=stamp))
+
+
+RELIABLE_QOS = qos_from_policies(history=1, depth=1, reliability=1, durability=2, liveliness=1,
+                                 deadline_ns=2**63 - 1, lifespan_ns=2**63 - 1, lease_ns=2**63 - 1)
+
+
+def test_mcap_is_what_rosbag2_jazzy_writes(tmp_path: Path) -> None:
+    """Read with the mcap library and its ROS 2 decoder, which know nothing of rosbags."""
+    _every_crane_topic(tmp_path / "run1", Storage.MCAP, [RELIABLE_QOS])
+    assert sorted(p.name for p in (tmp_path / "run1").iterdir()) == ["metadata.yaml", "run1_0.mcap"]
+    ts = typestore()
+    with open(tmp_path / "run1" / "run1_0.mcap", "rb") as fh:
+        reader = make_reader(fh, decoder_factories=[DecoderFactory()])
+        assert reader.get_header().profile == "ros2"
+        summary = reader.get_summary()
+        assert summary is not None
+        for channel in summary.channels.values():
+            schema = summary.schemas[channel.schema_id]
+            assert (channel.message_encoding, schema.encoding) == ("cdr", "ros2msg")
+            assert channel.metadata["topic_type_hash"] == ts.hash_rihs01(schema.name)
+            assert channel.metadata["topic_type_hash"].startswith("RIHS01_")
+            assert yaml.safe_load(channel.metadata["offered_qos_profiles"]) == [{
+                "history": "keep_last", "depth": 1, "reliability": "reliable", "durability": "volatile",
+                "deadline": {"sec": 9223372036, "nsec": 854775807},
+                "lifespan": {"sec": 9223372036, "nsec": 854775807}, "liveliness": "automatic",
+                "liveliness_lease_duration": {"sec": 9223372036, "nsec": 854775807},
+                "avoid_ros_namespace_conventions": False}]
+        assert {m.name: m.metadata for m in reader.iter_metadata()} == {"rosbag2": {"ROS_DISTRO": "jazzy"}}
+        decoded = {channel.topic: (message.log_time, message.publish_time, msg)
+                   for _, channel, message, msg in reader.iter_decoded_messages()}
+    js = decoded["/crane1/joint_states"]
+    assert js[:2] == (5 * MS, 5 * MS)  # rosbag2 writes the receive time as both times
+    assert (list(js[2].name), list(js[2].position), js[2].header.stamp.nanosec) == (
+        ["cart", "swing"], [0.25, -0.5], 1_000_000)
+    status = decoded["/diagnostics"][2].status[0]
+    assert (status.level, status.name, status.values[0].value) == (1, "crane_sim: loop", "2")
+    assert (decoded["/clock"][2].clock.sec, decoded["/clock"][2].clock.nanosec) == (3, 250)
+
+
+@pytest.mark.parametrize("storage", list(Storage))
+def test_metadata_yaml_is_what_rosbag2_jazzy_writes(tmp_path: Path, storage: Storage) -> None:
+    _every_crane_topic(tmp_path / "run1", storage, [RELIABLE_QOS])
+    meta = yaml.safe_load((tmp_path / "run1" / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+    name = f"run1_0.{'mcap' if storage is Storage.MCAP else 'db3'}"
+    assert (tmp_path / "run1" / name).is_file()
+    assert (meta["version"], meta["ros_distro"], meta["storage_identifier"]) == (9, "jazzy", storage.value)
+    assert meta["relative_file_paths"] == [name] and meta["files"][0]["path"] == name
+    assert (meta["message_count"], meta["files"][0]["message_count"]) == (3, 3)
+    assert meta["starting_time"] == {"nanoseconds_since_epoch": 5 * MS}
+    assert meta["duration"] == meta["files"][0]["duration"] == {"nanoseconds": 2 * MS}
+    topics = {e["topic_metadata"]["name"]: e for e in meta["topics_with_message_count"]}
+    qos = topics["/clock"]["topic_metadata"]["offered_qos_profiles"]
+    assert isinstance(qos, list) and qos[0]["reliability"] == "reliable"  # v9: a list with policy names
+    assert topics["/clock"]["topic_metadata"]["type_description_hash"] == typestore().hash_rihs01(
+        "rosgraph_msgs/msg/Clock")
+    # rosbags reads it back, topics and QoS included.
+    with AnyReader([tmp_path / "run1"]) as reader:
+        conn = next(c for c in reader.connections if c.topic == "/crane1/joint_states")
+        assert conn.ext.offered_qos_profiles == [RELIABLE_QOS]  # type: ignore[union-attr]
+        assert sum(1 for _ in reader.messages()) == 3
+    if storage is Storage.SQLITE3:
+        with closing(sqlite3.connect(tmp_path / "run1" / name)) as db:
+            assert db.execute("SELECT ros_distro FROM schema").fetchall() == [("jazzy",)]
+            stored = yaml.safe_load(db.execute("SELECT metadata FROM metadata").fetchone()[0])
+            assert stored["ros_distro"] == "jazzy" and stored["relative_file_paths"] == [name]
