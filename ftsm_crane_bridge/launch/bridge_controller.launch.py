@@ -22,6 +22,9 @@ from launch import LaunchContext, LaunchDescription
 from launch.actions import DeclareLaunchArgument, OpaqueFunction
 from launch_ros.actions import Node
 
+from ftsm_crane_sim.rsp import robot_state_publisher
+from ftsm_crane_sim.urdf import urdf_from_controller_file
+
 # Default parameter files: (package, file in share/<package>/config/).
 CONTROLLER_FILES = {
     "ftsm": ("ftsm_crane_control", "ftsm.yaml"),
@@ -41,6 +44,7 @@ ARGUMENTS = (
     ("reference", "step", "profile of that move: step | trapezoid"),
     ("record", "false", "also run crane_recorder (a rosbag2 MCAP bag of the crane topics)"),
     ("bag", "", "bag directory for the recorder; '' = crane_<timestamp>"),
+    ("rsp", "false", "also run robot_state_publisher with the crane's URDF (for RViz/Foxglove), if installed"),
 )
 
 
@@ -55,7 +59,7 @@ def _flag(name: str, text: str) -> bool:
     return value == "true"
 
 
-def _nodes(context: LaunchContext, *args: Any, **kwargs: Any) -> list[Node]:
+def _nodes(context: LaunchContext, *args: Any, **kwargs: Any) -> list[Any]:
     arg = {name: context.launch_configurations[name] for name, _, _ in ARGUMENTS}
     if arg["controller"] not in CONTROLLER_FILES:
         raise ValueError(f"controller must be one of {', '.join(CONTROLLER_FILES)}, got {arg['controller']!r}")
@@ -80,6 +84,9 @@ def _nodes(context: LaunchContext, *args: Any, **kwargs: Any) -> list[Node]:
     if _flag("record", arg["record"]):
         nodes.append(Node(package="ftsm_crane_sim", executable="crane_recorder", name="crane_recorder",
                           namespace=arg["namespace"], parameters=[{"bag": arg["bag"]}], output="screen"))
+    if _flag("rsp", arg["rsp"]):
+        nodes += robot_state_publisher(namespace=arg["namespace"],
+                                       robot_description=urdf_from_controller_file(controller_params))
     return nodes
 
 

@@ -20,12 +20,12 @@ import xml.etree.ElementTree as ET
 from dataclasses import dataclass
 from pathlib import Path
 
-from ftsm_crane_control.config import load_ros_params
+from ftsm_crane_control.config import MODEL_PREFIX, load_ros_params
 from ftsm_crane_control.interface import CART_JOINT, SWING_JOINT
 from ftsm_crane_control.model import CraneParams
 from ftsm_crane_sim.config import CRANE_PREFIX, plant_from_params
 
-__all__ = ["CraneGeometry", "crane_urdf", "urdf_from_files", "DEFAULT_URDF", "SWING_LIMIT"]
+__all__ = ["CraneGeometry", "crane_urdf", "urdf_from_files", "urdf_from_controller_file", "DEFAULT_URDF", "SWING_LIMIT"]
 
 SWING_LIMIT = math.pi / 2  # [rad]
 DEFAULT_URDF = "crane.urdf"  # shipped in share/ftsm_crane_sim/urdf/, from the shipped parameter files
@@ -160,6 +160,20 @@ def urdf_from_files(sim_params: str | Path, controller_params: str | Path | None
     return crane_urdf(CraneGeometry(crane, *track, u_max=plant.u_sat,
                                     cart_joint=str(sim.get("cart_joint", CART_JOINT)),
                                     swing_joint=str(sim.get("swing_joint", SWING_JOINT))))
+
+
+def urdf_from_controller_file(controller_params: str | Path) -> str:
+    """The URDF of the crane a controller file models (the real crane on the bridge: no simulator file).
+
+    Rope and masses from its `model.*`, track limits, u_max and joint names from the same file.
+    """
+    ctrl = load_ros_params(controller_params, "ftsm_controller")
+    crane = CraneParams.from_mapping(ctrl, prefix=MODEL_PREFIX)
+    track = _default_track()
+    return crane_urdf(CraneGeometry(
+        crane, float(ctrl.get("track_min", track[0])), float(ctrl.get("track_max", track[1])),
+        u_max=float(ctrl.get("u_max", CraneGeometry.u_max)), cart_joint=str(ctrl.get("cart_joint", CART_JOINT)),
+        swing_joint=str(ctrl.get("swing_joint", SWING_JOINT))))
 
 
 def _default_track() -> tuple[float, float]:

@@ -21,6 +21,9 @@ from launch.event_handlers import OnProcessExit
 from launch.events import Shutdown
 from launch_ros.actions import Node
 
+from ftsm_crane_sim.rsp import robot_state_publisher
+from ftsm_crane_sim.urdf import urdf_from_files
+
 # Default parameter files: (package, file in share/<package>/config/).
 CONTROLLER_FILES = {
     "ftsm": ("ftsm_crane_control", "ftsm.yaml"),
@@ -44,6 +47,7 @@ ARGUMENTS = (
     ("reference", "step", "profile of that move: step | trapezoid"),
     ("record", "false", "also run crane_recorder (a rosbag2 MCAP bag of the crane topics)"),
     ("bag", "", "bag directory for the recorder; '' = crane_<timestamp>"),
+    ("rsp", "false", "also run robot_state_publisher with the crane's URDF (for RViz/Foxglove), if installed"),
 )
 
 
@@ -100,6 +104,9 @@ def _nodes(context: LaunchContext, *args: Any, **kwargs: Any) -> list[Any]:
     if record:
         actions.append(Node(package="ftsm_crane_sim", executable="crane_recorder", name="crane_recorder",
                             namespace=arg["namespace"], parameters=[{"bag": arg["bag"]}], output="screen"))
+    if _flag("rsp", arg["rsp"]):
+        actions += robot_state_publisher(namespace=arg["namespace"],
+                                         robot_description=urdf_from_files(sim_params, controller_params))
     return actions
 
 
