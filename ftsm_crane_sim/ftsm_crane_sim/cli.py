@@ -23,6 +23,7 @@ SUBCOMMANDS = (
     "ftsm_crane_sim.cmd_compare",
     "ftsm_crane_sim.cmd_results",
     "ftsm_crane_sim.cmd_calibrate",
+    "ftsm_crane_sim.cmd_animate",
 )
 
 
