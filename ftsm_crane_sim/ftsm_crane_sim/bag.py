@@ -184,8 +184,15 @@ def qos_yaml(profiles: Sequence[Qos]) -> list[dict[str, Any]]:
     } for q in profiles]
 
 
+class _NoAliasDumper(yaml.SafeDumper):
+    """Repeated values written out again: rosbag2 writes no YAML anchors or aliases."""
+
+    def ignore_aliases(self, data: Any) -> bool:
+        return True
+
+
 def _dump(value: Any) -> str:
-    return yaml.safe_dump(value, default_flow_style=False, sort_keys=False)
+    return yaml.dump(value, Dumper=_NoAliasDumper, default_flow_style=False, sort_keys=False)
 
 
 class _McapStorage:

@@ -370,7 +370,9 @@ def test_mcap_is_what_rosbag2_jazzy_writes(tmp_path: Path) -> None:
 @pytest.mark.parametrize("storage", list(Storage))
 def test_metadata_yaml_is_what_rosbag2_jazzy_writes(tmp_path: Path, storage: Storage) -> None:
     _every_crane_topic(tmp_path / "run1", storage, [RELIABLE_QOS])
-    meta = yaml.safe_load((tmp_path / "run1" / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+    text = (tmp_path / "run1" / "metadata.yaml").read_text()
+    assert "&" not in text and "*" not in text  # no YAML anchors/aliases, as yaml-cpp writes it
+    meta = yaml.safe_load(text)["rosbag2_bagfile_information"]
     name = f"run1_0.{'mcap' if storage is Storage.MCAP else 'db3'}"
     assert (tmp_path / "run1" / name).is_file()
     assert (meta["version"], meta["ros_distro"], meta["storage_identifier"]) == (9, "jazzy", storage.value)
