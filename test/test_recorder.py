@@ -10,6 +10,7 @@ from typing import Any
 import pytest
 import yaml
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from mcap.reader import make_reader
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rclpy.serialization import deserialize_message
 from rosbags.highlevel import AnyReader
@@ -106,6 +107,11 @@ def test_records_what_was_published_in_its_namespace(start_node: Any, probe: Any
     assert list(last.position) == [1e-3 * (n - 1), -1e-4 * (n - 1)]  # type: ignore[attr-defined]
     # log time = receive time on this machine's clock, in order
     assert stamps == sorted(stamps) and abs(stamps[-1] - time.time_ns()) < 60e9
+    # publish time = the DDS source time, before the receive time (rosbag2 Jazzy's MCAP)
+    with open(bag / f"{bag.name}_0.mcap", "rb") as fh:
+        times = [(m.publish_time, m.log_time) for _, _, m in make_reader(fh).iter_messages()]
+    assert len(times) == len(stamps) and all(0 < pub <= log < pub + 10**9 for pub, log in times)
+    assert any(pub < log for pub, log in times)
 
     meta = yaml.safe_load((bag_be / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
     (entry,) = meta["topics_with_message_count"]

@@ -196,9 +196,10 @@ def _dump(value: Any) -> str:
 
 
 class _McapStorage:
-    """One MCAP file laid out as rosbag2_storage_mcap writes it (Jazzy): profile `ros2`, a `ros2msg`
-    schema per type, per channel the `offered_qos_profiles` and `topic_type_hash` metadata, and a
-    `rosbag2` metadata record holding ROS_DISTRO."""
+    """One MCAP file laid out as rosbag2_storage_mcap writes it (Jazzy, 0.26): profile `ros2`, a
+    `ros2msg` schema per type, per channel the `offered_qos_profiles` and `topic_type_hash`
+    metadata, and a `rosbag2` metadata record whose `serialized_metadata` is the bag's metadata
+    (what `ros2 bag info` of the file alone reads, the distro included)."""
 
     def __init__(self, file: Path) -> None:
         self._fh = file.open("xb")
@@ -216,12 +217,12 @@ class _McapStorage:
                                                "offered_qos_profiles": _dump(qos_yaml(topic.qos)),
                                                "topic_type_hash": topic.rihs01})
 
-    def write(self, channel: Any, log_ns: int, data: bytes | memoryview) -> None:
-        # rosbag2 has no publish time of its own: it writes the receive time twice, sequence 0.
-        self._mcap.add_message(channel_id=channel, log_time=log_ns, data=bytes(data), publish_time=log_ns)
+    def write(self, channel: Any, log_ns: int, publish_ns: int, data: bytes | memoryview) -> None:
+        # As rosbag2: log time = receive time, publish time = the DDS source time, sequence 0.
+        self._mcap.add_message(channel_id=channel, log_time=log_ns, data=bytes(data), publish_time=publish_ns)
 
-    def close(self) -> None:
-        self._mcap.add_metadata("rosbag2", {"ROS_DISTRO": ROS_DISTRO})
+    def close(self, metadata: str) -> None:
+        self._mcap.add_metadata("rosbag2", {"serialized_metadata": metadata})
         self._mcap.finish()  # type: ignore[no-untyped-call]  # mcap leaves finish() unannotated
         self._fh.close()
 
@@ -238,20 +239,17 @@ class _Sqlite3Storage:
         return self._writer.add_connection(topic.name, topic.msgtype, msgdef=topic.msgdef, rihs01=topic.rihs01,
                                            offered_qos_profiles=topic.qos)
 
-    def write(self, channel: Any, log_ns: int, data: bytes | memoryview) -> None:
-        self._writer.write(channel, log_ns, data)
+    def write(self, channel: Any, log_ns: int, publish_ns: int, data: bytes | memoryview) -> None:
+        self._writer.write(channel, log_ns, data)  # rosbag2's sqlite3 storage keeps no publish time
 
-    def close(self) -> None:
+    def close(self, metadata: str) -> None:
         assert self._writer.storage is not None
         written = self._writer.storage.path  # NAME.db3
         self._writer.close()
         written.replace(self._file)
         with closing(sqlite3.connect(self._file)) as db, db:
             db.execute("UPDATE schema SET ros_distro = ?", (ROS_DISTRO,))
-
-    def set_metadata(self, text: str) -> None:
-        with closing(sqlite3.connect(self._file)) as db, db:
-            db.execute("UPDATE metadata SET metadata = ?", (text,))
+            db.execute("UPDATE metadata SET metadata = ?", (metadata,))
 
 
 class BagWriter:
@@ -299,13 +297,14 @@ class BagWriter:
     def has_topic(self, topic: str) -> bool:
         return topic in self._topics
 
-    def write(self, topic: str, log_ns: int, data: bytes | memoryview) -> None:
+    def write(self, topic: str, log_ns: int, data: bytes | memoryview, *, publish_ns: int | None = None) -> None:
+        """One CDR message: `log_ns` its receive time, `publish_ns` its DDS source time (default: log_ns)."""
         try:
             entry = self._topics[topic]
         except KeyError:
             raise ValueError(f"topic {topic} was not added to bag {self.path}") from None
         log_ns = int(log_ns)
-        self._storage.write(entry.channel, log_ns, data)
+        self._storage.write(entry.channel, log_ns, log_ns if publish_ns is None else int(publish_ns), data)
         entry.count += 1
         self._start = min(self._start, log_ns)
         self._end = max(self._end, log_ns)
@@ -315,10 +314,8 @@ class BagWriter:
         if not self._open:
             return
         self._open = False
-        self._storage.close()
         info = self.metadata()
-        if isinstance(self._storage, _Sqlite3Storage):
-            self._storage.set_metadata(_dump(info))
+        self._storage.close(_dump(info))
         tmp = self.path / "metadata.yaml.tmp"
         tmp.write_text(_dump({"rosbag2_bagfile_information": info}))
         tmp.replace(self.path / "metadata.yaml")

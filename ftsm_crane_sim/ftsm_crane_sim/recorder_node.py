@@ -125,7 +125,7 @@ class RecorderNode(Node):
                 topic = self.resolve_topic_name(spec.name)
                 offered = [_qos_of(p.qos_profile) for p in self.get_publishers_info_by_topic(topic)]
                 self.writer.add_topic(topic, spec.msgtype, qos=offered)
-            self.writer.write(topic, receive_time(info), data)
+            self.writer.write(topic, receive_time(info), data, publish_ns=info.get("source_timestamp") or None)
             self.messages += 1
 
         return write

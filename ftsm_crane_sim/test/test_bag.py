@@ -325,7 +325,8 @@ def _every_crane_topic(path: Path, storage: Storage, qos: list[Qos]) -> None:
         bag.add_topic("/crane1/joint_states", "sensor_msgs/msg/JointState", qos=qos)
         bag.add_topic("/diagnostics", "diagnostic_msgs/msg/DiagnosticArray", qos=qos)
         bag.add_topic("/clock", "rosgraph_msgs/msg/Clock", qos=qos)
-        bag.write("/crane1/joint_states", 5 * MS, _joint_state(0.001, 0.25, -0.5, 1.0, 2.0, ("cart", "swing")))
+        bag.write("/crane1/joint_states", 5 * MS, _joint_state(0.001, 0.25, -0.5, 1.0, 2.0, ("cart", "swing")),
+                  publish_ns=4 * MS)
         bag.write("/diagnostics", 7 * MS, bytes(ts.serialize_cdr(diag, "diagnostic_msgs/msg/DiagnosticArray")))
         bag.write("/clock", 6 * MS, _cdr("rosgraph_msgs/msg/Clock", clock=stamp))
 
@@ -355,11 +356,17 @@ def test_mcap_is_what_rosbag2_jazzy_writes(tmp_path: Path) -> None:
                 "lifespan": {"sec": 9223372036, "nsec": 854775807}, "liveliness": "automatic",
                 "liveliness_lease_duration": {"sec": 9223372036, "nsec": 854775807},
                 "avoid_ros_namespace_conventions": False}]
-        assert {m.name: m.metadata for m in reader.iter_metadata()} == {"rosbag2": {"ROS_DISTRO": "jazzy"}}
+        (record,) = reader.iter_metadata()  # the bag's metadata, as rosbag2 0.26 stores it in the file
+        assert (record.name, list(record.metadata)) == ("rosbag2", ["serialized_metadata"])
+        stored = yaml.safe_load(record.metadata["serialized_metadata"])
+        on_disk = yaml.safe_load((tmp_path / "run1" / "metadata.yaml").read_text())
+        assert stored == on_disk["rosbag2_bagfile_information"]
+        assert (stored["ros_distro"], stored["relative_file_paths"]) == ("jazzy", ["run1_0.mcap"])
         decoded = {channel.topic: (message.log_time, message.publish_time, msg)
                    for _, channel, message, msg in reader.iter_decoded_messages()}
     js = decoded["/crane1/joint_states"]
-    assert js[:2] == (5 * MS, 5 * MS)  # rosbag2 writes the receive time as both times
+    assert js[:2] == (5 * MS, 4 * MS)  # receive time, DDS source time
+    assert decoded["/clock"][:2] == (6 * MS, 6 * MS)  # no source time given: the receive time
     assert (list(js[2].name), list(js[2].position), js[2].header.stamp.nanosec) == (
         ["cart", "swing"], [0.25, -0.5], 1_000_000)
     status = decoded["/diagnostics"][2].status[0]
