@@ -3,7 +3,8 @@
 Bags are written as `ros2 bag record` writes them on Jazzy: `NAME/NAME_0.mcap` (or `.db3`) and
 `NAME/metadata.yaml` (version 9, `ros_distro: jazzy`), CDR messages exactly as received, the receive
 time as log time, and per topic the type name (`sensor_msgs/msg/JointState`), its `ros2msg`
-definition, its RIHS01 type hash and the offered QoS, so `ros2 bag info/play`, PlotJuggler and
+definition (the installed .msg files as rosbag2 gathers them, else generated from the Jazzy types),
+its RIHS01 type hash and the offered QoS, so `ros2 bag info/play`, PlotJuggler and
 Foxglove open them. MCAP goes through the `mcap` library (the channel metadata rosbag2 writes),
 sqlite3 through rosbags; both are read back with rosbags.
 """
@@ -11,7 +12,10 @@ sqlite3 through rosbags; both are read back with rosbags.
 from __future__ import annotations
 
 import enum
+import os
+import re
 import sqlite3
+import sys
 from collections.abc import Iterable, Mapping, Sequence
 from contextlib import closing
 from dataclasses import dataclass
@@ -146,6 +150,49 @@ def _policy(kind: Any, value: int) -> Any:
         return kind(int(value))
     except ValueError:
         return kind.UNKNOWN
+
+
+# rosbag2_cpp's LocalMessageDefinitionSource (0.26): a .msg file's dependencies are the non-primitive
+# field types at line starts, qualified by the file's package where they are bare.
+_MSG_FIELD_TYPE = re.compile(r"(?:^|\n)\s*([a-zA-Z0-9_/]+)(?:\[[^\]]*\])?\s+")
+_PRIMITIVES = frozenset(("bool", "byte", "char", "float32", "float64", "int8", "uint8", "int16", "uint16", "int32",
+                         "uint32", "int64", "uint64", "string"))
+_DELIMITER = "=" * 80 + "\n"
+
+
+def _msg_file(name: str) -> Path | None:
+    """share/<pkg>/msg/<Type>.msg of `pkg/Type` or `pkg/msg/Type` in the ament prefixes (or this venv)."""
+    pkg, *_, leaf = name.split("/")
+    prefixes = [p for p in os.environ.get("AMENT_PREFIX_PATH", "").split(os.pathsep) if p] + [sys.prefix]
+    for prefix in prefixes:
+        path = Path(prefix) / "share" / pkg / "msg" / f"{leaf}.msg"
+        if path.is_file():
+            return path
+    return None
+
+
+def _installed_msgdef(msgtype: str) -> str | None:
+    """The definition `ros2 bag record` stores: the installed .msg texts, dependencies depth-first in
+    name order, each after a `MSG: name` delimiter; None where a .msg file is not installed."""
+    seen: set[str] = set()
+
+    def text(name: str) -> str:
+        path = _msg_file(name)
+        if path is None:
+            raise FileNotFoundError(name)
+        body = path.read_text()
+        pkg = name.split("/")[0]
+        deps = {t if "/" in t else f"{pkg}/{t}" for t in _MSG_FIELD_TYPE.findall(body) if t not in _PRIMITIVES}
+        for dep in sorted(deps):
+            if dep not in seen:
+                seen.add(dep)
+                body += f"\n{_DELIMITER}MSG: {dep}\n" + text(dep)
+        return body
+
+    try:
+        return text(msgtype)
+    except (FileNotFoundError, OSError, UnicodeDecodeError):
+        return None
 
 
 _TYPESTORE: Typestore | None = None
@@ -289,7 +336,7 @@ class BagWriter:
             return
         if msgtype not in self._store.fielddefs:
             raise ValueError(f"message type {msgtype} of {topic} is not a ROS 2 Jazzy type known to rosbags")
-        msgdef, _ = self._store.generate_msgdef(msgtype, ros_version=2)
+        msgdef = _installed_msgdef(msgtype) or self._store.generate_msgdef(msgtype, ros_version=2)[0]
         entry = _Topic(topic, msgtype, msgdef, self._store.hash_rihs01(msgtype), list(qos))
         entry.channel = self._storage.add_topic(entry)
         self._topics[topic] = entry

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 import sqlite3
+import sys
 from contextlib import closing
 from dataclasses import asdict
 from pathlib import Path
@@ -402,3 +403,26 @@ def test_metadata_yaml_is_what_rosbag2_jazzy_writes(tmp_path: Path, storage: Sto
             assert db.execute("SELECT ros_distro FROM schema").fetchall() == [("jazzy",)]
             stored = yaml.safe_load(db.execute("SELECT metadata FROM metadata").fetchone()[0])
             assert stored["ros_distro"] == "jazzy" and stored["relative_file_paths"] == [name]
+
+
+def test_definitions_are_the_installed_msg_files_as_rosbag2_gathers_them(tmp_path: Path) -> None:
+    """rosbag2 0.26 stores the .msg text verbatim, then each dependency after `MSG: <name as written>`."""
+    share = Path(sys.prefix) / "share"
+    if not (share / "sensor_msgs" / "msg" / "JointState.msg").is_file():
+        pytest.skip(f"no .msg files under {share}: the definitions are generated from the type store")
+    files = {n: (share / n.split("/")[0] / "msg" / f"{n.split('/')[1]}.msg").read_text()
+             for n in ("sensor_msgs/JointState", "std_msgs/Header", "builtin_interfaces/Time")}
+    rule = "=" * 80
+    expected = (files["sensor_msgs/JointState"] + f"\n{rule}\nMSG: std_msgs/Header\n" + files["std_msgs/Header"]
+                + f"\n{rule}\nMSG: builtin_interfaces/Time\n" + files["builtin_interfaces/Time"])
+    _every_crane_topic(tmp_path / "run1", Storage.MCAP, [RELIABLE_QOS])
+    with open(tmp_path / "run1" / "run1_0.mcap", "rb") as fh:
+        summary = make_reader(fh).get_summary()
+    assert summary is not None
+    schemas = {s.name: s for s in summary.schemas.values()}
+    assert schemas["sensor_msgs/msg/JointState"].data.decode() == expected
+    assert "# " in expected  # the comments are kept, as rosbag2 keeps them
+    # A reader without a type store of its own parses them back (constants and comments included).
+    with AnyReader([tmp_path / "run1"]) as reader:
+        decoded = {c.topic: reader.deserialize(d, c.msgtype) for c, _, d in reader.messages()}
+    assert decoded["/diagnostics"].status[0].values[0].key == "late"  # type: ignore[attr-defined]
