@@ -3,7 +3,8 @@
     ros2 run ftsm_crane_sim crane_recorder --ros-args -p bag:=out/run1 [-r __ns:=/crane1]
 
 Subscriptions are raw: each message goes into the bag as the CDR bytes that arrived, with the DDS
-receive time (system clock, ns) as log time, like `ros2 bag record`; each wake-up takes the whole
+receive time (system clock, ns) as log time and its source time as publish time, like `ros2 bag
+record`; each wake-up takes the whole
 backlog of a topic (ros_drain), so a lockstep run at several kHz is recorded without loss. A topic enters the bag at its
 first message, with the QoS its publishers offer (so `ros2 bag play` offers the same). The bag is
 closed (index and metadata.yaml written) on SIGINT, SIGTERM or after `duration`.
