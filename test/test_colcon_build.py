@@ -85,6 +85,10 @@ def test_layout_for_ros2_run_and_launch(install: Path) -> None:
             launch = share / "launch" / name
             assert launch.is_file() and not launch.is_symlink()
             assert launch.read_text() == (REPO / pkg / "launch" / name).read_text()
+    # robot_state_publisher's URDF and the PlotJuggler layout, where README says they are
+    share = install / "ftsm_crane_sim" / "share" / "ftsm_crane_sim"
+    for shipped in ("urdf/crane.urdf", "plotjuggler/crane.xml"):
+        assert (share / shipped).read_text() == (REPO / "ftsm_crane_sim" / shipped).read_text(), shipped
 
 
 def _literal(tree: ast.Module, name: str) -> object:
