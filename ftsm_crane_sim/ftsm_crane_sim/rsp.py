@@ -15,11 +15,12 @@ __all__ = ["PACKAGE", "robot_state_publisher"]
 PACKAGE = "robot_state_publisher"
 
 
-def robot_state_publisher(*, namespace: str, robot_description: str) -> list[Any]:
+def robot_state_publisher(*, namespace: str, robot_description: str, use_sim_time: bool = False) -> list[Any]:
     """Launch actions: the node in `namespace`, or a log line saying why it is not started.
 
     Relative `joint_states` follows the namespace; the TF frames get the namespace as prefix, so
-    two cranes side by side do not publish the same `world` -> `payload` frames.
+    two cranes side by side do not publish the same `world` -> `payload` frames. `use_sim_time`
+    for the simulator, whose joint_states carry its /clock time.
     """
     ament = importlib.import_module("ament_index_python.packages")
     actions = importlib.import_module("launch.actions")
@@ -31,5 +32,6 @@ def robot_state_publisher(*, namespace: str, robot_description: str) -> list[Any
     ns = namespace.strip("/")
     node = importlib.import_module("launch_ros.actions").Node(
         package=PACKAGE, executable=PACKAGE, name=PACKAGE, namespace=namespace, output="screen",
-        parameters=[{"robot_description": robot_description, "frame_prefix": f"{ns}/" if ns else ""}])
+        parameters=[{"robot_description": robot_description, "frame_prefix": f"{ns}/" if ns else "",
+                     "use_sim_time": use_sim_time}])
     return [node]

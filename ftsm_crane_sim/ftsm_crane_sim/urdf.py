@@ -1,4 +1,7 @@
-"""A URDF of the gantry crane, sized from the parameter files, for robot_state_publisher. No rclpy here.
+"""A URDF of the gantry crane, sized from the parameter files, for robot_state_publisher.
+
+No rclpy at import: only a controller file without track limits makes it read the controller
+node's defaults (ftsm_crane_control.ros_params).
 
     world ─(fixed)─ rail ─(prismatic `cart`, +x)─ cart ─(revolute `swing`)─ rope ─(fixed)─ payload
 

@@ -105,7 +105,7 @@ def _nodes(context: LaunchContext, *args: Any, **kwargs: Any) -> list[Any]:
         actions.append(Node(package="ftsm_crane_sim", executable="crane_recorder", name="crane_recorder",
                             namespace=arg["namespace"], parameters=[{"bag": arg["bag"]}], output="screen"))
     if _flag("rsp", arg["rsp"]):
-        actions += robot_state_publisher(namespace=arg["namespace"],
+        actions += robot_state_publisher(namespace=arg["namespace"], use_sim_time=True,
                                          robot_description=urdf_from_files(sim_params, controller_params))
     return actions
 

@@ -79,13 +79,14 @@ def test_started_with_the_urdf_of_the_files_in_use(rsp_installed: None) -> None:
     params = _parameters(node, context)
     assert params["robot_description"] == urdf_from_files(SIM_YAML, SMC_YAML)
     assert params["frame_prefix"] == "crane1/"  # two cranes, two sets of TF frames
+    assert params["use_sim_time"] is True  # the simulator's joint_states carry its /clock time
     assert node.expanded_node_namespace == "/crane1"  # so it reads /crane1/joint_states
 
     actions, context = _actions("bridge", rsp="true", controller_params=str(SMC_YAML), bridge_params=str(BRIDGE_YAML))
     (node,) = _rsp_nodes(actions)
     params = _parameters(node, context)
     assert params["robot_description"] == urdf_from_controller_file(SMC_YAML)
-    assert params["frame_prefix"] == ""
+    assert (params["frame_prefix"], params["use_sim_time"]) == ("", False)  # the bridge stamps ROS time
 
 
 @pytest.mark.parametrize("which", sorted(LAUNCH))
