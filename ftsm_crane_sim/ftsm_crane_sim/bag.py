@@ -256,12 +256,13 @@ class _McapStorage:
         self._schemas: dict[str, int] = {}
 
     def add_topic(self, topic: _Topic) -> Any:
+        # Strings without the final newline, as yaml-cpp's YAML::Dump gives them.
         if topic.msgtype not in self._schemas:
             self._schemas[topic.msgtype] = self._mcap.register_schema(
                 name=topic.msgtype, encoding="ros2msg", data=topic.msgdef.encode())
         return self._mcap.register_channel(topic=topic.name, message_encoding="cdr",
                                            schema_id=self._schemas[topic.msgtype], metadata={
-                                               "offered_qos_profiles": _dump(qos_yaml(topic.qos)),
+                                               "offered_qos_profiles": _dump(qos_yaml(topic.qos)).rstrip("\n"),
                                                "topic_type_hash": topic.rihs01})
 
     def write(self, channel: Any, log_ns: int, publish_ns: int, data: bytes | memoryview) -> None:
@@ -269,7 +270,7 @@ class _McapStorage:
         self._mcap.add_message(channel_id=channel, log_time=log_ns, data=bytes(data), publish_time=publish_ns)
 
     def close(self, metadata: str) -> None:
-        self._mcap.add_metadata("rosbag2", {"serialized_metadata": metadata})
+        self._mcap.add_metadata("rosbag2", {"serialized_metadata": metadata.rstrip("\n")})  # as YAML::Dump
         self._mcap.finish()  # type: ignore[no-untyped-call]  # mcap leaves finish() unannotated
         self._fh.close()
 
