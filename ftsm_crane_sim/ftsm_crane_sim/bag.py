@@ -256,10 +256,10 @@ class _McapStorage:
         self._schemas: dict[str, int] = {}
 
     def add_topic(self, topic: _Topic) -> Any:
-        # Strings without the final newline, as yaml-cpp's YAML::Dump gives them.
         if topic.msgtype not in self._schemas:
             self._schemas[topic.msgtype] = self._mcap.register_schema(
                 name=topic.msgtype, encoding="ros2msg", data=topic.msgdef.encode())
+        # The QoS as YAML::Dump gives it: no final newline.
         return self._mcap.register_channel(topic=topic.name, message_encoding="cdr",
                                            schema_id=self._schemas[topic.msgtype], metadata={
                                                "offered_qos_profiles": _dump(qos_yaml(topic.qos)).rstrip("\n"),
