@@ -1,19 +1,21 @@
-"""The closed loop over real DDS: crane_sim + ftsm_controller as two processes, measured in one run.
+"""The closed loop over real DDS: the shipped crane_sim + ftsm_controller + crane_recorder, measured in one run.
 
-Not a test: prints figures measured now on this machine.
-1. Real time at 1 kHz for REALTIME_S: latency from the simulator sending sample k to it receiving
-   the first command after it (p50/p99/max, the simulator's own monotonic clock), and the share of
-   samples whose command arrived before the next sample (goal: >= 99 %). Also the controller's
-   own state-to-command compute time (its diagnostics, per 1 s window).
-2. Lockstep for LOCKSTEP_S of sim time: steps per second against the in-process `simulate` of the
-   same scenario as baseline (goal: lockstep at least 2x faster than real time).
-3. For context, the bare rclpy round trip on this machine now: two minimal processes bouncing a
-   Float64 (this one and an echo child), no work per message. Lockstep cannot beat it.
-The node figures come from their final /diagnostics; this process only listens to /diagnostics.
+Not a test: prints figures measured now on this machine, with the load average beside each.
+1. Real time, REALTIME_S at each control period of PERIODS (`ftsm-crane demo`, three processes
+   with the shipped parameter files, recorder running): sim time against wall time, the share of
+   samples answered before the next one, overruns, samples lost in the bag, CPU per process.
+   Goals at the shipped rate: sim time within 1 % of wall time, >= 99.9 % answered, 0 lost.
+2. Lockstep at 1 ms with the recorder running, LOCKSTEP_S of sim time: times real time (goal >= 2x).
+3. Baselines, this run: a bare rclpy ping-pong between two processes (Float64 bounced, no work),
+   once with `SingleThreadedExecutor.spin_once` on both ends and once with the loop's reused wait
+   set and direct take (ftsm_crane_control.hot_path). The loop cannot beat the second.
+Usage: bench_ros.py [--duration S] [--periods 0.01,0.005,0.002,0.001] [--lockstep-duration S]
 """
 
 from __future__ import annotations
 
+import argparse
+import json
 import os
 import signal
 import subprocess
@@ -24,108 +26,48 @@ from pathlib import Path
 from typing import Any
 
 import rclpy
-from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.context import Context
 from rclpy.executors import SingleThreadedExecutor
+from std_msgs.msg import Float64
 
-from ftsm_crane_control.resources import config_path
-from ftsm_crane_sim.simulator import Scenario, simulate
-
-REALTIME_S = 12.0
+REALTIME_S = 60.0
+PERIODS = (0.01, 0.005, 0.002, 0.001)  # [s], slowest first
 LOCKSTEP_S = 10.0
+PING_S = 5.0
 BIN = Path(sys.executable).parent
 
 
-class Run:
-    """The two nodes on a private domain, and a listener for their diagnostics."""
-
-    def __init__(self, sim_params: dict[str, str], ctrl_params: dict[str, str], log_dir: Path) -> None:
-        self.env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST", PYTHONUNBUFFERED="1")
-        self.diag: dict[str, dict[str, str]] = {}
-        self.windows: dict[str, list[dict[str, str]]] = {}
-        self.context = Context()
-        rclpy.init(context=self.context, domain_id=int(self.env["ROS_DOMAIN_ID"]))
-        self.node = rclpy.create_node("bench_ros_listener", context=self.context)
-        self.node.create_subscription(DiagnosticArray, "/diagnostics", self._on_diag, 100)
-        self.executor = SingleThreadedExecutor(context=self.context)
-        self.executor.add_node(self.node)
-        self.procs: list[subprocess.Popen[bytes]] = []
-        self.logs: list[Path] = []
-        for exe, pkg_file, params in (("ftsm_controller", ("ftsm_crane_control", "ftsm.yaml"), ctrl_params),
-                                      ("crane_sim", ("ftsm_crane_sim", "crane_sim.yaml"), sim_params)):
-            args = [str(BIN / exe), "--ros-args", "--params-file", str(config_path(*pkg_file))]
-            for k, v in params.items():
-                args += ["-p", f"{k}:={v}"]
-            log = log_dir / f"{exe}.log"
-            self.logs.append(log)
-            self.procs.append(subprocess.Popen(args, env=self.env, stdout=log.open("wb"), stderr=subprocess.STDOUT))
-
-    def _on_diag(self, msg: DiagnosticArray) -> None:
-        for st in msg.status:
-            values = {kv.key: kv.value for kv in st.values}
-            self.diag[st.name] = values
-            self.windows.setdefault(st.name, []).append(values)
-
-    def wait_sim(self, timeout: float) -> dict[str, str]:
-        """Spin until the simulator has ended and reported 'finished'; its final values."""
-        sim = self.procs[1]
-        end = time.monotonic() + timeout
-        while time.monotonic() < end:
-            self.executor.spin_once(timeout_sec=0.1)
-            if sim.poll() is not None and self.diag.get("/crane_sim", {}).get("state") == "finished":
-                for _ in range(5):
-                    self.executor.spin_once(timeout_sec=0.1)
-                return self.diag["/crane_sim"]
-        raise RuntimeError("simulator did not finish; logs:\n" + "\n".join(p.read_text() for p in self.logs))
-
-    def close(self) -> None:
-        for p in self.procs:
-            if p.poll() is None:
-                p.send_signal(signal.SIGINT)
-                try:
-                    p.wait(5.0)
-                except subprocess.TimeoutExpired:
-                    p.kill()
-                    p.wait()
-        self.executor.shutdown()
-        self.node.destroy_node()
-        rclpy.try_shutdown(context=self.context)
+def load() -> str:
+    one, five, _ = os.getloadavg()
+    return f"load {one:.2f} (5 min {five:.2f}) on {os.cpu_count()} CPUs"
 
 
-def realtime(log_dir: Path) -> tuple[dict[str, str], list[dict[str, str]]]:
-    run = Run({"mode": "realtime", "duration": repr(REALTIME_S), "wait_for_subscribers": "1"},
-              {"enabled": "true", "initial_target": "1.5"}, log_dir)
-    try:
-        final = run.wait_sim(REALTIME_S + 60.0)
-        return final, run.windows.get("/ftsm_controller", [])
-    finally:
-        run.close()
+def demo(mode: str, period: float, duration: float, out: Path) -> dict[str, Any]:
+    """One `ftsm-crane demo` run; its metrics.json 'loop' figures (raises with its output when it fails)."""
+    proc = subprocess.run([str(BIN / "ftsm-crane"), "demo", "--mode", mode, "--control-period", repr(period),
+                           "--duration", repr(duration), "--out", str(out)],
+                          capture_output=True, text=True, timeout=duration * 10 + 120, check=False)
+    if proc.returncode != 0:
+        raise RuntimeError(f"demo {mode} at {period} s failed:\n{proc.stdout}\n{proc.stderr}")
+    loop: dict[str, Any] = json.loads((out / "metrics.json").read_text())["loop"]
+    return loop
 
 
-def lockstep(log_dir: Path) -> dict[str, str]:
-    run = Run({"mode": "lockstep", "duration": repr(LOCKSTEP_S), "wait_for_subscribers": "1",
-               "lockstep_timeout": "5.0"},
-              {"enabled": "true", "initial_target": "1.5", "state_timeout": "5.0"}, log_dir)
-    try:
-        return run.wait_sim(LOCKSTEP_S * 10 + 60.0)
-    finally:
-        run.close()
+# --- the ping-pong baselines ---------------------------------------------------------------------
 
-
-PING_N = 3000
-
-
-def echo() -> int:
-    """Child process of the ping-pong baseline: publish every `ping` back on `pong`."""
+def echo(style: str) -> int:
+    """Child process of a ping-pong baseline: publish every `ping` back on `pong`."""
     from rclpy.executors import ExternalShutdownException
-    from std_msgs.msg import Float64
 
     rclpy.init()
     node = rclpy.create_node("bench_ros_echo")
     pub = node.create_publisher(Float64, "pong", 1)
-    node.create_subscription(Float64, "ping", pub.publish, 1)
     try:
-        rclpy.spin(node)
+        if style == "executor":
+            node.create_subscription(Float64, "ping", pub.publish, 1)
+            rclpy.spin(node)
+        else:
+            _lean_echo(node, pub)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
@@ -134,24 +76,50 @@ def echo() -> int:
     return 0
 
 
-def ping_pong_round_trips_per_s() -> float:
-    from std_msgs.msg import Float64
+def _lean_echo(node: Any, pub: Any) -> None:
+    from ftsm_crane_control.hot_path import HOT_PATH, LoopStopped, Waiter
 
-    env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
-    child = subprocess.Popen([sys.executable, __file__, "--echo"], env=env)
+    sub = node.create_subscription(Float64, "ping", lambda m: None, 1, callback_group=HOT_PATH)
+    waiter = Waiter(node.context, [sub])
+    try:
+        while True:
+            waiter.wait(-1)
+            while (taken := waiter.take(sub)) is not None:
+                pub.publish(taken[0])
+    except LoopStopped:
+        pass
+
+
+def ping_pong(style: str) -> float:
+    """Round trips per second between this process and an echo child, both in `style`."""
+    from ftsm_crane_control.hot_path import HOT_PATH, Waiter
+
+    child = subprocess.Popen([sys.executable, __file__, "--echo", style])
     context = Context()
-    rclpy.init(context=context, domain_id=int(env["ROS_DOMAIN_ID"]))
+    rclpy.init(context=context, domain_id=int(os.environ["ROS_DOMAIN_ID"]))
     node = rclpy.create_node("bench_ros_ping", context=context)
+    pub = node.create_publisher(Float64, "ping", 1)
+    count = [0]
     executor = SingleThreadedExecutor(context=context)
     executor.add_node(node)
-    count = [0]
-    pub = node.create_publisher(Float64, "ping", 1)
 
     def on_pong(msg: Float64) -> None:
         count[0] += 1
         pub.publish(msg)
 
-    node.create_subscription(Float64, "pong", on_pong, 1)
+    if style == "executor":
+        node.create_subscription(Float64, "pong", on_pong, 1)
+
+        def spin() -> None:
+            executor.spin_once(timeout_sec=0.1)
+    else:
+        sub = node.create_subscription(Float64, "pong", lambda m: None, 1, callback_group=HOT_PATH)
+        waiter = Waiter(context, [sub])
+
+        def spin() -> None:
+            waiter.wait(100_000_000)
+            while (taken := waiter.take(sub)) is not None:
+                on_pong(taken[0])
     try:
         end = time.monotonic() + 30.0
         while (pub.get_subscription_count() < 1 or node.count_publishers("pong") < 1) and time.monotonic() < end:
@@ -159,10 +127,10 @@ def ping_pong_round_trips_per_s() -> float:
         time.sleep(0.5)  # both ends matched both ways
         pub.publish(Float64(data=0.0))
         while count[0] < 10 and time.monotonic() < end:
-            executor.spin_once(timeout_sec=0.1)
+            spin()
         c0, t0 = count[0], time.perf_counter()
-        while count[0] < c0 + PING_N and time.monotonic() < end:
-            executor.spin_once(timeout_sec=0.1)
+        while time.perf_counter() - t0 < PING_S:
+            spin()
         return float(count[0] - c0) / (time.perf_counter() - t0)
     finally:
         child.send_signal(signal.SIGINT)
@@ -176,56 +144,50 @@ def ping_pong_round_trips_per_s() -> float:
         rclpy.try_shutdown(context=context)
 
 
-def in_process_steps_per_s() -> float:
-    sc = Scenario(duration=LOCKSTEP_S)
-    best = min(_timed(lambda: simulate(sc)) for _ in range(3))
-    return sc.steps / best
-
-
-def _timed(fn: Any) -> float:
-    t0 = time.perf_counter()
-    fn()
-    return time.perf_counter() - t0
-
-
 def main() -> int:
-    if sys.argv[1:] == ["--echo"]:
-        return echo()
+    if sys.argv[1:2] == ["--echo"]:
+        return echo(sys.argv[2])
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--duration", type=float, default=REALTIME_S, help="real-time run length [s]")
+    ap.add_argument("--periods", default=",".join(repr(p) for p in PERIODS), help="control periods [s]")
+    ap.add_argument("--lockstep-duration", type=float, default=LOCKSTEP_S, help="lockstep sim time [s]")
+    args = ap.parse_args()
+    periods = [float(p) for p in args.periods.split(",") if p]
     os.environ.setdefault("ROS_DOMAIN_ID", str(1 + os.getpid() % 101))
-    print(f"ROS_DOMAIN_ID={os.environ['ROS_DOMAIN_ID']}, load average {os.getloadavg()[0]:.2f} "
-          f"on {os.cpu_count()} CPUs")
+    os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    print(f"ROS_DOMAIN_ID={os.environ['ROS_DOMAIN_ID']}; {load()} at the start", flush=True)
+    rows: list[tuple[str, str]] = []
+    base_exec = ping_pong("executor")
+    base_lean = ping_pong("waitset")
+    rows.append(("ping-pong, executor spin_once (baseline)", f"{base_exec:.0f} round trips/s; {load()}"))
+    rows.append(("ping-pong, reused wait set + take (baseline)", f"{base_lean:.0f} round trips/s; {load()}"))
     with tempfile.TemporaryDirectory(prefix="bench_ros_") as tmp:
-        rt, ctrl_windows = realtime(Path(tmp))
-        ls = lockstep(Path(tmp))
-    base = in_process_steps_per_s()
-    rtt = ping_pong_round_trips_per_s()
-    steps = float(ls["steps_total"])
-    ls_rate = steps / float(ls["total_wall_time_s"])
-    busy = [w for w in ctrl_windows if w.get("compute_latency_p99_us", "nan") != "nan"]
-    p50 = sorted(float(w["compute_latency_p50_us"]) for w in busy)
-    p99 = max((float(w["compute_latency_p99_us"]) for w in busy), default=float("nan"))
-    cmax = max((float(w["compute_latency_max_us"]) for w in busy), default=float("nan"))
-    rt_wall = float(rt["total_wall_time_s"])
-    rows = [
-        ("real time, 1 kHz", f"{float(rt['steps_total']):.0f} steps in {rt_wall:.2f} s wall "
-         f"(sim {float(rt['sim_time_s']):.1f} s; late steps {rt['late_total']})", ""),
-        ("  sample -> command latency p50", f"{float(rt['total_command_latency_p50_us']):.0f} us", ""),
-        ("  sample -> command latency p99", f"{float(rt['total_command_latency_p99_us']):.0f} us", ""),
-        ("  sample -> command latency max", f"{float(rt['total_command_latency_max_us']):.0f} us", ""),
-        ("  commands before the next sample", f"{float(rt['total_commands_on_time_pct']):.2f} %", "goal >= 99 %"),
-        ("  controller compute p50 (median window)", f"{p50[len(p50) // 2] if p50 else float('nan'):.0f} us", ""),
-        ("  controller compute p99 / max (worst window)", f"{p99:.0f} / {cmax:.0f} us", ""),
-        ("lockstep", f"{steps:.0f} steps in {float(ls['total_wall_time_s']):.2f} s wall", ""),
-        ("  lockstep steps/s", f"{ls_rate:.0f}", f"{ls_rate / 1000.0:.2f}x real time, goal >= 2x"),
-        ("  in-process simulate steps/s (baseline)", f"{base:.0f}", ""),
-        ("  lockstep / in-process", f"{ls_rate / base:.4f}", f"{1e6 / ls_rate:.0f} us per step over DDS"),
-        ("bare rclpy ping-pong round trips/s", f"{rtt:.0f}", f"lockstep reaches {ls_rate / rtt:.0%} of it"),
-    ]
-    print(f"load average {os.getloadavg()[0]:.2f} at the end")
-    w0 = max(len(r[0]) for r in rows)
-    w1 = max(len(r[1]) for r in rows)
-    for name, value, note in rows:
-        print(f"{name:<{w0}}  {value:<{w1}}  {note}")
+        held: list[float] = []
+        for i, period in enumerate(periods):
+            f = demo("realtime", period, args.duration, Path(tmp) / f"rt{i}")
+            ok = (f["overruns"] == 0 and abs(f["real_time_factor"] - 1.0) <= 0.01
+                  and f["answered_on_time_pct"] >= 99.9 and f["samples_in_bag"] == f["samples_published"])
+            if ok:
+                held.append(period)
+            cpu = ", ".join(f"{k.split('_')[-1]} {v:.0%}" for k, v in f["cpu_share"].items())
+            rows.append((f"real time {1 / period:.0f} Hz, {args.duration:g} s",
+                         f"sim/wall {f['sim_time_s'] / f['wall_time_s']:.4f}, answered in time "
+                         f"{f['answered_on_time_pct']:.2f} %, overruns {f['overruns']}, lost in bag "
+                         f"{f['samples_published'] - f['samples_in_bag']} of {f['samples_published']}; "
+                         f"CPU {cpu}; goals {'MET' if ok else 'NOT met'}; {load()}"))
+            print(f"  {rows[-1][0]}: {rows[-1][1]}", flush=True)
+        ls = demo("lockstep", 0.001, args.lockstep_duration, Path(tmp) / "ls")
+        speed = ls["sim_time_s"] / ls["wall_time_s"]
+        rows.append(("lockstep 1 ms with the recorder",
+                     f"{speed:.2f}x real time ({1000 * speed:.0f} steps/s, goal >= 2x), lost in bag "
+                     f"{ls['samples_published'] - ls['samples_in_bag']}; "
+                     f"{speed * 1000 / base_lean:.0%} of the wait-set ping-pong; {load()}"))
+    rows.append(("highest rate meeting the real-time goals",
+                 f"{1 / min(held):.0f} Hz" if held else "none of the rates measured"))
+    w = max(len(r[0]) for r in rows)
+    print()
+    for name, value in rows:
+        print(f"{name:<{w}}  {value}")
     return 0
 
 

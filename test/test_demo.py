@@ -14,6 +14,7 @@ import pytest
 import yaml
 from numpy.testing import assert_allclose
 
+from ftsm_crane_control.resources import config_path
 from ftsm_crane_sim.bag import read_trace
 from ftsm_crane_sim.simulator import Scenario, simulate
 
@@ -21,6 +22,11 @@ pytestmark = [pytest.mark.ros]
 
 FTSM_CRANE = Path(sys.executable).parent / "ftsm-crane"
 NODES = ("crane_sim", "ftsm_controller", "crane_recorder")
+
+def _shipped_control_period() -> float:
+    data = yaml.safe_load(config_path("ftsm_crane_sim", "crane_sim.yaml").read_text())
+    return float(data["crane_sim"]["ros__parameters"]["control_period"])
+
 
 def _leftovers(domain: str) -> list[str]:
     """Crane node processes still running on this test's DDS domain."""
@@ -51,20 +57,26 @@ def test_demo_lockstep_records_and_meets_the_papers_bounds(ros_env: dict[str, st
     meta = yaml.safe_load((out / "bag" / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
     assert (meta["version"], meta["storage_identifier"]) == (9, "mcap")
     metrics = json.loads((out / "metrics.json").read_text())
-    live, from_bag = metrics["live"], metrics["bag"]
-    assert live == from_bag  # analysis of the bag equals what the demo measured live
-    assert 3.0 <= live["settling_time"] <= 4.0
-    assert 0.9 <= live["peak_speed"] <= 1.4
-    assert 0.2 <= live["peak_swing"] <= 0.35
-    assert 6.0 <= live["peak_voltage"] <= 10.0
-    assert "about 3.5 s" in proc.stdout and "its analysis gives the same metrics" in proc.stdout
+    m, loop = metrics["bag"], metrics["loop"]
+    assert 3.0 <= m["settling_time"] <= 4.0
+    assert 0.9 <= m["peak_speed"] <= 1.4
+    assert 0.2 <= m["peak_swing"] <= 0.35
+    assert 6.0 <= m["peak_voltage"] <= 10.0
+    assert "about 3.5 s" in proc.stdout
+    # Lockstep answers every sample before the next one, and the bag holds every sample published.
+    period = _shipped_control_period()
+    assert loop["mode"] == "lockstep" and loop["control_period_s"] == pytest.approx(period)
+    assert loop["samples_in_bag"] == loop["samples_published"] == round(duration / period) + 1
+    assert loop["answered_on_time_pct"] == 100.0
+    assert set(loop["cpu_share"]) == set(NODES)
+    assert "samples answered before the next one: 100.00 %" in proc.stdout
     assert (out / "demo.png").read_bytes()[:4] == b"\x89PNG"
     for name in NODES:
         assert (out / f"{name}.log").exists()
 
     # Lockstep over ROS is the in-process simulation, sample for sample.
     trace = read_trace(out / "bag")
-    ref = simulate(Scenario(duration=duration))
+    ref = simulate(Scenario(duration=duration, dt=period, substeps=round(period / 0.001)))
     assert len(trace) == len(ref.t)
     assert_allclose(trace.t, ref.t, atol=1e-9)
     assert np.max(np.abs(trace.x - ref.x)) < 1e-6
@@ -79,7 +91,7 @@ def test_demo_fails_with_the_nodes_reason_and_stops_everything(ros_env: dict[str
     proc = subprocess.run([str(FTSM_CRANE), "demo", "--mode", "lockstep", "--target", "5", "--out",
                            str(tmp_path / "demo")], env=env, capture_output=True, text=True, timeout=55)
     assert proc.returncode == 1, proc.stdout + proc.stderr
-    assert "ftsm_controller stopped while waiting for the simulator, the controller and the recorder" in proc.stderr
+    assert "ftsm_controller stopped while waiting for the controller and the recorder to connect" in proc.stderr
     assert "initial_target=5.0 m is outside the soft track limits" in proc.stderr  # the node's own output
     assert _leftovers(env["ROS_DOMAIN_ID"]) == []
 

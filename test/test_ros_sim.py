@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import time
 from typing import Any
 
 import numpy as np
@@ -110,7 +111,7 @@ def test_pause_and_reset(start_node: Any, probe: Any) -> None:
     assert probe.call(SetBool, f"{NODE}/pause", SetBool.Request(data=False)).success
     probe.spin_until(lambda: len(drv.states) >= 300, 15.0, "300 samples after resuming", sim.describe)
     assert probe.call(SetBool, f"{NODE}/pause", SetBool.Request(data=True)).success
-    probe.spin_for(0.2)
+    _spin_until_quiet(probe, drv, 0.2, sim.describe)  # what was sent before the pause has arrived
     n_paused = len(drv.states)
     probe.spin_for(0.3)
     assert len(drv.states) == n_paused  # nothing while paused
@@ -144,6 +145,19 @@ def test_lockstep_timeout_reuses_the_last_command(start_node: Any, probe: Any) -
     assert all(m.position[0] == 0.0 for m in drv.states)  # 0 V held: the crane stays put
 
 
+def _spin_until_quiet(probe: Any, drv: Driver, seconds: float, describe: Any) -> None:
+    """Spin until no sample has arrived for `seconds` (the real-time sim does not wait for a slow reader)."""
+    seen, since = len(drv.states), time.monotonic()
+
+    def quiet() -> bool:
+        nonlocal seen, since
+        if len(drv.states) != seen:
+            seen, since = len(drv.states), time.monotonic()
+        return time.monotonic() - since >= seconds
+
+    probe.spin_until(quiet, 15.0, "the samples sent before the pause", describe)
+
+
 @pytest.mark.timeout(60)
 def test_realtime_runs_its_duration_and_pauses(start_node: Any, probe: Any) -> None:
     drv = Driver(probe)
@@ -151,7 +165,7 @@ def test_realtime_runs_its_duration_and_pauses(start_node: Any, probe: Any) -> N
     sim = start_node("crane_sim", params_file=SIM_YAML, params={"duration": duration, "qos_depth": 100})
     probe.spin_until(lambda: len(drv.states) >= 300, 15.0, "samples", sim.describe)
     assert probe.call(SetBool, f"{NODE}/pause", SetBool.Request(data=True)).success
-    probe.spin_for(0.2)
+    _spin_until_quiet(probe, drv, 0.2, sim.describe)  # what was sent before the pause has arrived
     n_paused = len(drv.states)
     probe.spin_for(0.3)
     assert len(drv.states) == n_paused

@@ -8,12 +8,18 @@ missing joints, NaN/inf, the cart outside the soft track limits. Parameters: ros
 
 Topics (relative): sub joint_states, target/step, target/trapezoid; pub voltage_cmd,
 controller_state; pub /diagnostics. Services: ~/enable (SetBool), ~/reset (Trigger).
+
+The loop thread waits on joint_states alone with a reused wait set (ftsm_crane_control.hot_path)
+and answers each state at once; the wait's timeout is the stale-state watchdog. Targets,
+services, parameters and diagnostics run on a second thread, holding the lock the loop holds
+while it answers, so a callback never sees half a control step.
 """
 
 from __future__ import annotations
 
 import math
 import sys
+import threading
 import time
 from collections.abc import Sequence
 from typing import Any
@@ -21,7 +27,6 @@ from typing import Any
 from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
-from rclpy.timer import Timer
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64, Float64MultiArray, MultiArrayDimension
 from std_srvs.srv import SetBool, Trigger
@@ -29,6 +34,7 @@ from std_srvs.srv import SetBool, Trigger
 from ftsm_crane_control import interface as itf
 from ftsm_crane_control.diagnostics import LatencyHistogram, Level, make_array, make_status
 from ftsm_crane_control.estimation import VelocityEstimator, VelocitySource
+from ftsm_crane_control.hot_path import HOT_PATH, LoopStopped, SideExecutor, Waiter
 from ftsm_crane_control.law import ControllerConfig, Guard, SlidingModeController
 from ftsm_crane_control.reference import Reference, ReferenceKind, StepReference, make_reference
 from ftsm_crane_control.ros_params import (
@@ -89,7 +95,10 @@ class ControllerNode(Node):
         self._pub_state = self.create_publisher(Float64MultiArray, itf.CONTROLLER_STATE, pub_qos,
                                                 event_callbacks=side_pub_events())
         self._pub_diag = self.create_publisher(DiagnosticArray, itf.DIAGNOSTICS, 10, event_callbacks=side_pub_events())
-        self.create_subscription(JointState, itf.JOINT_STATES, self._on_state, qos)
+        self._lock = threading.RLock()  # held by the loop thread per state, and by every side callback
+        self._sub_state = self.create_subscription(JointState, itf.JOINT_STATES, self._on_state, qos,
+                                                   callback_group=HOT_PATH)
+        self._waiter = Waiter(self.context, [self._sub_state])
         self.create_subscription(Float64, itf.TARGET_STEP, lambda m: self._on_target(ReferenceKind.STEP, m), 10,
                                  event_callbacks=side_sub_events())
         self.create_subscription(Float64, itf.TARGET_TRAPEZOID, lambda m: self._on_target(ReferenceKind.TRAPEZOID, m),
@@ -97,7 +106,6 @@ class ControllerNode(Node):
         self.create_service(SetBool, "~/enable", self._on_enable)
         self.create_service(Trigger, "~/reset", self._on_reset)
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
-        self._watchdog: Timer = self._make_watchdog(settings.state_timeout)
         self.create_timer(settings.diagnostics_period, self._publish_diagnostics, clock=self._steady)
         self._layout_dim = [MultiArrayDimension(label=itf.CONTROLLER_STATE_LABEL,
                                                 size=len(itf.CONTROLLER_STATE_LAYOUT),
@@ -116,10 +124,6 @@ class ControllerNode(Node):
     def _make_estimators(s: ControllerNodeSettings) -> tuple[VelocityEstimator, VelocityEstimator]:
         return VelocityEstimator(s.dt, s.velocity_cutoff_hz), VelocityEstimator(s.dt, s.velocity_cutoff_hz)
 
-    def _make_watchdog(self, timeout: float) -> Timer:
-        period = min(max(timeout / 4.0, 0.001), 0.25)
-        return self.create_timer(period, self._check_stale, clock=self._steady)
-
     def _apply(self, built: tuple[ControllerConfig, ControllerNodeSettings]) -> None:
         config, settings = built
         old = self._set
@@ -128,9 +132,6 @@ class ControllerNode(Node):
         if (old.dt, old.velocity_cutoff_hz, old.velocity_source) != (
                 settings.dt, settings.velocity_cutoff_hz, settings.velocity_source):
             self._est_x, self._est_th = self._make_estimators(settings)
-        if old.state_timeout != settings.state_timeout:
-            self.destroy_timer(self._watchdog)
-            self._watchdog = self._make_watchdog(settings.state_timeout)
         self._log.info("parameters changed; controller rebuilt")
 
     def _describe_pending(self) -> str:
@@ -139,6 +140,36 @@ class ControllerNode(Node):
             return "hold the first position"
         assert isinstance(p, tuple)
         return f"{p[0].value} to {p[1]} m"
+
+    # --- the loop ----------------------------------------------------------------------------------
+
+    def spin_loop(self) -> None:
+        """Answer every joint state until shutdown or Ctrl-C; everything else runs on a side thread."""
+        side = SideExecutor(self, lock=self._lock, waiter=self._waiter)
+        side.start()
+        try:
+            while True:
+                last = self._last_receipt
+                if last is None or self._stale:
+                    timeout_ns = -1  # nothing to watch: wait for the first (or next) state
+                else:
+                    timeout_ns = max(last + int(self._set.state_timeout * 1e9) - time.monotonic_ns(), 0)
+                self._waiter.wait(timeout_ns)
+                side.check()
+                taken = self._waiter.take(self._sub_state)
+                if taken is None:
+                    with self._lock:
+                        self._check_stale()
+                    continue
+                while taken is not None:  # every queued state gets its answer, oldest first
+                    with self._lock:
+                        self._on_state(taken[0])
+                    taken = self._waiter.take(self._sub_state)
+        except LoopStopped:
+            pass
+        finally:
+            side.stop()
+            self._waiter.close()
 
     # --- the control step ----------------------------------------------------------------------
 
@@ -340,7 +371,9 @@ class ControllerNode(Node):
 
 
 def main(args: list[str] | None = None) -> int:
-    return run_node(NODE_NAME, ControllerNode, args)
+    # The loop thread must get the GIL back from the side thread soon after a state arrives (default 5 ms).
+    sys.setswitchinterval(0.0002)
+    return run_node(NODE_NAME, ControllerNode, args, spin=ControllerNode.spin_loop)
 
 
 if __name__ == "__main__":

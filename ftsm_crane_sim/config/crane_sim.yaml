@@ -38,8 +38,9 @@ crane_sim:
       swing_offset: 2048.0  # [counts]
       noise_counts: 0.0     # ADC noise standard deviation [counts]
     # --- node only (crane_sim; the command-line tools ignore these) ---
-    dt: 0.001               # control period = joint_states period [s] (1 kHz)
-    substeps: 1             # RK4 steps per period
+    dt: 0.001               # integration step [s]
+    substeps: 1             # RK4 steps per dt
+    control_period: 0.001   # joint_states period = control period [s], a whole multiple of dt
     initial:
       x: 0.0                # initial cart position [m]
       theta: 0.0            # initial swing [rad]

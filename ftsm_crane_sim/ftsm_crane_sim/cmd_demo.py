@@ -2,10 +2,13 @@
 
 Three separate processes with the shipped parameter files: `crane_recorder`, `ftsm_controller`
 (enabled, the move starts at its first state) and `crane_sim` (runs `--duration` s and stops by
-itself). The simulator's clock starts only once the controller, the recorder and this command's own
-monitor are connected to it (and each other), so every sample from t = 0 reaches all three. The metrics are
-computed live from what the monitor receives, and again from the bag; both go beside the paper's figures.
-Every process is stopped with SIGINT (SIGKILL after a grace period), also on Ctrl-C or an error.
+itself). The simulator starts once the controller and the recorder are connected, and its clock
+once both read its samples, so every sample from t = 0 reaches both. Everything reported comes
+from the bag: the metrics beside the paper's figures, and how well the loop held its rate (the
+simulator's final diagnostics: samples answered before the next one, overruns, sim vs wall time),
+with the CPU each process used (from /proc) and a plain statement when real time was not held.
+This command subscribes to nothing, so it adds no load to the loop. Every process is stopped with
+SIGINT (SIGKILL after a grace period), also on Ctrl-C or an error.
 """
 
 from __future__ import annotations
@@ -24,15 +27,17 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import IO, Any
 
-from ftsm_crane_control.interface import CONTROLLER_STATE, JOINT_STATES, VOLTAGE_CMD
+import numpy as np
+
+from ftsm_crane_control.interface import CONTROLLER_STATE, DIAGNOSTICS, JOINT_STATES, VOLTAGE_CMD
 from ftsm_crane_control.law import Law
 from ftsm_crane_control.metrics import Metrics
 from ftsm_crane_control.resources import config_path
 from ftsm_crane_sim.bag import read_trace
 from ftsm_crane_sim.plotting import plot_runs
-from ftsm_crane_sim.trace import Trace, TraceBuilder, stamp_seconds
 
-__all__ = ["register", "run", "PAPER", "NodeProcess", "find_executable", "NodeFailed"]
+__all__ = ["register", "run", "PAPER", "NodeProcess", "find_executable", "NodeFailed", "LoopFigures",
+           "final_diagnostics", "format_table"]
 
 # What the paper reports for the simulated 1.5 m step (paper-notes section 4): metric -> (figure, text).
 PAPER: dict[str, dict[str, tuple[float, str]]] = {
@@ -55,10 +60,7 @@ _ROWS = (  # metric, label, unit
     ("control_effort", "control effort (int u^2)", "V^2 s"),
     ("chattering", "chattering (sum |du|)", "V"),
 )
-# joint_states readers the simulator waits for: controller, recorder, monitor, and a last one this
-# command adds once everyone is connected (see _Monitor.release_simulator).
-_SIM_SUBSCRIBERS = 4
-_MATCH_GRACE = 0.5  # [s] after the graph shows every endpoint, for the other processes' matching
+_SIM_SUBSCRIBERS = 2  # joint_states readers the simulator waits for: the controller and the recorder
 _PUBLISHER_DEPTH = 1000  # history of the simulator (and of the controller in lockstep), for resending
 _LOCKSTEP_STATE_TIMEOUT = 5.0  # [s] controller's wall-clock stale-state timeout in lockstep runs
 
@@ -153,73 +155,16 @@ def register(sub: Any) -> None:
     p.add_argument("--controller", choices=[law.value for law in Law], default="ftsm",
                    help="control law; its shipped parameter file (default ftsm)")
     p.add_argument("--mode", choices=["realtime", "lockstep"], default="realtime",
-                   help="realtime: 1 kHz wall clock; lockstep: one step per command, deterministic (default realtime)")
+                   help="realtime: wall clock; lockstep: one step per command, deterministic (default realtime)")
+    p.add_argument("--control-period", type=float, default=None,
+                   help="sample and control period [s] (default: control_period of the shipped crane_sim.yaml; "
+                        "0.001 for 1 kHz)")
     p.add_argument("--duration", type=float, default=10.0, help="simulated time [s] (default 10)")
     p.add_argument("--target", type=float, default=1.5, help="cart target of the step [m] (default 1.5)")
     p.add_argument("--out", type=Path, help="output directory (default out/demo_<timestamp>); the bag is OUT/bag")
     p.add_argument("--startup-timeout", type=float, default=30.0,
                    help="seconds for the nodes to come up and connect (default 30)")
     p.set_defaults(func=run)
-
-
-class _Monitor:
-    """This command's own subscriber: the live metrics come from what it receives."""
-
-    def __init__(self) -> None:
-        from rclpy.node import Node
-        from rclpy.qos import QoSProfile
-        from sensor_msgs.msg import JointState
-        from std_msgs.msg import Float64, Float64MultiArray
-
-        from ftsm_crane_sim.ros_drain import receive_time, subscribe_draining
-
-        self.node = Node("ftsm_demo_monitor")
-        self.trace = TraceBuilder()
-        self.received = 0
-        qos = QoSProfile(depth=10000)  # reliable, volatile: as the crane nodes publish
-
-        def on_state(msg: Any, info: dict[str, Any]) -> None:
-            stamp = stamp_seconds(msg.header.stamp.sec, msg.header.stamp.nanosec)
-            self.trace.add_joint_state(receive_time(info), stamp, msg.name, msg.position, msg.velocity)
-            self.received += 1
-
-        def on_command(msg: Any, info: dict[str, Any]) -> None:
-            self.trace.add_command(receive_time(info), msg.data)
-            self.received += 1
-
-        def on_controller(msg: Any, info: dict[str, Any]) -> None:
-            self.trace.add_controller_state(msg.data)
-            self.received += 1
-
-        self._subs = [subscribe_draining(self.node, JointState, JOINT_STATES, on_state, qos),
-                      subscribe_draining(self.node, Float64, VOLTAGE_CMD, on_command, qos),
-                      subscribe_draining(self.node, Float64MultiArray, CONTROLLER_STATE, on_controller, qos)]
-        self._msg_type = JointState
-        self._trigger: Any = None
-
-    def matched(self) -> bool:
-        """This process's readers know the simulator's and the controller's writers."""
-        return all(sub.get_publisher_count() >= 1 for sub in self._subs)
-
-    def release_simulator(self) -> None:
-        """The simulator's last awaited joint_states reader: its clock starts when this one is matched.
-
-        A publisher can match a reader before the reader has matched it; samples sent in between
-        are lost to that reader (and a keep-last-1 writer cannot resend them). Starting the clock
-        only after every process has had time to match makes sample 0 reach everyone.
-        """
-        self._trigger = self.node.create_subscription(self._msg_type, JOINT_STATES, lambda data: None, 1, raw=True)
-
-    def drop_trigger(self) -> None:
-        if self._trigger is not None:
-            self.node.destroy_subscription(self._trigger)
-            self._trigger = None
-
-    def subscribers(self, topic: str) -> int:
-        return int(self.node.count_subscribers(topic))
-
-    def publishers(self, topic: str) -> int:
-        return int(self.node.count_publishers(topic))
 
 
 _signals: list[int] = []  # SIGINT/SIGTERM received, checked between executor spins
@@ -251,38 +196,85 @@ def _fmt(value: float | None, unit: str) -> str:
     return f"{value:.4g} {unit}".strip()
 
 
-def format_table(controller: str, live: Metrics, from_bag: Metrics | None) -> str:
+def format_table(controller: str, metrics: Metrics) -> str:
     paper = PAPER.get(controller, {})
-    rows = [("metric", "paper (simulation)", "this run (live)", "from the bag")]
-    ld, bd = live.as_dict(), (from_bag.as_dict() if from_bag is not None else {})
+    rows = [("metric", "paper (simulation)", "this run (from the bag)")]
+    md = metrics.as_dict()
     for key, label, unit in _ROWS:
-        if key not in ld:
-            continue
-        rows.append((label, paper[key][1] if key in paper else "-", _fmt(ld[key], unit),
-                     _fmt(bd[key], unit) if from_bag is not None else "-"))
-    widths = [max(len(r[i]) for r in rows) for i in range(4)]
+        if key in md:
+            rows.append((label, paper[key][1] if key in paper else "-", _fmt(md[key], unit)))
+    widths = [max(len(r[i]) for r in rows) for i in range(3)]
     lines = ["  ".join(cell.ljust(w) for cell, w in zip(r, widths, strict=True)).rstrip() for r in rows]
     lines.insert(1, "  ".join("-" * w for w in widths))
     return "\n".join(lines)
 
 
-def _wait(cond: Callable[[], bool], spin: Callable[[], None], procs: Sequence[NodeProcess], timeout: float,
-          what: str) -> None:
+class _CpuMeter:
+    """CPU time of the child processes, sampled from /proc while they run (Linux)."""
+
+    _TICK = os.sysconf("SC_CLK_TCK") if hasattr(os, "sysconf") else 100
+
+    def __init__(self, procs: Sequence[NodeProcess]) -> None:
+        self._procs = procs
+        self.samples: list[tuple[float, dict[str, float]]] = []
+
+    def _cpu_s(self, proc: NodeProcess) -> float | None:
+        if proc.proc is None:
+            return None
+        try:
+            stat = Path(f"/proc/{proc.proc.pid}/stat").read_text()
+        except OSError:
+            return None
+        fields = stat[stat.rindex(")") + 2:].split()
+        return (int(fields[11]) + int(fields[12])) / self._TICK  # utime + stime [ticks]
+
+    def sample(self) -> None:
+        now = time.monotonic()
+        cpu = {p.name: c for p in self._procs if p.running and (c := self._cpu_s(p)) is not None}
+        self.samples.append((now, cpu))
+
+    def share(self, t0: float, t1: float) -> dict[str, float]:
+        """CPU per process over [t0, t1] as a fraction of one core (from the samples nearest the ends)."""
+        out: dict[str, float] = {}
+        for p in self._procs:
+            pts = [(t, c[p.name]) for t, c in self.samples if p.name in c]
+            a = [pt for pt in pts if pt[0] >= t0][:1]
+            b = [pt for pt in pts if pt[0] <= t1][-1:]
+            if a and b and b[0][0] > a[0][0]:
+                out[p.name] = (b[0][1] - a[0][1]) / (b[0][0] - a[0][0])
+        return out
+
+
+def _wait(cond: Callable[[], bool], procs: Sequence[NodeProcess], timeout: float, what: str,
+          meter: _CpuMeter | None = None) -> None:
     end = time.monotonic() + timeout
     while not cond():
+        if _signals:
+            raise KeyboardInterrupt
         for p in procs:
             if not p.running:
                 raise p.failure(f"stopped while waiting for {what}")
         if time.monotonic() > end:
             raise NodeFailed(f"timed out after {timeout:g} s waiting for {what}; outputs are in "
                              f"{procs[0].log_dir if procs else '.'}")
-        spin()
+        if meter is not None:
+            meter.sample()
+        time.sleep(0.05)
+
+
+def _shipped_control_period() -> float:
+    import yaml
+
+    data = yaml.safe_load(config_path("ftsm_crane_sim", "crane_sim.yaml").read_text())
+    return float(data["crane_sim"]["ros__parameters"]["control_period"])
 
 
 def run(args: argparse.Namespace) -> int:
     duration = _check_finite("duration", args.duration, 0.5, 600.0)
     target = _check_finite("target", args.target, -100.0, 100.0)
     startup = _check_finite("startup-timeout", args.startup_timeout, 1.0, 600.0)
+    period = (_check_finite("control-period", args.control_period, 1e-4, 0.1) if args.control_period is not None
+              else _shipped_control_period())
     ctrl_file = config_path("ftsm_crane_control", f"{args.controller}.yaml")
     sim_file = config_path("ftsm_crane_sim", "crane_sim.yaml")
     exes = {name: find_executable(pkg, name) for pkg, name in (
@@ -296,77 +288,69 @@ def run(args: argparse.Namespace) -> int:
     env["PYTHONUNBUFFERED"] = "1"
     recorder = NodeProcess("crane_recorder", [str(exes["crane_recorder"]), "--ros-args", "-p", f"bag:={bag}"],
                            env, out)
-    ctrl_args = ["-p", "enabled:=true", "-p", f"initial_target:={target!r}", "-p", "reference:=step"]
+    ctrl_args = ["-p", "enabled:=true", "-p", f"initial_target:={target!r}", "-p", "reference:=step",
+                 "-p", f"dt:={period!r}"]
     if args.mode == "lockstep":
         # The stale-state watchdog runs on the wall clock; in lockstep the simulator may pause longer
         # than the 50 ms real-time timeout on a loaded machine, and the watchdog's 0 V would then
         # race with the answer to the pending sample. Lockstep has its own timeout in the simulator.
         ctrl_args += ["-p", f"state_timeout:={_LOCKSTEP_STATE_TIMEOUT!r}"]
         # One state is outstanding at a time in lockstep, so a deep queue changes nothing for the
-        # loop, but lets the reliable protocol resend what a stalled recorder or monitor missed.
+        # loop, but lets the reliable protocol resend what a stalled recorder missed.
         ctrl_args += ["-p", f"qos_depth:={_PUBLISHER_DEPTH}"]
     controller = NodeProcess("ftsm_controller", [
         str(exes["ftsm_controller"]), "--ros-args", "--params-file", str(ctrl_file), *ctrl_args], env, out)
     sim = NodeProcess("crane_sim", [
         str(exes["crane_sim"]), "--ros-args", "--params-file", str(sim_file), "-p", f"mode:={args.mode}",
-        "-p", f"duration:={duration!r}", "-p", f"wait_for_subscribers:={_SIM_SUBSCRIBERS}",
+        "-p", f"duration:={duration!r}", "-p", f"control_period:={period!r}",
+        "-p", f"wait_for_subscribers:={_SIM_SUBSCRIBERS}",
         # Keep-last 1 cannot resend a sample a stalled reader missed (the shared-memory queue of a
         # process descheduled for ~0.3 s overflows on a loaded machine); the loop uses the newest anyway.
         "-p", f"qos_depth:={_PUBLISHER_DEPTH}"], env, out)
 
     import rclpy
-    from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
     from rclpy.signals import SignalHandlerOptions
 
-    print(f"{args.controller} step to {target:g} m, {args.mode}, {duration:g} s; "
-          f"ROS_DOMAIN_ID={env.get('ROS_DOMAIN_ID', '0')}; output in {out}", flush=True)
+    print(f"{args.controller} step to {target:g} m, {args.mode}, {duration:g} s at a control period of "
+          f"{period * 1e3:g} ms; ROS_DOMAIN_ID={env.get('ROS_DOMAIN_ID', '0')}; load average "
+          f"{os.getloadavg()[0]:.2f}; output in {out}", flush=True)
     # Ctrl-C and SIGTERM become KeyboardInterrupt here (not rclpy's context shutdown), so the
     # children are always stopped in order below.
     _signals.clear()
     rclpy.init(signal_handler_options=SignalHandlerOptions.NO)
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, _interrupt)
-    monitor = _Monitor()
-    executor = SingleThreadedExecutor()
-    executor.add_node(monitor.node)
+    # Only the graph is read here (who is connected): no subscription, so no sample costs this process anything.
+    graph = rclpy.create_node("ftsm_demo")
+    meter = _CpuMeter([sim, controller, recorder])
 
-    def spin() -> None:
-        if _signals:
-            raise KeyboardInterrupt
-        executor.spin_once(timeout_sec=0.02)
+    def connected() -> bool:
+        return (graph.count_subscribers(JOINT_STATES) >= 2 and graph.count_subscribers(VOLTAGE_CMD) >= 1
+                and graph.count_subscribers(CONTROLLER_STATE) >= 1 and graph.count_publishers(VOLTAGE_CMD) >= 1
+                and graph.count_publishers(CONTROLLER_STATE) >= 1)
 
     failed: NodeFailed | None = None
     interrupted = False
     started = time.monotonic()
+    sim_end = started
     try:
-        for p in (recorder, controller, sim):
+        for p in (recorder, controller):
             p.start()
-        # readers: joint_states controller + recorder + monitor, voltage_cmd sim + recorder + monitor
-        _wait(lambda: (monitor.subscribers(JOINT_STATES) >= 3 and monitor.subscribers(VOLTAGE_CMD) >= 3
-                       and monitor.subscribers(CONTROLLER_STATE) >= 2 and monitor.matched()),
-              spin, [recorder, controller, sim], startup, "the simulator, the controller and the recorder to connect")
-        end = time.monotonic() + _MATCH_GRACE
-        while time.monotonic() < end:
-            spin()
-        monitor.release_simulator()
-        _wait(lambda: monitor.received > 0, spin, [recorder, controller, sim], startup, "the first sample")
-        monitor.drop_trigger()
-        _wait(lambda: not sim.running, spin, [recorder, controller], startup + 3.0 * duration + 30.0,
-              f"{duration:g} s of simulated time")
+        _wait(connected, [recorder, controller], startup, "the controller and the recorder to connect")
+        sim.start()
+        _wait(lambda: not sim.running, [recorder, controller], startup + 3.0 * duration + 30.0,
+              f"{duration:g} s of simulated time", meter)
+        sim_end = time.monotonic()
         if sim.returncode != 0:
             raise sim.failure("failed")
-        idle, count = time.monotonic(), monitor.received  # take what is still queued
-        while time.monotonic() - idle < 0.3:
-            spin()
-            if monitor.received != count:
-                idle, count = time.monotonic(), monitor.received
+        _wait(lambda: time.monotonic() - sim_end > 0.3, [recorder, controller], 5.0, "the last messages", meter)
     except NodeFailed as exc:
         failed = exc
-    except (KeyboardInterrupt, ExternalShutdownException):
+    except KeyboardInterrupt:
         interrupted = True
     finally:
         codes = {p.name: p.stop() for p in (sim, controller, recorder)}
-        monitor.node.destroy_node()
+        graph.destroy_node()
         rclpy.try_shutdown()
     wall = time.monotonic() - started
     if interrupted:
@@ -378,39 +362,131 @@ def run(args: argparse.Namespace) -> int:
     if codes["crane_recorder"] != 0:
         print(f"ftsm-crane demo: {recorder.failure('did not close the bag cleanly')}", file=sys.stderr)
         return 1
-    return _report(args.controller, monitor.trace, bag, out, wall)
+    return _report(args.controller, args.mode, bag, out, wall, meter, sim_end)
 
 
-def _agreement(live_trace: Trace, bag_trace: Trace, live: Metrics, from_bag: Metrics) -> str:
-    if live.as_dict() == from_bag.as_dict():
-        return "its analysis gives the same metrics as the live ones"
-    if len(live_trace) != len(bag_trace):
-        return f"WARNING: the bag has {len(bag_trace)} samples of the move, the live monitor {len(live_trace)}"
-    return (f"its analysis differs from the live metrics (metrics.json): samples without the controller's answer "
-            f"{bag_trace.unmatched} in the bag, {live_trace.unmatched} live. The controller publishes keep-last 1, "
-            f"so an answer the recorder or this monitor missed while descheduled is not resent (loaded machine)")
+def final_diagnostics(bag: Path) -> dict[str, dict[str, str]]:
+    """The last /diagnostics values of each node recorded in the bag (node name -> key -> value)."""
+    from rosbags.highlevel import AnyReader
+
+    from ftsm_crane_sim.bag import typestore
+
+    found: dict[str, dict[str, str]] = {}
+    with AnyReader([bag], default_typestore=typestore()) as reader:
+        conns = [c for c in reader.connections if c.topic == DIAGNOSTICS]
+        for conn, _log_ns, raw in reader.messages(connections=conns):
+            msg: Any = reader.deserialize(raw, conn.msgtype)
+            for st in msg.status:
+                found[st.name] = {kv.key: kv.value for kv in st.values}
+    return found
 
 
-def _report(controller: str, builder: TraceBuilder, bag: Path, out: Path, wall: float) -> int:
-    live_trace: Trace = builder.build().move()
-    live = live_trace.metrics()
-    bag_trace = read_trace(bag).move()
-    from_bag = bag_trace.metrics()
-    n = len(live_trace)
-    print(f"\n{controller.upper()} step over ROS 2: {n} samples, "
-          f"{live_trace.t[-1] - live_trace.t[0]:.3g} s simulated in {wall:.1f} s wall clock; the controller "
-          f"answered {n - live_trace.unmatched}; {live_trace.late_commands} voltage_cmd reached this monitor "
-          f"after the next sample\n")
-    print(format_table(controller, live, from_bag))
-    print(f"\nbag {bag}: {len(bag_trace)} samples; {_agreement(live_trace, bag_trace, live, from_bag)}")
-    (out / "metrics.json").write_text(json.dumps({"live": live.as_dict(), "bag": from_bag.as_dict()}, indent=2)
-                                      + "\n")
-    live_trace.to_csv(out / "live.csv")
-    cols = live_trace.columns()
-    cols["t"] = live_trace.t - live_trace.t[0]
+def _node_diag(diags: dict[str, dict[str, str]], name: str) -> dict[str, str]:
+    for key, values in diags.items():
+        if key == name or key.endswith("/" + name.lstrip("/")):
+            return values
+    return {}
+
+
+@dataclass(frozen=True)
+class LoopFigures:
+    """How well the loop kept its rate in one run (from the simulator's final diagnostics and the bag)."""
+
+    mode: str
+    control_period: float  # [s]
+    samples_published: int
+    samples_in_bag: int
+    answered_on_time_pct: float  # samples whose command arrived before the next sample [%]
+    sim_time: float  # [s]
+    wall_time: float  # simulator's wall time from its first sample [s]
+    overruns: int
+    real_time_factor: float
+    cpu: dict[str, float]  # process -> fraction of one core
+
+    @property
+    def lost_in_bag(self) -> int:
+        return self.samples_published - self.samples_in_bag
+
+    @property
+    def real_time_held(self) -> bool:
+        """Real time: no overrun, sim time within 1 % of wall time, >= 99.9 % answered before the next sample."""
+        return (self.mode == "realtime" and self.overruns == 0 and abs(self.real_time_factor - 1.0) <= 0.01
+                and self.answered_on_time_pct >= 99.9)
+
+    def lines(self) -> list[str]:
+        rate = 1.0 / self.control_period
+        cpu = ", ".join(f"{k} {v:.0%}" for k, v in self.cpu.items()) or "not measured"
+        out = [f"rate: {rate:.0f} Hz (control period {self.control_period * 1e3:g} ms); {self.sim_time:.3f} s "
+               f"simulated in {self.wall_time:.3f} s of the simulator's wall clock "
+               f"({self.sim_time / self.wall_time if self.wall_time else math.nan:.3f}x real time)",
+               f"samples answered before the next one: {self.answered_on_time_pct:.2f} % (goal >= 99.9 %)",
+               f"bag: {self.samples_in_bag} of {self.samples_published} samples ({self.lost_in_bag} lost)",
+               f"CPU per process (share of one core): {cpu}; load average {os.getloadavg()[0]:.2f}"]
+        if self.mode == "realtime":
+            if self.real_time_held:
+                out.append("real time HELD: no overrun, sim time within 1 % of wall time, every sample answered "
+                           "in time (>= 99.9 %)")
+            else:
+                why = []
+                if self.overruns:
+                    why.append(f"the simulator overran its period {self.overruns} times")
+                if abs(self.real_time_factor - 1.0) > 0.01:
+                    why.append(f"sim time ran at {self.real_time_factor:.3f}x the wall clock")
+                if self.answered_on_time_pct < 99.9:
+                    why.append(f"only {self.answered_on_time_pct:.2f} % of the samples were answered in time")
+                out.append("REAL TIME NOT HELD: " + "; ".join(why) + ". These figures are NOT a real-time run; "
+                           "try a longer --control-period or a less busy machine.")
+        return out
+
+
+def _figures(mode: str, period: float, diags: dict[str, dict[str, str]], samples_in_bag: int,
+             cpu: dict[str, float]) -> LoopFigures:
+    d = _node_diag(diags, "crane_sim")
+    if not d:
+        raise NodeFailed("the bag holds no final diagnostics of crane_sim; was /diagnostics recorded?")
+
+    def num(key: str, default: float = math.nan) -> float:
+        try:
+            return float(d.get(key, default))
+        except ValueError:
+            return default
+
+    steps = int(num("steps_total", 0))
+    resets = int(num("resets_total", 0))
+    return LoopFigures(
+        mode=mode, control_period=num("control_period_s", period), samples_published=steps + 1 + resets,
+        samples_in_bag=samples_in_bag, answered_on_time_pct=num("total_commands_on_time_pct"),
+        sim_time=steps * period, wall_time=num("total_wall_time_s"), overruns=int(num("overruns_total", 0)),
+        real_time_factor=num("total_real_time_factor"), cpu=cpu)
+
+
+def _report(controller: str, mode: str, bag: Path, out: Path, wall: float, meter: _CpuMeter, sim_end: float) -> int:
+    full = read_trace(bag)
+    trace = full.move()
+    metrics = trace.metrics()
+    diags = final_diagnostics(bag)
+    sim_wall = float(_node_diag(diags, "crane_sim").get("total_wall_time_s", "nan"))
+    cpu = meter.share(sim_end - sim_wall, sim_end) if math.isfinite(sim_wall) else {}
+    period = float(np.median(np.diff(full.t))) if len(full) > 1 else math.nan
+    fig = _figures(mode, period, diags, len(full), cpu)
+    print(f"\n{controller.upper()} step over ROS 2 ({mode}), from the bag: {len(trace)} samples of the move; "
+          f"the demo took {wall:.1f} s\n")
+    print(format_table(controller, metrics))
+    print()
+    for line in fig.lines():
+        print(line)
+    loop = {"mode": mode, "control_period_s": fig.control_period, "samples_published": fig.samples_published,
+            "samples_in_bag": fig.samples_in_bag, "answered_on_time_pct": fig.answered_on_time_pct,
+            "sim_time_s": fig.sim_time, "wall_time_s": fig.wall_time, "overruns": fig.overruns,
+            "real_time_factor": fig.real_time_factor, "real_time_held": fig.real_time_held,
+            "cpu_share": fig.cpu, "load_average": os.getloadavg()[0]}
+    (out / "metrics.json").write_text(json.dumps({"bag": metrics.as_dict(), "loop": loop}, indent=2) + "\n")
+    trace.to_csv(out / "bag.csv")
+    cols = trace.columns()
+    cols["t"] = trace.t - trace.t[0]
     plot_runs([(controller.upper(), cols)], out / "demo.png", signals=("x", "theta", "u", "S"),
-              title=f"{controller.upper()}: step to {live_trace.x_ref[-1]:g} m over ROS 2")
-    print(f"metrics: {out / 'metrics.json'}, live samples: {out / 'live.csv'}, plot: {out / 'demo.png'}, "
+              title=f"{controller.upper()}: step to {trace.x_ref[-1]:g} m over ROS 2")
+    print(f"\nmetrics: {out / 'metrics.json'}, samples: {out / 'bag.csv'}, plot: {out / 'demo.png'}, "
           f"node logs: {out}/*.log")
     print(f"again from the bag: ftsm-crane analyze {bag} --plot {out / 'bag.png'}")
     return 0

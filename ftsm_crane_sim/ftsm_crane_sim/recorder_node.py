@@ -4,10 +4,12 @@
 
 Subscriptions are raw: each message goes into the bag as the CDR bytes that arrived, with the DDS
 receive time (system clock, ns) as log time and its source time as publish time, like `ros2 bag
-record`; each wake-up takes the whole
-backlog of a topic (ros_drain), so a lockstep run at several kHz is recorded without loss. A topic enters the bag at its
-first message, with the QoS its publishers offer (so `ros2 bag play` offers the same). The bag is
-closed (index and metadata.yaml written) on SIGINT, SIGTERM or after `duration`.
+record`; each wake-up takes the whole backlog of a topic (ros_drain), so a lockstep run at several
+kHz is recorded without loss. The main thread waits on the subscriptions alone with a reused wait
+set and takes directly (ftsm_crane_control.hot_path); only the parameter services run on an
+executor, in a second thread. A topic enters the bag at its first message, with the QoS its
+publishers offer (so `ros2 bag play` offers the same). The bag is closed (index and metadata.yaml
+written) on SIGINT, SIGTERM or after `duration`.
 
 Parameters:
   bag       (string) bag directory to create; '' = crane_<YYYYmmdd-HHMMSS> in the working directory
@@ -32,11 +34,12 @@ from typing import Any
 
 import rclpy
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.signals import SignalHandlerOptions
 
+from ftsm_crane_control.hot_path import HOT_PATH, LoopStopped, SideExecutor, Waiter
 from ftsm_crane_sim.bag import (
     DEFAULT_TOPICS,
     BagWriter,
@@ -46,7 +49,7 @@ from ftsm_crane_sim.bag import (
     qos_from_policies,
     typestore,
 )
-from ftsm_crane_sim.ros_drain import receive_time, subscribe_draining
+from ftsm_crane_sim.ros_drain import drain, receive_time, subscribe_draining
 
 __all__ = ["RecorderNode", "main"]
 
@@ -111,7 +114,8 @@ class RecorderNode(Node):
         # turns transient-local and then refuses the crane's volatile publishers.
         qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=depth, reliability=policies[reliability],
                          durability=DurabilityPolicy.VOLATILE)
-        self._subs = [subscribe_draining(self, classes[spec.msgtype], spec.name, self._make_writer(spec), qos, raw=True)
+        self._subs = [subscribe_draining(self, classes[spec.msgtype], spec.name, self._make_writer(spec), qos, raw=True,
+                                         callback_group=HOT_PATH)
                       for spec in specs]
         names = ", ".join(f"{s.topic_name} [{spec.msgtype}]" for s, spec in zip(self._subs, specs, strict=True))
         self._log = self.get_logger()  # type: ignore[no-untyped-call]  # rclpy leaves it unannotated
@@ -130,6 +134,14 @@ class RecorderNode(Node):
             self.messages += 1
 
         return write
+
+    @property
+    def recorded_subscriptions(self) -> list[Any]:
+        return list(self._subs)
+
+    def take_all(self) -> int:
+        """Write what has arrived on every topic; the number of messages."""
+        return sum(drain(sub) for sub in self._subs)
 
     @property
     def expired(self) -> bool:
@@ -154,19 +166,24 @@ def main(args: list[str] | None = None) -> None:
         print(f"crane_recorder: error: {exc}", file=sys.stderr)
         rclpy.try_shutdown()
         sys.exit(2)
-    executor = SingleThreadedExecutor()
-    executor.add_node(node)
+    waiter = Waiter(node.context, node.recorded_subscriptions)
+    side = SideExecutor(node, waiter=waiter)  # parameter services
+    side.start()
     try:
         while not stop and not node.expired:
-            executor.spin_once(timeout_sec=0.1)
-        idle_since, count = time.monotonic(), node.messages
+            waiter.wait(100_000_000)
+            side.check()
+            node.take_all()
+        idle_since = time.monotonic()
         while time.monotonic() - idle_since < 0.1:  # drain the subscription queues
-            executor.spin_once(timeout_sec=0.02)
-            if node.messages != count:
-                idle_since, count = time.monotonic(), node.messages
-    except (KeyboardInterrupt, ExternalShutdownException):
+            waiter.wait(20_000_000)
+            if node.take_all():
+                idle_since = time.monotonic()
+    except (KeyboardInterrupt, ExternalShutdownException, LoopStopped):
         pass
     finally:
+        side.stop()
+        waiter.close()
         node.close()
         node.destroy_node()  # type: ignore[no-untyped-call]
         rclpy.try_shutdown()

@@ -12,11 +12,12 @@ import time
 from collections.abc import Callable
 from typing import Any
 
+from rclpy.callback_groups import CallbackGroup
 from rclpy.node import Node
 from rclpy.qos import QoSProfile
 from rclpy.subscription import Subscription
 
-__all__ = ["DrainingCallback", "subscribe_draining", "receive_time"]
+__all__ = ["DrainingCallback", "subscribe_draining", "drain", "receive_time"]
 
 MAX_BATCH = 1000  # messages taken per wake-up, so one busy topic cannot starve the others
 
@@ -48,9 +49,27 @@ class DrainingCallback:
 
 
 def subscribe_draining(node: Node, msg_type: Any, topic: str, handler: Handler, qos: QoSProfile, *,
-                       raw: bool = False) -> Subscription:
-    """`node.create_subscription` whose `handler(msg, info)` also gets the queued backlog."""
+                       raw: bool = False, callback_group: CallbackGroup | None = None) -> Subscription:
+    """`node.create_subscription` whose `handler(msg, info)` also gets the queued backlog.
+
+    With `callback_group=HOT_PATH` no executor runs it: the caller's loop calls `drain(sub)`.
+    """
     callback = DrainingCallback(handler)
-    sub: Subscription = node.create_subscription(msg_type, topic, callback, qos, raw=raw)  # type: ignore[arg-type]
+    sub: Subscription = node.create_subscription(msg_type, topic, callback, qos, raw=raw,  # type: ignore[arg-type]
+                                                 callback_group=callback_group)
     callback.subscription = sub
     return sub
+
+
+def drain(sub: Subscription) -> int:
+    """Hand what is queued on a `subscribe_draining` subscription to its handler (at most MAX_BATCH); the count."""
+    callback = sub.callback
+    assert isinstance(callback, DrainingCallback)
+    n = 0
+    with sub.handle:
+        for n in range(1, MAX_BATCH + 1):  # noqa: B007  # n is the count taken
+            taken = sub.handle.take_message(sub.msg_type, sub.raw)
+            if taken is None:
+                return n - 1
+            callback.handler(*taken)
+    return n

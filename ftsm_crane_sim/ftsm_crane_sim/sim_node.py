@@ -1,14 +1,20 @@
 """`crane_sim`: the simulated crane as a ROS 2 node, in real time or in lockstep with the controller.
 
-Each step publishes sample k on joint_states (stamped t_k = k dt) and /clock, then holds the
-command that answers it over [t_k, t_k + dt) (zero-order hold, the order of `simulate`):
-- realtime: a dedicated thread wakes at absolute wall-clock deadlines t_start + k dt and uses the
-  latest voltage_cmd. Counted: late steps (woke more than dt/2 after the deadline) and missed
-  commands (no new command since the previous sample). After a stall of more than dt the
-  deadlines are re-anchored: sim time falls behind the wall clock instead of catching up in a burst.
+The plant integrates at `dt` (RK4, `substeps` per dt) and is sampled every `control_period` T
+(0 = dt), a whole number of steps. Each step publishes sample k on joint_states (stamped
+t_k = k T) and /clock, then holds the command that answers it over [t_k, t_k + T) (zero-order
+hold, the order of `simulate`):
+- realtime: the loop keeps wall-clock time (ftsm_crane_sim.realtime): sample k goes out at the
+  absolute deadline t_start + k T with the latest voltage_cmd held, whether the controller has
+  answered or not (a real crane does not wait). Counted: late steps (started more than T/2 after
+  the deadline), overruns (a whole period late: the simulator itself could not keep up; reported
+  as a diagnostics ERROR and `real_time_held: false`), and missed commands (none new since the
+  previous sample). The deadlines are never re-anchored, so sim time stays with the wall clock.
 - lockstep: the next step is taken when the command answering sample k arrives, or after
   `lockstep_timeout` with the last command (counted). Sim time advances only per step: the run
   is deterministic and as fast as the loop allows.
+The loop thread waits on voltage_cmd alone with a reused wait set (ftsm_crane_control.hot_path);
+services, parameters, diagnostics and the start-up check run on a second thread.
 The clock starts once `wait_for_subscribers` joint_states subscribers and a voltage_cmd publisher
 are matched (so no sample is lost to discovery), or at once with wait_for_subscribers = 0.
 
@@ -29,7 +35,6 @@ from collections.abc import Mapping
 from dataclasses import dataclass, fields
 from typing import Any
 
-import rclpy
 from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.clock import Clock, ClockType
@@ -44,6 +49,7 @@ from std_srvs.srv import SetBool, Trigger
 from ftsm_crane_control import interface as itf
 from ftsm_crane_control.choices import as_enum
 from ftsm_crane_control.diagnostics import LatencyHistogram, Level, make_array, make_status
+from ftsm_crane_control.hot_path import HOT_PATH, LoopStopped, SideExecutor, Waiter
 from ftsm_crane_control.model import CraneParams
 from ftsm_crane_control.ros_params import (
     CRANE_TABLE,
@@ -62,6 +68,7 @@ from ftsm_crane_control.ros_params import (
 )
 from ftsm_crane_sim.config import CRANE_PREFIX, PLANT_PREFIX, plant_from_params, sensors_from_params
 from ftsm_crane_sim.plant import PlantOptions
+from ftsm_crane_sim.realtime import DeadlineSchedule, RealtimeStats, run_realtime
 from ftsm_crane_sim.sampled_plant import Sample, SampledPlant
 from ftsm_crane_sim.sensors import SensorOptions
 
@@ -83,8 +90,9 @@ class SimMode(enum.Enum):
 class SimNodeSettings:
     """How the node plays the crane (units in the comments)."""
 
-    dt: float = 0.001  # control period and joint_states period [s]
-    substeps: int = 1  # RK4 steps per period
+    dt: float = 0.001  # integration step [s]
+    substeps: int = 1  # RK4 steps per dt
+    control_period: float = 0.0  # joint_states period = control period [s], a multiple of dt; 0 = dt
     initial_x: float = 0.0  # initial cart position [m] (parameter initial.x)
     initial_theta: float = 0.0  # initial swing [rad] (parameter initial.theta)
     seed: int = 0  # sensor-noise seed
@@ -109,6 +117,12 @@ class SimNodeSettings:
             raise ValueError(f"dt must be in [1e-6, 0.1] s, got {self.dt!r}")
         if abs(self.dt * 1e9 - round(self.dt * 1e9)) > 1e-3:
             raise ValueError(f"dt must be a whole number of nanoseconds (stamps are k * dt exactly), got {self.dt!r} s")
+        if not (math.isfinite(self.control_period) and 0.0 <= self.control_period <= 1.0):
+            raise ValueError(f"control_period must be in [0, 1] s (0 = dt), got {self.control_period!r}")
+        if self.control_period and (self.control_period < self.dt * (1 - 1e-9) or abs(
+                self.control_period / self.dt - round(self.control_period / self.dt)) > 1e-6):
+            raise ValueError(f"control_period {self.control_period!r} s must be a whole multiple of the "
+                             f"integration step dt {self.dt!r} s")
         if not 1 <= self.substeps <= 1000:
             raise ValueError(f"substeps must be in 1..1000, got {self.substeps}")
         for name in ("initial_x", "initial_theta"):
@@ -129,9 +143,19 @@ class SimNodeSettings:
                              f"{self.cart_joint!r} and {self.swing_joint!r}")
 
     @property
+    def period(self) -> float:
+        """Control period = joint_states period [s]."""
+        return self.control_period or self.dt
+
+    @property
+    def steps_per_sample(self) -> int:
+        """Integration steps dt per control period."""
+        return int(round(self.period / self.dt))
+
+    @property
     def steps(self) -> int:
-        """Steps of a run with a duration (0 = unlimited)."""
-        return int(round(self.duration / self.dt))
+        """Samples of a run with a duration (0 = unlimited)."""
+        return int(round(self.duration / self.period))
 
 
 @dataclass(frozen=True)
@@ -176,8 +200,9 @@ _SENSOR_SPECS = (
     ParamSpec("sensors.noise_counts", _S.noise_counts, "ADC noise standard deviation [counts]", 0.0, 1e6),
 )
 _NODE_TABLE: dict[str, Range | str] = {
-    "dt": (1e-6, 0.1, "control period = joint_states period [s]"),
-    "substeps": (1, 1000, "RK4 steps per period"),
+    "dt": (1e-6, 0.1, "integration step [s]"),
+    "substeps": (1, 1000, "RK4 steps per dt"),
+    "control_period": (0.0, 1.0, "joint_states period = control period [s], a whole multiple of dt; 0 = dt"),
     "initial_x": (-1000.0, 1000.0, "initial cart position [m]"),
     "initial_theta": (-1.57, 1.57, "initial swing [rad]"),
     "seed": (0, 2**31 - 1, "sensor-noise seed"),
@@ -234,15 +259,15 @@ class SimNode(Node):
             raise
         s = cfg.settings
         self._cfg = cfg
-        self._lock = threading.Lock()  # guards the plant and the command between the two threads
-        self._run = SampledPlant(cfg.crane, cfg.plant, cfg.sensors, dt=s.dt, substeps=s.substeps,
+        # Guards the plant and the command between the loop thread and the side executor's callbacks.
+        self._lock = threading.RLock()
+        self._run = SampledPlant(cfg.crane, cfg.plant, cfg.sensors, dt=s.period,
+                                 substeps=s.substeps * s.steps_per_sample,
                                  x0=s.initial_x, theta0=s.initial_theta, seed=s.seed)
+        self._rt = RealtimeStats(self._run.dt_ns)
         self.done: Future = Future()
         self._started = threading.Event()
         self._paused = s.start_paused
-        self._resume = threading.Event()
-        if not self._paused:
-            self._resume.set()
         self._reset_requested = False
         self._finished = False
         self._trace: list[tuple[float, ...]] | None = [] if s.trace_file else None
@@ -253,7 +278,7 @@ class SimNode(Node):
         self._answered_seq = 0  # _cmd_seq when the last sample went out
         self._sent_ns = 0  # time.monotonic_ns() when the last sample went out
         self._awaiting = False  # lockstep: the last sample's command has not been used yet
-        self._counts = dict.fromkeys(("steps", "commands", "late", "missed", "timeouts", "resets"), 0)
+        self._counts = dict.fromkeys(("steps", "commands", "late", "overruns", "missed", "timeouts", "resets"), 0)
         self._lat_total = LatencyHistogram()  # sample sent -> first command after it, whole run
         self._lat_window = LatencyHistogram()
         self._first_cmd_pending = False
@@ -261,6 +286,7 @@ class SimNode(Node):
         self._win_sim_start = 0.0
         self._win_steps = 0
         self._run_start_ns: int | None = None
+        self._overrun_logged = False
 
         qos = control_qos(s.qos_reliability, s.qos_depth)
         self._names = [s.cart_joint, s.swing_joint]
@@ -269,22 +295,19 @@ class SimNode(Node):
         self._pub_clock = (self.create_publisher(ClockMsg, itf.CLOCK, 10, event_callbacks=side_pub_events())
                            if s.publish_clock else None)
         self._pub_diag = self.create_publisher(DiagnosticArray, itf.DIAGNOSTICS, 10, event_callbacks=side_pub_events())
-        self._sub_u = self.create_subscription(Float64, itf.VOLTAGE_CMD, self._on_command, qos)
+        self._sub_u = self.create_subscription(Float64, itf.VOLTAGE_CMD, self._on_command, qos,
+                                               callback_group=HOT_PATH)
         self.create_service(Trigger, "~/reset", self._on_reset)
         self.create_service(SetBool, "~/pause", self._on_pause)
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
         self._matched_ns: int | None = None
         self._start_timer = self.create_timer(0.01, self._try_start, clock=self._steady)
-        if s.mode is SimMode.LOCKSTEP:
-            self.create_timer(min(s.lockstep_timeout / 4.0, 0.05), self._check_lockstep, clock=self._steady)
-            self._thread: threading.Thread | None = None
-        else:
-            self._thread = threading.Thread(target=self._realtime_loop, name="crane_sim_realtime", daemon=True)
-            self._thread.start()
+        self._waiter = Waiter(self.context, [self._sub_u])
         self.create_timer(s.diagnostics_period, self._publish_diagnostics, clock=self._steady)
         self._live = LiveParameters(self, values, build_sim, self._apply)
         self._log.info(
-            f"{s.mode.value} at dt = {s.dt * 1e3:g} ms from x = {s.initial_x} m, theta = {s.initial_theta} rad"
+            f"{s.mode.value}, sampled every {s.period * 1e3:g} ms, integrated at dt = {s.dt * 1e3:g} ms, "
+            f"from x = {s.initial_x} m, theta = {s.initial_theta} rad"
             f"{f', for {s.duration} s' if s.duration else ''}; waiting for {s.wait_for_subscribers} "
             f"joint_states subscriber(s)")
 
@@ -422,48 +445,65 @@ class SimNode(Node):
                         throttle_duration_sec=1.0)
                     self._advance_lockstep(timed_out=True)
 
-    def _realtime_loop(self) -> None:
+    def spin_loop(self) -> None:
+        """Run the crane until `duration`, a shutdown or Ctrl-C: the loop here, everything else on a side thread."""
+        side = SideExecutor(self, waiter=self._waiter)
+        side.start()
         try:
-            self._realtime_steps()
-        except Exception:
-            if self._finished or not rclpy.ok(context=self.context):
-                return  # shutting down: the publishers may be gone
-            self._log.fatal("realtime loop failed; stopping")
-            self._finish()
-            raise
+            while not self._started.wait(0.05):
+                side.check()
+                if self._waiter.stopped or not self.context.ok():
+                    return
+            if self._finished:
+                return
+            if self._cfg.settings.mode is SimMode.LOCKSTEP:
+                self._lockstep_loop(side)
+            else:
+                self._realtime_loop(side)
+        except LoopStopped:
+            pass
+        finally:
+            side.stop()
 
-    def _realtime_steps(self) -> None:
-        self._started.wait()
-        if self._finished:
-            return
-        dt_ns = self._run.dt_ns
+    def _take_commands(self) -> None:
+        while (taken := self._waiter.take(self._sub_u)) is not None:
+            self._on_command(taken[0])
+
+    def _lockstep_loop(self, side: SideExecutor) -> None:
+        timeout_ns = int(self._cfg.settings.lockstep_timeout * 1e9)
+        while not self._finished:
+            waited = time.monotonic_ns() - self._sent_ns
+            self._waiter.wait(max(timeout_ns - waited, 0) if self._awaiting and not self._paused else 100_000_000)
+            side.check()
+            self._take_commands()
+            self._check_lockstep()
+
+    def _realtime_loop(self, side: SideExecutor) -> None:
+        def wake() -> None:
+            side.check()
+            self._take_commands()
+
         with self._lock:
             self._publish_sample(self._run.sample())
-        deadline = time.monotonic_ns()
-        while not self._finished and rclpy.ok(context=self.context):
-            if not self._resume.is_set():
-                self._resume.wait(0.1)
-                deadline = time.monotonic_ns()  # no burst of catch-up steps after a pause
-                continue
-            deadline += dt_ns
-            delay = deadline - time.monotonic_ns()
-            if delay > 0:
-                time.sleep(delay * 1e-9)
-            with self._lock:
-                late = time.monotonic_ns() - deadline
-                if late > dt_ns // 2:
-                    self._counts["late"] += 1
-                if late > dt_ns:
-                    # Fell behind (the machine was busy): re-anchor rather than burst through the
-                    # missed periods faster than the controller can answer; sim time falls behind
-                    # the wall clock instead (real_time_factor < 1), as Gazebo does.
-                    deadline += late
-                if self._paused:
-                    continue
-                if self._reset_requested:
-                    self._do_reset()
-                else:
-                    self._step_and_publish()
+        schedule = DeadlineSchedule(self._run.dt_ns, self._sent_ns)
+        run_realtime(schedule, self._rt, now_ns=time.monotonic_ns, wait_ns=self._waiter.wait, on_wake=wake,
+                     on_deadline=self._on_deadline, running=lambda: not self._finished,
+                     paused=lambda: self._paused)
+
+    def _on_deadline(self) -> None:
+        with self._lock:
+            rt = self._rt
+            self._counts["late"], self._counts["overruns"] = rt.late, rt.overruns
+            if rt.overruns == 1 and not self._overrun_logged:
+                self._overrun_logged = True
+                self._log.error(
+                    f"overrun: a sample went out {rt.max_late_ns * 1e-6:.1f} ms after its deadline, more than "
+                    f"the control period {self._run.dt * 1e3:g} ms: this run is NOT real time (the machine is "
+                    f"too busy for this rate; try a longer control_period)")
+            if self._reset_requested:
+                self._do_reset()
+            else:
+                self._step_and_publish()
 
     # --- services ------------------------------------------------------------------------------
 
@@ -493,10 +533,7 @@ class SimNode(Node):
     def _on_pause(self, req: SetBool.Request, resp: SetBool.Response) -> SetBool.Response:
         with self._lock:
             self._paused = bool(req.data)
-            if self._paused:
-                self._resume.clear()
-            else:
-                self._resume.set()
+            if not self._paused:
                 self._sent_ns = time.monotonic_ns()  # the lockstep timeout restarts
                 if self._cfg.settings.mode is SimMode.LOCKSTEP:
                     self._advance_lockstep(timed_out=False)
@@ -537,7 +574,14 @@ class SimNode(Node):
                 "total_commands_on_time_pct": (100.0 * (1.0 - c["missed"] / c["steps"]) if c["steps"] else math.nan),
                 "total_wall_time_s": ((now - self._run_start_ns) * 1e-9 if self._run_start_ns is not None
                                       else 0.0),
+                "control_period_s": self._run.dt,
             }
+            if self._cfg.settings.mode is SimMode.REALTIME:
+                rt = self._rt
+                values["real_time_held"] = rt.held
+                values["total_real_time_factor"] = (rt.steps * self._run.dt / (rt.running_ns * 1e-9)
+                                                    if rt.running_ns else math.nan)
+                values["total_max_late_us"] = rt.max_late_ns * 1e-3
             values.update({f"{k}_total": v for k, v in c.items()})
             self._lat_window = LatencyHistogram()
             self._win_start = now
@@ -546,6 +590,9 @@ class SimNode(Node):
             state = values["state"]
         if state == "waiting for subscribers":
             level, message = Level.WARN, str(state)
+        elif c["overruns"]:
+            level, message = Level.ERROR, (f"NOT REAL TIME: {c['overruns']} samples went out a whole period or "
+                                           f"more after their deadline; {state}, missed {c['missed']}")
         elif c["late"] or c["missed"] or c["timeouts"]:
             level, message = Level.WARN, f"{state}; late {c['late']}, missed {c['missed']}, timeouts {c['timeouts']}"
         else:
@@ -554,12 +601,10 @@ class SimNode(Node):
                                           [make_status(self.get_fully_qualified_name(), level, message, values)]))
 
     def stop(self) -> None:
-        """End the realtime thread (before the node is destroyed)."""
+        """End the loop (before the node is destroyed)."""
         self._finished = True
         self._started.set()
-        self._resume.set()
-        if self._thread is not None:
-            self._thread.join(timeout=2.0)
+        self._waiter.close()
 
     def flush(self, timeout: float = 1.0) -> None:
         """Final diagnostics, and give subscribers a moment to take the last samples."""
@@ -569,11 +614,11 @@ class SimNode(Node):
 
 
 def main(args: list[str] | None = None) -> int:
-    # The realtime thread must get the GIL back soon after its deadline (the default is 5 ms).
+    # The loop thread must get the GIL back from the side thread soon after its deadline (the default is 5 ms).
     sys.setswitchinterval(0.0002)
 
     def spin(node: SimNode) -> None:
-        rclpy.spin_until_future_complete(node, node.done)
+        node.spin_loop()
         node.flush()
 
     def cleanup(node: SimNode) -> None:
