@@ -42,10 +42,10 @@ def load() -> str:
     return f"load {one:.2f} (5 min {five:.2f}) on {os.cpu_count()} CPUs"
 
 
-def demo(mode: str, period: float, duration: float, out: Path) -> dict[str, Any]:
+def demo(mode: str, period: float, duration: float, out: Path, rt_priority: int = 0) -> dict[str, Any]:
     """One `ftsm-crane demo` run; its metrics.json 'loop' figures (raises with its output when it fails)."""
     proc = subprocess.run([str(BIN / "ftsm-crane"), "demo", "--mode", mode, "--control-period", repr(period),
-                           "--duration", repr(duration), "--out", str(out)],
+                           "--duration", repr(duration), "--out", str(out), "--rt-priority", str(rt_priority)],
                           capture_output=True, text=True, timeout=duration * 10 + 120, check=False)
     if proc.returncode != 0:
         raise RuntimeError(f"demo {mode} at {period} s failed:\n{proc.stdout}\n{proc.stderr}")

@@ -11,6 +11,7 @@ from typing import Any
 
 import numpy as np
 import pytest
+import yaml
 from numpy.testing import assert_allclose
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
@@ -27,6 +28,10 @@ pytestmark = [pytest.mark.ros]
 CTRL_YAML = config_path("ftsm_crane_control", "ftsm.yaml")
 SIM_YAML = config_path("ftsm_crane_sim", "crane_sim.yaml")
 COL = {name: i for i, name in enumerate(itf.CONTROLLER_STATE_LAYOUT)}
+# The shipped sample period, integrated at the shipped dt: what simulate must be given to match.
+_SIM_PARAMS = yaml.safe_load(SIM_YAML.read_text())["crane_sim"]["ros__parameters"]
+PERIOD = float(_SIM_PARAMS["control_period"])
+SUBSTEPS = round(PERIOD / float(_SIM_PARAMS["dt"])) * int(_SIM_PARAMS["substeps"])
 DEEP = QoSProfile(depth=10000, reliability=ReliabilityPolicy.RELIABLE)
 
 
@@ -83,7 +88,7 @@ def test_lockstep_reproduces_the_in_process_simulation(start_node: Any, probe: A
     answers = probe.collect(Float64MultiArray, itf.CONTROLLER_STATE, DEEP)
     sim, ctrl = _start_pair(start_node, probe, mode="lockstep", duration=duration, target=1.5,
                             ctrl={"velocity_source": velocity.value})
-    ref = simulate(Scenario(duration=duration, target=1.5, velocity=velocity))
+    ref = simulate(Scenario(duration=duration, target=1.5, velocity=velocity, dt=PERIOD, substeps=SUBSTEPS))
     n = len(ref.t) - 1
     _wait_done(probe, sim, ctrl, states, n, 30.0)
 
@@ -94,11 +99,11 @@ def test_lockstep_reproduces_the_in_process_simulation(start_node: Any, probe: A
     assert_allclose(got[:, 2], ref.theta, rtol=0, atol=1e-6)
     assert_allclose(got[:, 3], ref.x_dot, rtol=0, atol=1e-6)
     # The controller's answers: the voltage and sliding variables of the in-process run.
-    by_stamp = {round(a.data[COL["stamp"]] * 1e6): a.data for a in answers}
-    k = np.array(sorted(by_stamp)) // 1000
+    by_stamp = {round(a.data[COL["stamp"]] / PERIOD): a.data for a in answers}
+    k = np.array(sorted(by_stamp))
     assert len(k) >= 0.99 * (n + 1)
-    u = np.array([by_stamp[i * 1000][COL["u"]] for i in k])
-    S = np.array([by_stamp[i * 1000][COL["S"]] for i in k])
+    u = np.array([by_stamp[i][COL["u"]] for i in k])
+    S = np.array([by_stamp[i][COL["S"]] for i in k])
     assert_allclose(u, ref.u[k], rtol=0, atol=1e-6)
     assert_allclose(S, ref.S[k], rtol=0, atol=1e-6)
     assert 8.0 < np.max(np.abs(u)) <= 10.0 and got[-1, 1] > 1.3  # a real move happened
@@ -114,9 +119,9 @@ def test_realtime_closed_loop_meets_the_papers_bounds(start_node: Any, tmp_path:
     assert sim.wait(duration + 25.0) == 0, sim.describe()
     assert ctrl.running(), ctrl.describe()
     rows = np.genfromtxt(trace, delimiter=",", names=True)
-    n = round(duration / 0.001)
+    n = round(duration / PERIOD)
     assert len(rows) == n + 1
-    assert_allclose(rows["t"], np.arange(n + 1) * 0.001, atol=1e-9)
+    assert_allclose(rows["t"], np.arange(n + 1) * PERIOD, atol=1e-9)
     answered = float(np.mean(rows["fresh"]))
     m = compute_metrics(rows["t"], rows["x"], rows["theta"], rows["x_dot"], rows["u"], np.full(n + 1, 1.5),
                         target=1.5, start=0.0)
@@ -137,7 +142,7 @@ def test_two_cranes_in_namespaces_do_not_cross_talk(start_node: Any, probe: Any)
         probe.collect(Float64MultiArray, f"{ns}/{itf.CONTROLLER_STATE}", DEEP)
     pairs = {ns: _start_pair(start_node, probe, mode="lockstep", duration=duration, target=t, namespace=ns)
              for ns, t in targets.items()}
-    n = round(duration / 0.001)
+    n = round(duration / PERIOD)
     for ns, (sim, ctrl) in pairs.items():
         _wait_done(probe, sim, ctrl, states[ns], n, 30.0)
     topics = {name for name, _ in probe.node.get_topic_names_and_types()}
@@ -146,7 +151,7 @@ def test_two_cranes_in_namespaces_do_not_cross_talk(start_node: Any, probe: Any)
     assert "/joint_states" not in topics and "/voltage_cmd" not in topics
     for ns, target in targets.items():
         # Any message from the other crane would have changed this trajectory.
-        ref = simulate(Scenario(duration=duration, target=target))
+        ref = simulate(Scenario(duration=duration, target=target, dt=PERIOD, substeps=SUBSTEPS))
         got = _rows(states[ns])
         assert len(got) == n + 1, f"{ns}: received {len(got)} of {n + 1} samples"
         assert_allclose(got[:, 1], ref.x, rtol=0, atol=1e-6, err_msg=ns)

@@ -8,6 +8,7 @@ from typing import Any
 
 import numpy as np
 import pytest
+import yaml
 from diagnostic_msgs.msg import DiagnosticArray
 from numpy.testing import assert_allclose, assert_array_equal
 from rclpy.qos import QoSProfile, ReliabilityPolicy
@@ -60,9 +61,10 @@ class Driver:
         return {kv.key: kv.value for kv in last[-1].values} if last else {}
 
 
+PERIOD = float(yaml.safe_load(SIM_YAML.read_text())["crane_sim"]["ros__parameters"]["control_period"])
 PLANT = {"crane.l": 0.8, "crane.mp": 1.2, "plant.deadband": 0.5, "plant.dac_bits": 12, "plant.friction": True,
          "sensors.enabled": True, "sensors.noise_counts": 2.0, "seed": 7, "initial.x": 0.3, "initial.theta": 0.05,
-         "substeps": 2}
+         "substeps": 2, "control_period": 0.002}  # integrated at 0.5 ms (dt 1 ms, 2 RK4 steps), sampled at 2 ms
 
 
 @pytest.mark.timeout(60)
@@ -79,10 +81,10 @@ def test_lockstep_plays_the_configured_plant_and_sensors(start_node: Any, probe:
     params = {**PLANT, "crane.l": 0.8}
     crane, options = plant_from_params({k: v for k, v in params.items() if k.startswith(("crane.", "plant."))})
     assert crane == CraneParams(l=0.8, mp=1.2) and options.friction and options.deadband == 0.5
-    twin = SampledPlant(crane, options, sensors_from_params(params), dt=0.001, substeps=2, x0=0.3, theta0=0.05,
+    twin = SampledPlant(crane, options, sensors_from_params(params), dt=0.002, substeps=4, x0=0.3, theta0=0.05,
                         seed=7)
     expected, true_x = [], []
-    for _ in range(round(duration / 0.001) + 1):
+    for _ in range(round(duration / 0.002) + 1):
         true_x.append(twin.state.x)
         smp = twin.sample()
         expected.append((smp.stamp_ns * 1e-9, smp.x, smp.theta, smp.x_dot, smp.theta_dot))
@@ -96,7 +98,7 @@ def test_lockstep_plays_the_configured_plant_and_sensors(start_node: Any, probe:
     counts = got[:, 1] * 1800.0 + 200.0  # the cart potentiometer's ADC counts
     assert_allclose(counts, np.round(counts), atol=1e-6)  # quantised
     # Over the first samples the cart creeps by far less than a count, yet the counts vary: ADC noise.
-    assert np.ptp(true_x[:20]) * 1800.0 < 0.1 and np.ptp(counts[:20]) >= 1.0
+    assert np.ptp(true_x[:10]) * 1800.0 < 0.1 and np.ptp(counts[:10]) >= 1.0  # the first 20 ms
     assert_allclose([c.clock.sec + c.clock.nanosec * 1e-9 for c in clocks], exp[:, 0], atol=1e-12)
 
 
@@ -116,7 +118,7 @@ def test_pause_and_reset(start_node: Any, probe: Any) -> None:
     probe.spin_for(0.3)
     assert len(drv.states) == n_paused  # nothing while paused
     stamps = np.array([_stamp(m) for m in drv.states])
-    assert_allclose(np.diff(stamps), 0.001, atol=1e-9)  # one period per step, none skipped
+    assert_allclose(np.diff(stamps), PERIOD, atol=1e-9)  # one period per step, none skipped
     assert drv.states[-1].position[0] != 0.2  # the cart moved
 
     resp = probe.call(Trigger, f"{NODE}/reset", Trigger.Request())
@@ -127,7 +129,7 @@ def test_pause_and_reset(start_node: Any, probe: Any) -> None:
     assert probe.call(SetBool, f"{NODE}/pause", SetBool.Request(data=False)).success
     probe.spin_until(lambda: len(drv.states) >= n_paused + 100, 15.0, "samples after the reset", sim.describe)
     after = np.array([_stamp(m) for m in drv.states[n_paused:]])
-    assert_allclose(after[:100], np.arange(100) * 0.001, atol=1e-9)
+    assert_allclose(after[:100], np.arange(100) * PERIOD, atol=1e-9)
     assert_allclose([m.position[0] for m in drv.states[n_paused:n_paused + 100]],
                     [m.position[0] for m in drv.states[:100]], atol=1e-12)  # the same run again
     assert sim.stop() == 0, sim.describe()
@@ -163,7 +165,7 @@ def test_realtime_runs_its_duration_and_pauses(start_node: Any, probe: Any) -> N
     drv = Driver(probe)
     duration = 1.5
     sim = start_node("crane_sim", params_file=SIM_YAML, params={"duration": duration, "qos_depth": 100})
-    probe.spin_until(lambda: len(drv.states) >= 300, 15.0, "samples", sim.describe)
+    probe.spin_until(lambda: len(drv.states) >= 0.2 * duration / PERIOD, 15.0, "samples", sim.describe)
     assert probe.call(SetBool, f"{NODE}/pause", SetBool.Request(data=True)).success
     _spin_until_quiet(probe, drv, 0.2, sim.describe)  # what was sent before the pause has arrived
     n_paused = len(drv.states)
@@ -174,9 +176,9 @@ def test_realtime_runs_its_duration_and_pauses(start_node: Any, probe: Any) -> N
     probe.spin_for(0.3)
     stamps = np.array([_stamp(m) for m in drv.states])
     assert stamps[-1] == pytest.approx(duration)  # the pause froze sim time: it ran its full duration
-    assert np.all(np.diff(stamps) > 0) and len(stamps) > 0.9 * (duration / 0.001)
+    assert np.all(np.diff(stamps) > 0) and len(stamps) > 0.9 * (duration / PERIOD)
     probe.spin_until(lambda: drv.diag().get("state") == "finished", 5.0, "the final diagnostics", sim.describe)
-    assert int(drv.diag()["steps_total"]) == round(duration / 0.001)
+    assert int(drv.diag()["steps_total"]) == round(duration / PERIOD)
 
 
 @pytest.mark.timeout(60)

@@ -37,7 +37,7 @@ ftsm_controller:
     trapezoid_t2: 3.5        # start of deceleration [s] (Table 3)
     velocity_source: measured  # measured (JointState velocities) | estimated (from positions)
     velocity_cutoff_hz: 50.0 # low-pass of the estimated velocities [Hz]
-    dt: 0.001                # nominal sample period [s]; stamp gaps > 1.5 dt count as late
+    dt: 0.005                # nominal sample period [s] = crane_sim control_period; gaps > 1.5 dt are late
     state_timeout: 0.05      # wall-clock time without a state before 0 V [s]
     track_min: -0.1          # soft track limits [m]: outside them 0 V
     track_max: 2.1

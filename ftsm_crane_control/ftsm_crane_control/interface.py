@@ -8,8 +8,14 @@ from __future__ import annotations
 __all__ = [
     "JOINT_STATES", "VOLTAGE_CMD", "CONTROLLER_STATE", "DIAGNOSTICS", "TARGET_STEP", "TARGET_TRAPEZOID",
     "CART_JOINT", "SWING_JOINT", "CONTROLLER_STATE_LAYOUT", "CONTROLLER_STATE_LABEL", "CLOCK",
-    "GUARD_DISABLED", "GUARD_STALE", "GUARD_TRACK_LIMIT", "GUARD_BAD_STATE",
+    "GUARD_DISABLED", "GUARD_STALE", "GUARD_TRACK_LIMIT", "GUARD_BAD_STATE", "CONTROL_PERIOD",
 ]
+
+# Shipped sample = control period of the loop over ROS [s] (200 Hz): the simulator's control_period
+# and the controller's dt. The paper's step moves by < 0.5 % from 1 ms to 5 ms sampling (1.1 % at
+# 10 ms), and 5 ms is the rate that comes closest to holding real time on a busy 2-core machine
+# (README, "Real-time loop"). 1 kHz: control_period 0.001 on the simulator and dt 0.001 on the controller.
+CONTROL_PERIOD = 0.005
 
 JOINT_STATES = "joint_states"  # sensor_msgs/JointState: position [m, rad], velocity [m/s, rad/s]
 VOLTAGE_CMD = "voltage_cmd"  # std_msgs/Float64 [V]

@@ -31,7 +31,7 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from ftsm_crane_control.choices import as_enum
 from ftsm_crane_control.config import LIMIT_NAMES, MODEL_PREFIX, controller_config_from_params
 from ftsm_crane_control.estimation import VelocitySource
-from ftsm_crane_control.interface import CART_JOINT, SWING_JOINT
+from ftsm_crane_control.interface import CART_JOINT, CONTROL_PERIOD, SWING_JOINT
 from ftsm_crane_control.law import ControllerConfig, Gains
 from ftsm_crane_control.model import CraneParams
 from ftsm_crane_control.reference import ReferenceKind
@@ -266,7 +266,7 @@ class ControllerNodeSettings:
     swing_joint: str = SWING_JOINT
     velocity_source: VelocitySource = VelocitySource.MEASURED
     velocity_cutoff_hz: float = 50.0  # low-pass of the estimated velocities [Hz]
-    dt: float = 0.001  # nominal sample period [s]: gaps above 1.5 dt count as late samples
+    dt: float = CONTROL_PERIOD  # nominal sample period [s]: gaps above 1.5 dt count as late samples
     state_timeout: float = 0.05  # wall-clock time without a state before 0 V [s]
     track_min: float = -0.1  # soft track limits: outside them the output is 0 V [m]
     track_max: float = 2.1

@@ -116,7 +116,7 @@ def test_run_time_changes_are_validated_by_rebuilding(context: Context) -> None:
 
 
 @pytest.mark.parametrize(("changes", "reason"), [
-    ({"velocity_cutoff_hz": 600.0}, "below the Nyquist frequency 1/(2 dt) = 500 Hz"),
+    ({"velocity_cutoff_hz": 600.0, "dt": 0.001}, "below the Nyquist frequency 1/(2 dt) = 500 Hz"),
     ({"track_min": 1.0, "track_max": 1.0}, "need finite track_min < track_max"),
     ({"initial_target": 3.0}, "outside the soft track limits"),
     ({"initial_target": math.inf}, "or .nan to hold"),

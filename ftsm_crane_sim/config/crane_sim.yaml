@@ -40,7 +40,8 @@ crane_sim:
     # --- node only (crane_sim; the command-line tools ignore these) ---
     dt: 0.001               # integration step [s]
     substeps: 1             # RK4 steps per dt
-    control_period: 0.001   # joint_states period = control period [s], a whole multiple of dt
+    control_period: 0.005   # joint_states period = control period [s] (200 Hz), a whole multiple of dt;
+                            # the controller's dt must match (its default does); 0.001 for 1 kHz
     initial:
       x: 0.0                # initial cart position [m]
       theta: 0.0            # initial swing [rad]

@@ -162,6 +162,9 @@ def register(sub: Any) -> None:
     p.add_argument("--duration", type=float, default=10.0, help="simulated time [s] (default 10)")
     p.add_argument("--target", type=float, default=1.5, help="cart target of the step [m] (default 1.5)")
     p.add_argument("--out", type=Path, help="output directory (default out/demo_<timestamp>); the bag is OUT/bag")
+    p.add_argument("--rt-priority", type=int, default=0,
+                   help="run the three nodes under SCHED_FIFO at this priority (1-99, `chrt -f`; needs "
+                        "CAP_SYS_NICE, e.g. root or an rtprio limit); 0 = the normal scheduler (default)")
     p.add_argument("--startup-timeout", type=float, default=30.0,
                    help="seconds for the nodes to come up and connect (default 30)")
     p.set_defaults(func=run)
@@ -280,14 +283,22 @@ def run(args: argparse.Namespace) -> int:
     exes = {name: find_executable(pkg, name) for pkg, name in (
         ("ftsm_crane_sim", "crane_recorder"), ("ftsm_crane_control", "ftsm_controller"),
         ("ftsm_crane_sim", "crane_sim"))}
+    if not 0 <= args.rt_priority <= 99:
+        raise ValueError(f"--rt-priority must be in 0..99 (0 = off), got {args.rt_priority}")
+    prefix: list[str] = []
+    if args.rt_priority:
+        chrt = shutil.which("chrt")
+        if chrt is None:
+            raise ValueError("--rt-priority needs chrt (util-linux) on the PATH")
+        prefix = [chrt, "-f", str(args.rt_priority)]
     out = _out_dir(args.out)
     bag = out / "bag"
     env = dict(os.environ)
     env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     env["PYTHONUNBUFFERED"] = "1"
-    recorder = NodeProcess("crane_recorder", [str(exes["crane_recorder"]), "--ros-args", "-p", f"bag:={bag}"],
-                           env, out)
+    recorder = NodeProcess("crane_recorder", [*prefix, str(exes["crane_recorder"]), "--ros-args", "-p",
+                                              f"bag:={bag}"], env, out)
     ctrl_args = ["-p", "enabled:=true", "-p", f"initial_target:={target!r}", "-p", "reference:=step",
                  "-p", f"dt:={period!r}"]
     if args.mode == "lockstep":
@@ -299,9 +310,9 @@ def run(args: argparse.Namespace) -> int:
         # loop, but lets the reliable protocol resend what a stalled recorder missed.
         ctrl_args += ["-p", f"qos_depth:={_PUBLISHER_DEPTH}"]
     controller = NodeProcess("ftsm_controller", [
-        str(exes["ftsm_controller"]), "--ros-args", "--params-file", str(ctrl_file), *ctrl_args], env, out)
+        *prefix, str(exes["ftsm_controller"]), "--ros-args", "--params-file", str(ctrl_file), *ctrl_args], env, out)
     sim = NodeProcess("crane_sim", [
-        str(exes["crane_sim"]), "--ros-args", "--params-file", str(sim_file), "-p", f"mode:={args.mode}",
+        *prefix, str(exes["crane_sim"]), "--ros-args", "--params-file", str(sim_file), "-p", f"mode:={args.mode}",
         "-p", f"duration:={duration!r}", "-p", f"control_period:={period!r}",
         "-p", f"wait_for_subscribers:={_SIM_SUBSCRIBERS}",
         # Keep-last 1 cannot resend a sample a stalled reader missed (the shared-memory queue of a
@@ -312,7 +323,8 @@ def run(args: argparse.Namespace) -> int:
     from rclpy.signals import SignalHandlerOptions
 
     print(f"{args.controller} step to {target:g} m, {args.mode}, {duration:g} s at a control period of "
-          f"{period * 1e3:g} ms; ROS_DOMAIN_ID={env.get('ROS_DOMAIN_ID', '0')}; load average "
+          f"{period * 1e3:g} ms{f', SCHED_FIFO priority {args.rt_priority}' if prefix else ''}; "
+          f"ROS_DOMAIN_ID={env.get('ROS_DOMAIN_ID', '0')}; load average "
           f"{os.getloadavg()[0]:.2f}; output in {out}", flush=True)
     # Ctrl-C and SIGTERM become KeyboardInterrupt here (not rclpy's context shutdown), so the
     # children are always stopped in order below.
@@ -362,7 +374,7 @@ def run(args: argparse.Namespace) -> int:
     if codes["crane_recorder"] != 0:
         print(f"ftsm-crane demo: {recorder.failure('did not close the bag cleanly')}", file=sys.stderr)
         return 1
-    return _report(args.controller, args.mode, bag, out, wall, meter, sim_end)
+    return _report(args.controller, args.mode, bag, out, wall, meter, sim_end, args.rt_priority)
 
 
 def final_diagnostics(bag: Path) -> dict[str, dict[str, str]]:
@@ -460,7 +472,8 @@ def _figures(mode: str, period: float, diags: dict[str, dict[str, str]], samples
         real_time_factor=num("total_real_time_factor"), cpu=cpu)
 
 
-def _report(controller: str, mode: str, bag: Path, out: Path, wall: float, meter: _CpuMeter, sim_end: float) -> int:
+def _report(controller: str, mode: str, bag: Path, out: Path, wall: float, meter: _CpuMeter, sim_end: float,
+            rt_priority: int) -> int:
     full = read_trace(bag)
     trace = full.move()
     metrics = trace.metrics()
@@ -479,7 +492,7 @@ def _report(controller: str, mode: str, bag: Path, out: Path, wall: float, meter
             "samples_in_bag": fig.samples_in_bag, "answered_on_time_pct": fig.answered_on_time_pct,
             "sim_time_s": fig.sim_time, "wall_time_s": fig.wall_time, "overruns": fig.overruns,
             "real_time_factor": fig.real_time_factor, "real_time_held": fig.real_time_held,
-            "cpu_share": fig.cpu, "load_average": os.getloadavg()[0]}
+            "cpu_share": fig.cpu, "load_average": os.getloadavg()[0], "rt_priority": rt_priority}
     (out / "metrics.json").write_text(json.dumps({"bag": metrics.as_dict(), "loop": loop}, indent=2) + "\n")
     trace.to_csv(out / "bag.csv")
     cols = trace.columns()

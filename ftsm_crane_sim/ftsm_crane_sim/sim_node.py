@@ -92,7 +92,7 @@ class SimNodeSettings:
 
     dt: float = 0.001  # integration step [s]
     substeps: int = 1  # RK4 steps per dt
-    control_period: float = 0.0  # joint_states period = control period [s], a multiple of dt; 0 = dt
+    control_period: float = itf.CONTROL_PERIOD  # joint_states period = control period [s], a multiple of dt; 0 = dt
     initial_x: float = 0.0  # initial cart position [m] (parameter initial.x)
     initial_theta: float = 0.0  # initial swing [rad] (parameter initial.theta)
     seed: int = 0  # sensor-noise seed
