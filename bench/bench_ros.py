@@ -6,10 +6,13 @@ Not a test: prints figures measured now on this machine, with the load average b
    samples answered before the next one, overruns, samples lost in the bag, CPU per process.
    Goals at the shipped rate: sim time within 1 % of wall time, >= 99.9 % answered, 0 lost.
 2. Lockstep at 1 ms with the recorder running, LOCKSTEP_S of sim time: times real time (goal >= 2x).
-3. Baselines, this run: a bare rclpy ping-pong between two processes (Float64 bounced, no work),
+3. The hardware path at the shipped rate and at 1 kHz, HARDWARE_S each: virtual_mcu (the plant at
+   absolute deadlines on a pty) + serial_bridge + ftsm_controller + crane_recorder: the MCU's share
+   of ticks with a command newer than the previous tick, its late ticks, samples in the bag, CPU.
+4. Baselines, this run: a bare rclpy ping-pong between two processes (Float64 bounced, no work),
    once with `SingleThreadedExecutor.spin_once` on both ends and once with the loop's reused wait
    set and direct take (ftsm_crane_control.hot_path). The loop cannot beat the second.
-Usage: bench_ros.py [--duration S] [--periods 0.01,0.005,0.002,0.001] [--lockstep-duration S]
+Usage: bench_ros.py [--duration S] [--periods 0.005,0.002,0.001] [--lockstep-duration S] [--rt-priority N]
 """
 
 from __future__ import annotations
@@ -30,9 +33,12 @@ from rclpy.context import Context
 from rclpy.executors import SingleThreadedExecutor
 from std_msgs.msg import Float64
 
+from ftsm_crane_control.interface import CONTROL_PERIOD
+
 REALTIME_S = 60.0
-PERIODS = (0.01, 0.005, 0.002, 0.001)  # [s], slowest first
+PERIODS = (0.005, 0.002, 0.001)  # [s], slowest first (at 10 ms the paper's step moves by > 1 %)
 LOCKSTEP_S = 10.0
+HARDWARE_S = 30.0
 PING_S = 5.0
 BIN = Path(sys.executable).parent
 
@@ -51,6 +57,58 @@ def demo(mode: str, period: float, duration: float, out: Path, rt_priority: int 
         raise RuntimeError(f"demo {mode} at {period} s failed:\n{proc.stdout}\n{proc.stderr}")
     loop: dict[str, Any] = json.loads((out / "metrics.json").read_text())["loop"]
     return loop
+
+
+def hardware(period: float, duration: float, tmp: Path) -> dict[str, Any]:
+    """virtual_mcu + serial_bridge + ftsm_controller + crane_recorder at `period` for `duration` s."""
+    from ftsm_crane_sim.bag import read_trace
+    from ftsm_crane_sim.cmd_demo import CpuMeter, NodeProcess
+
+    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    tmp.mkdir(parents=True, exist_ok=True)
+    period_us = round(period * 1e6)
+    stats = tmp / "mcu_stats.json"
+    bag = tmp / "bag"
+    mcu = NodeProcess("virtual_mcu", [str(BIN / "virtual_mcu"), "--link", str(tmp / "mcu"), "--stats", str(stats),
+                                      "--period-us", str(period_us), "--epoch", "first-command", "--duration",
+                                      repr(duration), "--quiet"], env, tmp)
+    nodes = [NodeProcess("crane_recorder", [str(BIN / "crane_recorder"), "--ros-args", "-p", f"bag:={bag}"],
+                         env, tmp),
+             NodeProcess("serial_bridge", [str(BIN / "serial_bridge"), "--ros-args", "-p", f"port:={tmp / 'mcu'}",
+                                           "-p", f"sample_period_us:={period_us}"], env, tmp),
+             NodeProcess("ftsm_controller", [str(BIN / "ftsm_controller"), "--ros-args", "--params-file",
+                                             str(_ctrl_yaml()),
+                                             "-p", "enabled:=true", "-p", "initial_target:=1.5",
+                                             "-p", f"dt:={period!r}"], env, tmp)]
+    meter = CpuMeter([mcu, *nodes])
+    try:
+        nodes[0].start()
+        time.sleep(2.0)  # the recorder's readers up before the first sample
+        mcu.start()
+        end = time.monotonic() + 20.0
+        while not (tmp / "mcu").exists() and time.monotonic() < end:
+            time.sleep(0.05)
+        for n in nodes[1:]:
+            n.start()
+        end = time.monotonic() + duration + 90.0
+        while mcu.running and time.monotonic() < end:
+            meter.sample()
+            time.sleep(0.1)
+        t1 = time.monotonic()
+    finally:
+        for n in (mcu, *reversed(nodes)):
+            n.stop()
+    out: dict[str, Any] = json.loads(stats.read_text())
+    wall = float(out["wall_time_s"])
+    out["cpu_share"] = meter.share(t1 - wall, t1)
+    out["samples_in_bag"] = len(read_trace(bag).t) if (bag / "metadata.yaml").exists() else 0
+    return out
+
+
+def _ctrl_yaml() -> Path:
+    from ftsm_crane_control.resources import config_path
+
+    return config_path("ftsm_crane_control", "ftsm.yaml")
 
 
 # --- the ping-pong baselines ---------------------------------------------------------------------
@@ -151,6 +209,8 @@ def main() -> int:
     ap.add_argument("--duration", type=float, default=REALTIME_S, help="real-time run length [s]")
     ap.add_argument("--periods", default=",".join(repr(p) for p in PERIODS), help="control periods [s]")
     ap.add_argument("--lockstep-duration", type=float, default=LOCKSTEP_S, help="lockstep sim time [s]")
+    ap.add_argument("--hardware-duration", type=float, default=HARDWARE_S, help="hardware-path run length [s]")
+    ap.add_argument("--rt-priority", type=int, default=0, help="run the nodes under SCHED_FIFO (demo --rt-priority)")
     args = ap.parse_args()
     periods = [float(p) for p in args.periods.split(",") if p]
     os.environ.setdefault("ROS_DOMAIN_ID", str(1 + os.getpid() % 101))
@@ -164,24 +224,36 @@ def main() -> int:
     with tempfile.TemporaryDirectory(prefix="bench_ros_") as tmp:
         held: list[float] = []
         for i, period in enumerate(periods):
-            f = demo("realtime", period, args.duration, Path(tmp) / f"rt{i}")
-            ok = (f["overruns"] == 0 and abs(f["real_time_factor"] - 1.0) <= 0.01
-                  and f["answered_on_time_pct"] >= 99.9 and f["samples_in_bag"] == f["samples_published"])
+            f = demo("realtime", period, args.duration, Path(tmp) / f"rt{i}", args.rt_priority)
+            # The issue's three goals; overruns are reported beside them (a run with any is marked not real time).
+            ok = (abs(f["real_time_factor"] - 1.0) <= 0.01 and f["answered_on_time_pct"] >= 99.9
+                  and f["samples_in_bag"] == f["samples_published"])
             if ok:
                 held.append(period)
             cpu = ", ".join(f"{k.split('_')[-1]} {v:.0%}" for k, v in f["cpu_share"].items())
-            rows.append((f"real time {1 / period:.0f} Hz, {args.duration:g} s",
+            fifo = f", SCHED_FIFO {args.rt_priority}" if args.rt_priority else ""
+            rows.append((f"real time {1 / period:.0f} Hz, {args.duration:g} s{fifo}",
                          f"sim/wall {f['sim_time_s'] / f['wall_time_s']:.4f}, answered in time "
                          f"{f['answered_on_time_pct']:.2f} %, overruns {f['overruns']}, lost in bag "
                          f"{f['samples_published'] - f['samples_in_bag']} of {f['samples_published']}; "
                          f"CPU {cpu}; goals {'MET' if ok else 'NOT met'}; {load()}"))
             print(f"  {rows[-1][0]}: {rows[-1][1]}", flush=True)
-        ls = demo("lockstep", 0.001, args.lockstep_duration, Path(tmp) / "ls")
+        ls = demo("lockstep", 0.001, args.lockstep_duration, Path(tmp) / "ls", args.rt_priority)
         speed = ls["sim_time_s"] / ls["wall_time_s"]
         rows.append(("lockstep 1 ms with the recorder",
                      f"{speed:.2f}x real time ({1000 * speed:.0f} steps/s, goal >= 2x), lost in bag "
                      f"{ls['samples_published'] - ls['samples_in_bag']}; "
                      f"{speed * 1000 / base_lean:.0%} of the wait-set ping-pong; {load()}"))
+        for i, period in enumerate(sorted({CONTROL_PERIOD, 0.001}, reverse=True)):
+            hw = hardware(period, args.hardware_duration, Path(tmp) / f"hw{i}")
+            cpu = ", ".join(f"{k} {v:.0%}" for k, v in hw["cpu_share"].items())
+            share = hw["on_time_share"]
+            rows.append((f"hardware path {1 / period:.0f} Hz, {args.hardware_duration:g} s",
+                         f"ticks with a fresh command {100 * share if share is not None else float('nan'):.2f} %, "
+                         f"late ticks {hw['late_ticks']} (max {hw['max_late_us']:.0f} us), stalls {hw['stalls']}, "
+                         f"plant/wall {hw['plant_time_s'] / hw['wall_time_s']:.4f}, samples in bag "
+                         f"{hw['samples_in_bag']} of {hw['ticks']} ticks; CPU {cpu}; {load()}"))
+            print(f"  {rows[-1][0]}: {rows[-1][1]}", flush=True)
     rows.append(("highest rate meeting the real-time goals",
                  f"{1 / min(held):.0f} Hz" if held else "none of the rates measured"))
     w = max(len(r[0]) for r in rows)

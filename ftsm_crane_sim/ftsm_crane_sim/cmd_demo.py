@@ -37,7 +37,7 @@ from ftsm_crane_sim.bag import read_trace
 from ftsm_crane_sim.plotting import plot_runs
 
 __all__ = ["register", "run", "PAPER", "NodeProcess", "find_executable", "NodeFailed", "LoopFigures",
-           "final_diagnostics", "format_table"]
+           "CpuMeter", "final_diagnostics", "format_table"]
 
 # What the paper reports for the simulated 1.5 m step (paper-notes section 4): metric -> (figure, text).
 PAPER: dict[str, dict[str, tuple[float, str]]] = {
@@ -212,7 +212,7 @@ def format_table(controller: str, metrics: Metrics) -> str:
     return "\n".join(lines)
 
 
-class _CpuMeter:
+class CpuMeter:
     """CPU time of the child processes, sampled from /proc while they run (Linux)."""
 
     _TICK = os.sysconf("SC_CLK_TCK") if hasattr(os, "sysconf") else 100
@@ -249,7 +249,7 @@ class _CpuMeter:
 
 
 def _wait(cond: Callable[[], bool], procs: Sequence[NodeProcess], timeout: float, what: str,
-          meter: _CpuMeter | None = None) -> None:
+          meter: CpuMeter | None = None) -> None:
     end = time.monotonic() + timeout
     while not cond():
         if _signals:
@@ -334,7 +334,7 @@ def run(args: argparse.Namespace) -> int:
         signal.signal(sig, _interrupt)
     # Only the graph is read here (who is connected): no subscription, so no sample costs this process anything.
     graph = rclpy.create_node("ftsm_demo")
-    meter = _CpuMeter([sim, controller, recorder])
+    meter = CpuMeter([sim, controller, recorder])
 
     def connected() -> bool:
         return (graph.count_subscribers(JOINT_STATES) >= 2 and graph.count_subscribers(VOLTAGE_CMD) >= 1
@@ -472,7 +472,7 @@ def _figures(mode: str, period: float, diags: dict[str, dict[str, str]], samples
         real_time_factor=num("total_real_time_factor"), cpu=cpu)
 
 
-def _report(controller: str, mode: str, bag: Path, out: Path, wall: float, meter: _CpuMeter, sim_end: float,
+def _report(controller: str, mode: str, bag: Path, out: Path, wall: float, meter: CpuMeter, sim_end: float,
             rt_priority: int) -> int:
     full = read_trace(bag)
     trace = full.move()
