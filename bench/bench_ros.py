@@ -59,7 +59,7 @@ def demo(mode: str, period: float, duration: float, out: Path, rt_priority: int 
     return loop
 
 
-def hardware(period: float, duration: float, tmp: Path) -> dict[str, Any]:
+def hardware(period: float, duration: float, tmp: Path, rt_priority: int = 0) -> dict[str, Any]:
     """virtual_mcu + serial_bridge + ftsm_controller + crane_recorder at `period` for `duration` s."""
     from ftsm_crane_sim.bag import read_trace
     from ftsm_crane_sim.cmd_demo import CpuMeter, NodeProcess
@@ -67,16 +67,17 @@ def hardware(period: float, duration: float, tmp: Path) -> dict[str, Any]:
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     tmp.mkdir(parents=True, exist_ok=True)
     period_us = round(period * 1e6)
+    pre = ["chrt", "-f", str(rt_priority)] if rt_priority else []
     stats = tmp / "mcu_stats.json"
     bag = tmp / "bag"
-    mcu = NodeProcess("virtual_mcu", [str(BIN / "virtual_mcu"), "--link", str(tmp / "mcu"), "--stats", str(stats),
+    mcu = NodeProcess("virtual_mcu", [*pre, str(BIN / "virtual_mcu"), "--link", str(tmp / "mcu"), "--stats", str(stats),
                                       "--period-us", str(period_us), "--epoch", "first-command", "--duration",
                                       repr(duration), "--quiet"], env, tmp)
-    nodes = [NodeProcess("crane_recorder", [str(BIN / "crane_recorder"), "--ros-args", "-p", f"bag:={bag}"],
+    nodes = [NodeProcess("crane_recorder", [*pre, str(BIN / "crane_recorder"), "--ros-args", "-p", f"bag:={bag}"],
                          env, tmp),
-             NodeProcess("serial_bridge", [str(BIN / "serial_bridge"), "--ros-args", "-p", f"port:={tmp / 'mcu'}",
+             NodeProcess("serial_bridge", [*pre, str(BIN / "serial_bridge"), "--ros-args", "-p", f"port:={tmp / 'mcu'}",
                                            "-p", f"sample_period_us:={period_us}"], env, tmp),
-             NodeProcess("ftsm_controller", [str(BIN / "ftsm_controller"), "--ros-args", "--params-file",
+             NodeProcess("ftsm_controller", [*pre, str(BIN / "ftsm_controller"), "--ros-args", "--params-file",
                                              str(_ctrl_yaml()),
                                              "-p", "enabled:=true", "-p", "initial_target:=1.5",
                                              "-p", f"dt:={period!r}"], env, tmp)]
@@ -223,6 +224,7 @@ def main() -> int:
     rows.append(("ping-pong, reused wait set + take (baseline)", f"{base_lean:.0f} round trips/s; {load()}"))
     with tempfile.TemporaryDirectory(prefix="bench_ros_") as tmp:
         held: list[float] = []
+        fifo = f", SCHED_FIFO {args.rt_priority}" if args.rt_priority else ""
         for i, period in enumerate(periods):
             f = demo("realtime", period, args.duration, Path(tmp) / f"rt{i}", args.rt_priority)
             # The issue's three goals; overruns are reported beside them (a run with any is marked not real time).
@@ -231,7 +233,6 @@ def main() -> int:
             if ok:
                 held.append(period)
             cpu = ", ".join(f"{k.split('_')[-1]} {v:.0%}" for k, v in f["cpu_share"].items())
-            fifo = f", SCHED_FIFO {args.rt_priority}" if args.rt_priority else ""
             rows.append((f"real time {1 / period:.0f} Hz, {args.duration:g} s{fifo}",
                          f"sim/wall {f['sim_time_s'] / f['wall_time_s']:.4f}, answered in time "
                          f"{f['answered_on_time_pct']:.2f} %, overruns {f['overruns']}, lost in bag "
@@ -240,15 +241,15 @@ def main() -> int:
             print(f"  {rows[-1][0]}: {rows[-1][1]}", flush=True)
         ls = demo("lockstep", 0.001, args.lockstep_duration, Path(tmp) / "ls", args.rt_priority)
         speed = ls["sim_time_s"] / ls["wall_time_s"]
-        rows.append(("lockstep 1 ms with the recorder",
+        rows.append((f"lockstep 1 ms with the recorder{fifo}",
                      f"{speed:.2f}x real time ({1000 * speed:.0f} steps/s, goal >= 2x), lost in bag "
                      f"{ls['samples_published'] - ls['samples_in_bag']}; "
                      f"{speed * 1000 / base_lean:.0%} of the wait-set ping-pong; {load()}"))
         for i, period in enumerate(sorted({CONTROL_PERIOD, 0.001}, reverse=True)):
-            hw = hardware(period, args.hardware_duration, Path(tmp) / f"hw{i}")
+            hw = hardware(period, args.hardware_duration, Path(tmp) / f"hw{i}", args.rt_priority)
             cpu = ", ".join(f"{k} {v:.0%}" for k, v in hw["cpu_share"].items())
             share = hw["on_time_share"]
-            rows.append((f"hardware path {1 / period:.0f} Hz, {args.hardware_duration:g} s",
+            rows.append((f"hardware path {1 / period:.0f} Hz, {args.hardware_duration:g} s{fifo}",
                          f"ticks with a fresh command {100 * share if share is not None else float('nan'):.2f} %, "
                          f"late ticks {hw['late_ticks']} (max {hw['max_late_us']:.0f} us), stalls {hw['stalls']}, "
                          f"plant/wall {hw['plant_time_s'] / hw['wall_time_s']:.4f}, samples in bag "

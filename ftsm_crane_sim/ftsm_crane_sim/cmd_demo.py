@@ -374,7 +374,11 @@ def run(args: argparse.Namespace) -> int:
     if codes["crane_recorder"] != 0:
         print(f"ftsm-crane demo: {recorder.failure('did not close the bag cleanly')}", file=sys.stderr)
         return 1
-    return _report(args.controller, args.mode, bag, out, wall, meter, sim_end, args.rt_priority)
+    try:
+        return _report(args.controller, args.mode, bag, out, wall, meter, sim_end, args.rt_priority)
+    except NodeFailed as exc:
+        print(f"ftsm-crane demo: {exc}", file=sys.stderr)
+        return 1
 
 
 def final_diagnostics(bag: Path) -> dict[str, dict[str, str]]:
