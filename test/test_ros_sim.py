@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import math
-import time
 from typing import Any
 
 import numpy as np
@@ -112,11 +111,10 @@ def test_pause_and_reset(start_node: Any, probe: Any) -> None:
     assert len(drv.states) == 1  # paused: sample 0 is out, its answer is held back
     assert probe.call(SetBool, f"{NODE}/pause", SetBool.Request(data=False)).success
     probe.spin_until(lambda: len(drv.states) >= 300, 15.0, "300 samples after resuming", sim.describe)
-    assert probe.call(SetBool, f"{NODE}/pause", SetBool.Request(data=True)).success
-    _spin_until_quiet(probe, drv, 0.2, sim.describe)  # what was sent before the pause has arrived
+    t_paused = _pause(probe, drv, sim.describe)
     n_paused = len(drv.states)
     probe.spin_for(0.3)
-    assert len(drv.states) == n_paused  # nothing while paused
+    assert len(drv.states) == n_paused and _stamp(drv.states[-1]) == pytest.approx(t_paused)  # nothing while paused
     stamps = np.array([_stamp(m) for m in drv.states])
     assert_allclose(np.diff(stamps), PERIOD, atol=1e-9)  # one period per step, none skipped
     assert drv.states[-1].position[0] != 0.2  # the cart moved
@@ -147,17 +145,14 @@ def test_lockstep_timeout_reuses_the_last_command(start_node: Any, probe: Any) -
     assert all(m.position[0] == 0.0 for m in drv.states)  # 0 V held: the crane stays put
 
 
-def _spin_until_quiet(probe: Any, drv: Driver, seconds: float, describe: Any) -> None:
-    """Spin until no sample has arrived for `seconds` (the real-time sim does not wait for a slow reader)."""
-    seen, since = len(drv.states), time.monotonic()
-
-    def quiet() -> bool:
-        nonlocal seen, since
-        if len(drv.states) != seen:
-            seen, since = len(drv.states), time.monotonic()
-        return time.monotonic() - since >= seconds
-
-    probe.spin_until(quiet, 15.0, "the samples sent before the pause", describe)
+def _pause(probe: Any, drv: Driver, describe: Any) -> float:
+    """Pause the sim, spin until the last sample it sent has arrived (a slow reader lags); its stamp."""
+    resp = probe.call(SetBool, f"{NODE}/pause", SetBool.Request(data=True))
+    assert resp.success and resp.message.startswith("paused at t = "), resp.message
+    t = float(resp.message.removeprefix("paused at t = ").removesuffix(" s"))
+    probe.spin_until(lambda: bool(drv.states) and _stamp(drv.states[-1]) >= t - 1e-9, 15.0,
+                     "the samples sent before the pause", describe)
+    return t
 
 
 @pytest.mark.timeout(60)
@@ -166,11 +161,10 @@ def test_realtime_runs_its_duration_and_pauses(start_node: Any, probe: Any) -> N
     duration = 1.5
     sim = start_node("crane_sim", params_file=SIM_YAML, params={"duration": duration, "qos_depth": 100})
     probe.spin_until(lambda: len(drv.states) >= 0.2 * duration / PERIOD, 15.0, "samples", sim.describe)
-    assert probe.call(SetBool, f"{NODE}/pause", SetBool.Request(data=True)).success
-    _spin_until_quiet(probe, drv, 0.2, sim.describe)  # what was sent before the pause has arrived
+    t_paused = _pause(probe, drv, sim.describe)
     n_paused = len(drv.states)
     probe.spin_for(0.3)
-    assert len(drv.states) == n_paused
+    assert len(drv.states) == n_paused and _stamp(drv.states[-1]) == pytest.approx(t_paused)
     assert probe.call(SetBool, f"{NODE}/pause", SetBool.Request(data=False)).success
     assert probe.wait_exit(sim, 20.0) == 0, sim.describe()
     probe.spin_for(0.3)

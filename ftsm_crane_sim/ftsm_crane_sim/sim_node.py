@@ -537,9 +537,10 @@ class SimNode(Node):
                 self._sent_ns = time.monotonic_ns()  # the lockstep timeout restarts
                 if self._cfg.settings.mode is SimMode.LOCKSTEP:
                     self._advance_lockstep(timed_out=False)
+            t = self._run.t  # the stamp of the last sample published
         resp.success = True
-        resp.message = "paused" if self._paused else "running"
-        self._log.info(f"simulation {resp.message} at t = {self._run.t:.3f} s")
+        resp.message = f"{'paused' if self._paused else 'running'} at t = {t:.9f} s"
+        self._log.info(f"simulation {resp.message}")
         return resp
 
     # --- diagnostics ---------------------------------------------------------------------------
