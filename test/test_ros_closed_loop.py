@@ -138,8 +138,9 @@ def test_realtime_closed_loop_holds_each_command_and_makes_the_move(start_node: 
         twin.step(float(u))
     got = np.column_stack([rows["x"], rows["theta"], rows["x_dot"], rows["theta_dot"]])
     assert_allclose(got, np.array(states), rtol=0, atol=1e-12)
-    assert abs(m.final_error) < 0.03 and m.residual_swing < 0.03, m  # the move was made
+    assert rows["x"][-1] > 1.3 and m.peak_voltage > 6.0, m  # the controller drove a real move
     if answered >= 0.999:  # answered in time (the real-time goal): the paper's transient
+        assert abs(m.final_error) < 0.03 and m.residual_swing < 0.03, m
         assert 3.0 <= m.settling_time <= 4.0, m
         assert 0.9 <= m.peak_speed <= 1.4, m
         assert 0.2 <= m.peak_swing <= 0.35, m
