@@ -451,7 +451,7 @@ class LoopFigures:
                 if self.answered_on_time_pct < 99.9:
                     why.append(f"only {self.answered_on_time_pct:.2f} % of the samples were answered in time")
                 out.append("REAL TIME NOT HELD: " + "; ".join(why) + ". These figures are NOT a real-time run; "
-                           "try a longer --control-period or a less busy machine.")
+                           "try --rt-priority (SCHED_FIFO), a less busy machine or a longer --control-period.")
         return out
 
 

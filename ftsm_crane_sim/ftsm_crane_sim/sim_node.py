@@ -499,7 +499,7 @@ class SimNode(Node):
                 self._log.error(
                     f"overrun: a sample went out {rt.max_late_ns * 1e-6:.1f} ms after its deadline, more than "
                     f"the control period {self._run.dt * 1e3:g} ms: this run is NOT real time (the machine is "
-                    f"too busy for this rate; try a longer control_period)")
+                    f"too busy for this rate; try real-time scheduling, e.g. chrt -f, or a longer control_period)")
             if self._reset_requested:
                 self._do_reset()
             else:
