@@ -24,6 +24,7 @@ SUBCOMMANDS = (
     "ftsm_crane_sim.cmd_results",
     "ftsm_crane_sim.cmd_calibrate",
     "ftsm_crane_sim.cmd_animate",
+    "ftsm_crane_sim.cmd_identify",
 )
 
 
