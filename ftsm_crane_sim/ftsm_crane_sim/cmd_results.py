@@ -2,10 +2,11 @@
 
 One command, seeded, writes every figure and table of the report:
   1. the three controllers at the paper's gains (Tables 1 and 2), step and trapezoid;
-  2. gains tuned on ITSE (eq. 35) under a voltage limit against the paper's, for each law, and
-     FTSM tuned with a chattering penalty too;
-  3. robust tuning (worst case over 12 plants) against nominal tuning (same objective),
-     both evaluated with the paper's gains on 60 plants the tuning did not all see.
+  2. gains tuned for the crane (ITSE, residual swing, swing settling, TV(u); residual swing and
+     TV(u) no more than the paper's) against the paper's, for each law; FTSM on ITSE alone for
+     contrast; the Pareto front of the FTSM tuning;
+  3. robust tuning (worst case over 12 plants) against nominal tuning (same objective), on the
+     robust set and on 60 plants the tuning did not all see, with the paper's gains.
 The plant is the shipped simulator parameter file, as `ftsm-crane simulate` uses it.
 """
 
@@ -25,12 +26,12 @@ from typing import Any
 import numpy as np
 
 from ftsm_crane_control.config import controller_config_from_params, load_ros_params
-from ftsm_crane_control.law import ControllerConfig
+from ftsm_crane_control.law import ControllerConfig, Law
 from ftsm_crane_control.metrics import Metrics
 from ftsm_crane_control.reference import ReferenceKind
 from ftsm_crane_sim.batch import simulate_batch
 from ftsm_crane_sim.cmd_compare import metrics_table, plot_compare
-from ftsm_crane_sim.cmd_tune import Progress, plot_convergence, write_result
+from ftsm_crane_sim.cmd_tune import Progress, pareto_table, plot_convergence, plot_pareto, write_result
 from ftsm_crane_sim.config import plant_from_params
 from ftsm_crane_sim.plotting import pyplot, save_figure
 from ftsm_crane_sim.runs import Run, run_from_columns
@@ -40,12 +41,17 @@ from ftsm_crane_sim.tuning import (
     DEADBANDS,
     LIGHT_PAYLOAD,
     ROPE_SCALES,
+    SWING_BAND,
     TUNABLE,
+    UNSETTLED_TAIL,
+    Evaluation,
+    Objective,
     PlantVariant,
     Robust,
     TuningProblem,
     TuningResult,
     default_variants,
+    evaluate,
     plant_variants,
     tune,
 )
@@ -64,7 +70,6 @@ class ReportSettings:
     generations: int = 30
     seed: int = 1
     voltage_limit: float = 9.0  # [V] tuning penalty (the paper's step peaks near 8 V)
-    chattering_weight: float = 1e-4  # [1/V] for the "smooth" FTSM tuning and the robustness section
     eval_ropes: tuple[float, ...] = (0.8, 0.9, 1.0, 1.1, 1.2)  # [m] robustness evaluation grid
     eval_masses: tuple[float, ...] = (1.2, 1.7, 2.24)  # [kg]
     eval_deadbands: tuple[float, ...] = (0.0, 0.5, 1.0, 1.5)  # [V]
@@ -156,6 +161,39 @@ def _gains_table(columns: Sequence[tuple[str, ControllerConfig]]) -> str:
     fixed = columns[0][1].gains
     lines.append(f"\nFixed during tuning: q1/p1 = {fixed.q1}/{fixed.p1}, q2/p2 = {fixed.q2}/{fixed.p2}, "
                  f"eta = {fixed.eta:g}, K = {fixed.K:g}, switching {fixed.switching.value}.")
+    return "\n".join(lines) + "\n"
+
+
+def _head_rows(table: str, n: int) -> str:
+    """The header and the first n rows of a markdown table, with a count of the rest."""
+    lines = table.rstrip("\n").split("\n")
+    rest = len(lines) - 2 - n
+    return "\n".join(lines[: n + 2]) + (f"\n\n({rest} more rows: `ftsm-crane tune --pareto` prints all.)"
+                                         if rest > 0 else "")
+
+
+def _worst(ev: Evaluation) -> tuple[float, float, float]:
+    """(ITSE, TV(u), residual swing) of candidate 0, worst over the plant variants."""
+    return float(np.max(ev.itse[0])), float(np.max(ev.chattering[0])), float(np.max(ev.residual_swing[0]))
+
+
+def _goal_line(where: str, paper: Evaluation, tuned: Evaluation) -> str:
+    """Does tuned FTSM beat the paper on ITSE with no more residual swing and no more TV(u)?"""
+    (pi, pt, pr), (ti, tt, tr) = _worst(paper), _worst(tuned)
+    met = ti < pi and tr <= pr and tt <= pt
+    return (f"**Goal ({where.lower()}): {'met' if met else 'NOT met'}.** Tuned FTSM against the paper's gains: "
+            f"ITSE {ti:.4g} vs {pi:.4g} ({'lower' if ti < pi else 'not lower'}), residual swing {tr:.4f} vs "
+            f"{pr:.4f} rad ({'no more' if tr <= pr else 'more'}), TV(u) {tt:.4g} vs {pt:.4g} V "
+            f"({'no more' if tt <= pt else 'more'}).")
+
+
+def _set_table(rows: Sequence[tuple[str, Evaluation]]) -> str:
+    lines = ["| gains (robust set) | worst ITSE | worst TV(u) [V] | worst residual swing [rad] | "
+             "worst swing settling [s] | worst peak \\|u\\| [V] |", "|---|---:|---:|---:|---:|---:|"]
+    for label, ev in rows:
+        i, t, r = _worst(ev)
+        lines.append(f"| {label} | {i:.4g} | {t:.4g} | {r:.4f} | {np.max(ev.swing_settling[0]):.3g} | "
+                     f"{np.max(ev.peak_voltage[0]):.2f} |")
     return "\n".join(lines) + "\n"
 
 
@@ -275,27 +313,37 @@ def write_report(out: Path, st: ReportSettings, *, quiet: bool = False, command:
         + " (paper, simulation: FTSM 3.5 s, TSM 4.5 s, SMC 5 s)."
     )
 
-    # 2. tuned against the paper
+    # 2. tuned for the crane against the paper
+    obj = Objective()
     doc.add(
-        "## 2. Tuned gains against the paper's",
+        "## 2. Tuned for the crane against the paper's gains",
         "",
-        f"Each law tuned by `ftsm-crane tune --controller LAW --voltage-limit {st.voltage_limit:g} "
-        f"--population {st.population} --generations {st.generations} --seed {st.seed}`: differential evolution "
-        "on the step's ITSE (eq. 35), from the paper's gains, q, p, eta, K fixed; a candidate whose commanded "
-        f"|u| exceeds {st.voltage_limit:g} V is penalised. \"FTSM tuned + TV\" adds "
-        f"`--chattering-weight {st.chattering_weight:g}` (that many ITSE units per volt of total variation of u).",
+        f"Objective (`ftsm-crane tune`'s default, `ftsm_crane_sim.tuning.Objective`): {obj.describe()}, where the "
+        f"residual swing is max |θ| once the cart has settled in the 2 % band (its last {UNSETTLED_TAIL:.0%} if it "
+        f"never does) and swing settling the last time |θ| exceeds {SWING_BAND:g} rad. Constraints: commanded |u| "
+        f"≤ {st.voltage_limit:g} V, and, for each law, residual swing and TV(u) no more than that law's paper "
+        f"gains leave on the same run (`--residual-swing-limit`, `--chattering-limit`). Each law tuned by "
+        f"differential evolution from the paper's gains (population {st.population}, {st.generations} "
+        f"generations, seed {st.seed}); q, p, eta, K fixed. \"FTSM tuned, ITSE only\" is the paper's objective "
+        "(`--objective paper`) under the same voltage limit, for contrast.",
     )
+    paper_eval = {law: evaluate(TuningProblem(scenario=replace(base, controller=paper[law])),
+                                [[getattr(paper[law].gains, n) for n in TUNABLE[paper[law].gains.law]]])
+                  for law in LAWS}
     tuned: dict[str, TuningResult] = {}
     for law in LAWS:
-        pb = TuningProblem(scenario=replace(base, controller=paper[law]), voltage_limit=st.voltage_limit)
+        pe = paper_eval[law]
+        pb = TuningProblem(scenario=replace(base, controller=paper[law]), voltage_limit=st.voltage_limit,
+                           residual_swing_limit=float(pe.residual_swing[0, 0]),
+                           chattering_limit=float(pe.chattering[0, 0]))
         tuned[law] = _tune(pb, st, law, quiet)
         write_result(tuned[law], out / f"tuned_{law}.yaml")
-    smooth_pb = TuningProblem(scenario=replace(base, controller=paper["ftsm"]), voltage_limit=st.voltage_limit,
-                              chattering_weight=st.chattering_weight)
-    smooth = _tune(smooth_pb, st, "ftsm + TV", quiet)
-    write_result(smooth, out / "tuned_ftsm_smooth.yaml")
+    itse_pb = TuningProblem(scenario=replace(base, controller=paper["ftsm"]), voltage_limit=st.voltage_limit,
+                            objective=Objective.paper())
+    itse_only = _tune(itse_pb, st, "ftsm ITSE only", quiet)
+    write_result(itse_only, out / "tuned_ftsm_itse.yaml")
     doc.add(_gains_table([("FTSM paper", paper["ftsm"]), ("FTSM tuned", tuned["ftsm"].config),
-                          ("FTSM tuned + TV", smooth.config), ("TSM paper", paper["tsm"]),
+                          ("FTSM tuned, ITSE only", itse_only.config), ("TSM paper", paper["tsm"]),
                           ("TSM tuned", tuned["tsm"].config), ("SMC paper", paper["smc"]),
                           ("SMC tuned", tuned["smc"].config)]))
     rows: list[tuple[str, Metrics]] = []
@@ -303,7 +351,7 @@ def write_report(out: Path, st: ReportSettings, *, quiet: bool = False, command:
         runs = [_simulate(f"{law.upper()} paper", replace(base, controller=paper[law])),
                 _simulate(f"{law.upper()} tuned", replace(base, controller=tuned[law].config))]
         if law == "ftsm":
-            runs.append(_simulate("FTSM tuned + TV", replace(base, controller=smooth.config)))
+            runs.append(_simulate("FTSM tuned, ITSE only", replace(base, controller=itse_only.config)))
         plot_compare(runs, out / f"tuned_{law}.png", title=f"{law.upper()}: paper vs tuned gains, step to 1.5 m")
         rows += [(r.label, r.metrics()) for r in runs]
     doc.add(metrics_table(rows, first="gains"))
@@ -314,42 +362,47 @@ def write_report(out: Path, st: ReportSettings, *, quiet: bool = False, command:
         lines.append(f"- {law.upper()}: ITSE {p_.itse:.3g} → {t_.itse:.3g} ({_pct(t_.itse, p_.itse)}), "
                      f"settling {_seconds(p_.settling_time)} → {_seconds(t_.settling_time)}, "
                      f"TV(u) {p_.chattering:.3g} → {t_.chattering:.3g} V, "
-                     f"residual swing {_fmt(p_.residual_swing, '.3f')} → {_fmt(t_.residual_swing, '.3f')} rad.")
-    s_ = m["FTSM tuned + TV"]
+                     f"residual swing {_fmt(p_.residual_swing, '.4f')} → {_fmt(t_.residual_swing, '.4f')} rad.")
+    s_ = m["FTSM tuned, ITSE only"]
     p_ = m["FTSM paper"]
-    lines.append(f"- FTSM tuned + TV: ITSE {s_.itse:.3g} ({_pct(s_.itse, p_.itse)} against the paper), "
-                 f"TV(u) {s_.chattering:.3g} V, residual swing {_fmt(s_.residual_swing, '.3f')} rad.")
-    notes = []
-    f_p, f_t = m["FTSM paper"], m["FTSM tuned"]
-    if f_t.chattering > 3.0 * f_p.chattering:
-        notes.append(
-            f"On ITSE alone the FTSM tuning chatters {f_t.chattering / f_p.chattering:.0f} times as much as the "
-            "paper's gains (TV(u)): ITSE rewards gains that make k1 b1 + k2 b2 small, which enlarges the "
-            "switching term eta sgn(S) / (k1 b1 + k2 b2): fast tracking, hard chattering. The chattering weight "
-            f"brings TV(u) to {s_.chattering:.3g} V (paper {f_p.chattering:.3g} V) for ITSE {s_.itse:.3g}.")
-    if not math.isnan(s_.residual_swing) and not math.isnan(f_p.residual_swing) \
-            and s_.residual_swing > 2.0 * f_p.residual_swing:
-        notes.append(
-            f"The tuned gains leave more residual swing ({s_.residual_swing:.3f} rad against "
-            f"{f_p.residual_swing:.3f} rad): ITSE weighs a small late swing lightly next to the cart error.")
-    doc.add("What changed, step to 1.5 m (paper → tuned):", "", *lines, "", *notes)
+    lines.append(f"- FTSM tuned on ITSE alone: ITSE {s_.itse:.3g} ({_pct(s_.itse, p_.itse)}), "
+                 f"TV(u) {s_.chattering:.3g} V, residual swing {_fmt(s_.residual_swing, '.4f')} rad: what the "
+                 "crane objective and its limits prevent.")
+    doc.add("What changed, step to 1.5 m (paper → tuned):", "", *lines, "",
+            _goal_line("Nominal plant", paper_eval["ftsm"], tuned["ftsm"].best))
     for law in LAWS:
         doc.add(f"![{law} tuned](tuned_{law}.png)")
-    plot_convergence([(f"{law.upper()}", tuned[law].history) for law in LAWS] + [("FTSM + TV", smooth.history)],
+    table, front = pareto_table(tuned["ftsm"])
+    pe = paper_eval["ftsm"]
+    plot_pareto(tuned["ftsm"], out / "pareto_ftsm.png", title="FTSM: every feasible candidate of the tuning",
+                marks=[("paper", float(pe.itse[0, 0]), float(pe.chattering[0, 0]), float(pe.residual_swing[0, 0]))])
+    doc.add("### Pareto front of the FTSM tuning", "",
+            f"The non-dominated candidates (ITSE, TV(u), residual swing; all lower is better) among the "
+            f"{int(tuned['ftsm'].archive.feasible.sum())} feasible ones the search scored, as "
+            "`ftsm-crane tune --pareto` prints them; the tuned gains are the row of least objective. The paper's "
+            f"gains: ITSE {pe.itse[0, 0]:.4g}, TV(u) {pe.chattering[0, 0]:.4g} V, residual swing "
+            f"{pe.residual_swing[0, 0]:.4f} rad.", "", _head_rows(table, 15), "", "![pareto](pareto_ftsm.png)")
+    plot_convergence([(f"{law.upper()}", tuned[law].history) for law in LAWS]
+                     + [("FTSM ITSE only", itse_only.history)],
                      out / "convergence.png", title="tuning: best fitness so far per generation")
-    doc.add("Convergence (fitness = ITSE + penalties; \"+ TV\" includes its chattering term):", "",
-            "![convergence](convergence.png)")
+    doc.add("Convergence (fitness = objective + penalties):", "", "![convergence](convergence.png)")
 
     # 3. robust against nominal
     tuning_plants = default_variants(crane, options)
+    paper_worst = evaluate(TuningProblem(scenario=replace(base, controller=paper["ftsm"]), robust=Robust.WORST,
+                                         variants=tuning_plants),
+                           [[getattr(paper["ftsm"].gains, n) for n in TUNABLE[Law.FTSM]]])
     robust_pb = TuningProblem(scenario=replace(base, controller=paper["ftsm"]), robust=Robust.WORST,
                               variants=tuning_plants, voltage_limit=st.voltage_limit,
-                              chattering_weight=st.chattering_weight)
+                              residual_swing_limit=float(np.max(paper_worst.residual_swing)),
+                              chattering_limit=float(np.max(paper_worst.chattering)))
     robust = _tune(robust_pb, st, "ftsm robust", quiet)
     write_result(robust, out / "tuned_ftsm_robust.yaml")
+    nominal_on_set = evaluate(replace(robust_pb, residual_swing_limit=None, chattering_limit=None),
+                              [[tuned["ftsm"].gains[n] for n in TUNABLE[Law.FTSM]]])
     eval_plants = plant_variants(crane, options, rope_lengths=st.eval_ropes, payload_masses=st.eval_masses,
                                  deadbands=st.eval_deadbands)
-    sets = [("FTSM paper", paper["ftsm"]), ("FTSM nominal tuning", smooth.config),
+    sets = [("FTSM paper", paper["ftsm"]), ("FTSM nominal tuning", tuned["ftsm"].config),
             ("FTSM robust tuning", robust.config)]
     evals = [_evaluate_on_plants(label, cfg, base, eval_plants) for label, cfg in sets]
     _plot_robustness(evals, eval_plants, out / "robust.png")
@@ -361,12 +414,17 @@ def write_report(out: Path, st: ReportSettings, *, quiet: bool = False, command:
     doc.add(
         "## 3. Robust tuning against nominal tuning",
         "",
-        f"Both FTSM, same objective as \"FTSM tuned + TV\" (ITSE + {st.chattering_weight:g} × TV(u), voltage limit "
-        f"{st.voltage_limit:g} V). Nominal: the nominal plant only. Robust: "
-        f"`--robust worst`, the worst fitness over {len(tuning_plants)} plants: rope "
+        f"Both FTSM, same objective as section 2. Nominal: the nominal plant only (section 2's \"FTSM tuned\"). "
+        f"Robust: `--robust worst`, the worst fitness over {len(tuning_plants)} plants (the robust set): rope "
         + ", ".join(f"{crane.l * f:g}" for f in ROPE_SCALES) + " m, payload "
         + ", ".join(f"{v:g}" for v in sorted({LIGHT_PAYLOAD, crane.mp})) + " kg, deadband "
-        + ", ".join(f"{v:g}" for v in DEADBANDS) + " V. The controller's model stays the nominal crane.",
+        + ", ".join(f"{v:g}" for v in DEADBANDS) + " V, with the limits set to the paper's gains' worst residual "
+        f"swing ({np.max(paper_worst.residual_swing):.4f} rad) and worst TV(u) "
+        f"({np.max(paper_worst.chattering):.4g} V) over that set. The controller's model stays the nominal crane.",
+        "",
+        _set_table([("FTSM paper", paper_worst), ("FTSM nominal tuning", nominal_on_set),
+                    ("FTSM robust tuning", robust.best)]),
+        _goal_line("Worst case of the robust set", paper_worst, robust.best),
         "",
         f"Evaluated on {len(eval_plants)} plants (rope " + ", ".join(f"{v:g}" for v in st.eval_ropes)
         + " m × payload " + ", ".join(f"{v:g}" for v in st.eval_masses) + " kg × deadband "
@@ -393,9 +451,9 @@ def write_report(out: Path, st: ReportSettings, *, quiet: bool = False, command:
         f"- seed {st.seed}, population {st.population}, {st.generations} generations after the initial one, "
         f"differential evolution (scipy, best1bin, mutation 0.5-1, recombination 0.7) in log10 of each gain "
         f"within the default bounds of `ftsm_crane_sim.tuning.DEFAULT_BOUNDS`;",
-        f"- voltage limit {st.voltage_limit:g} V, chattering weight {st.chattering_weight:g} /V where stated;",
+        f"- voltage limit {st.voltage_limit:g} V; objective {obj.describe()};",
         "- tuned parameter files, loadable by `ftsm-crane simulate --params FILE` and the controller node: "
-        + ", ".join(f"[`tuned_{n}.yaml`](tuned_{n}.yaml)" for n in (*LAWS, "ftsm_smooth", "ftsm_robust")) + ";",
+        + ", ".join(f"[`tuned_{n}.yaml`](tuned_{n}.yaml)" for n in (*LAWS, "ftsm_itse", "ftsm_robust")) + ";",
         f"- generated in {elapsed:.0f} s on {os.cpu_count()} CPU(s) ({platform.machine()}, Python "
         f"{platform.python_version()}), shared with other work, so timings vary.",
     )

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
@@ -57,10 +58,14 @@ def add_scenario_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seed", type=int, default=0, help="sensor noise seed")
 
 
-def scenario_from_args(args: argparse.Namespace) -> Any:
+def scenario_from_args(args: argparse.Namespace, *, sim_params: Mapping[str, Any] | None = None) -> Any:
+    """The run the options describe; `sim_params` (flat crane_sim parameters) replaces --sim-params."""
     ctrl_file = args.params if args.params is not None else controller_file(args.controller)
     ctrl = load_ros_params(ctrl_file)
-    sim = load_ros_params(args.sim_params, "crane_sim") if args.sim_params else default_sim_params()
+    if sim_params is not None:
+        sim = dict(sim_params)
+    else:
+        sim = load_ros_params(args.sim_params, "crane_sim") if args.sim_params else default_sim_params()
     plant_over = [parse_assignment(a) for a in args.plant_overrides]
     if args.deadband is not None:
         plant_over.append(("deadband", args.deadband))

@@ -10,15 +10,22 @@ within its bounds: every candidate is positive, and a range such as 0.001..10 is
 per decade. The optimiser hands over a whole generation at once; it becomes one batch of
 population x plant variants.
 
-Beyond the paper, an optional chattering term: chattering_weight x the total variation of u [V]
-is added to the ITSE. With sgn(S) at 1 ms, ITSE alone rewards gains whose switching term is large
-(small k1 b1 + k2 b2): they track fast and chatter hard; the term lets the user trade that off.
+The default objective is for a crane, not the paper's ITSE alone (`Objective`, weights there):
+    J = itse * ITSE + residual_swing * R [rad] + swing_settling * T_theta [s] + chattering * TV(u) [V]
+  R        residual swing: max |theta| once the cart has settled in the 2 % band (metrics.py); a run
+           that never settles counts the max |theta| over its last UNSETTLED_TAIL of the time;
+  T_theta  swing settling: the last time |theta| exceeds SWING_BAND (0 if never);
+  TV(u)    total variation of u, sum |u_k+1 - u_k|: chattering.
+On ITSE alone, with sgn(S) at 1 ms, the search finds gains whose switching term is large (small
+k1 b1 + k2 b2): they track fast, leave swing and chatter hard. `Objective.paper()` is ITSE only.
 
 Constraints, as penalties on the fitness (lower is better):
   - gains that the law's own validation rejects (k1 = k2, condition (14) over the working swing
     range), and runs where a guard other than saturation fired: INVALID_FITNESS;
   - a commanded |u| above the voltage limit: VOLTAGE_OFFSET + VOLTAGE_WEIGHT * excess [V] on top
-    of the ITSE, so that any feasible candidate beats any infeasible one, and less excess is better.
+    of J, so that any feasible candidate beats any infeasible one, and less excess is better;
+  - a residual swing above its limit, a TV(u) above its limit: VOLTAGE_OFFSET + LIMIT_WEIGHT *
+    relative excess, likewise.
 Robustness: the fitness of each plant variant, combined by its worst case or its mean.
 """
 
@@ -28,12 +35,13 @@ import enum
 import itertools
 import math
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field, fields, replace
 
 import numpy as np
 import numpy.typing as npt
 
 from ftsm_crane_control.law import ControllerConfig, Guard, Law
+from ftsm_crane_control.metrics import SETTLING_BAND
 from ftsm_crane_control.model import CraneParams
 from ftsm_crane_sim.batch import simulate_batch
 from ftsm_crane_sim.plant import PlantOptions
@@ -42,7 +50,8 @@ from ftsm_crane_sim.simulator import Scenario
 __all__ = [
     "Robust", "TUNABLE", "DEFAULT_BOUNDS", "INVALID_FITNESS", "VOLTAGE_OFFSET", "VOLTAGE_WEIGHT", "MIN_POPULATION",
     "ROPE_SCALES", "LIGHT_PAYLOAD", "DEADBANDS", "PlantVariant", "plant_variants", "default_variants",
-    "TuningProblem", "Evaluation", "evaluate", "Generation", "TuningResult", "tune",
+    "TuningProblem", "Evaluation", "evaluate", "Generation", "TuningResult", "tune", "Objective", "SWING_BAND",
+    "UNSETTLED_TAIL", "LIMIT_WEIGHT", "Archive", "swing_figures", "confidence_variants", "pareto_front",
 ]
 
 F64 = npt.NDArray[np.float64]
@@ -70,8 +79,39 @@ DEFAULT_BOUNDS: Mapping[str, tuple[float, float]] = {
 INVALID_FITNESS = 1.0e6  # rejected gains or a failed run
 VOLTAGE_OFFSET = 1.0e3  # above any sensible ITSE of a 1-2 m move
 VOLTAGE_WEIGHT = 1.0e2  # per volt beyond the limit
+LIMIT_WEIGHT = 1.0e2  # per unit of relative excess over a residual-swing or TV(u) limit
+SWING_BAND = 0.01  # [rad] swing settling band (0.57 deg)
+UNSETTLED_TAIL = 0.2  # share of the run at its end whose swing counts as residual if x never settles
 MIN_POPULATION = 5  # differential evolution mixes each member with three others
 _FAILED = Guard.NONFINITE_INPUT | Guard.NONFINITE_OUTPUT | Guard.SINGULAR
+
+
+@dataclass(frozen=True)
+class Objective:
+    """Weights of the fitness terms (see the module docstring); all >= 0, not all 0."""
+
+    itse: float = 1.0  # per unit of ITSE (eq. 35) [m^2 s^2 + rad^2 s^2]
+    residual_swing: float = 20.0  # per rad: 0.01 rad of residual swing costs 0.2, a third of the paper's ITSE
+    swing_settling: float = 0.05  # per s: settling the swing 1 s sooner is worth 0.05 of ITSE
+    chattering: float = 1.0e-4  # per V of TV(u): the paper's FTSM (1.9 kV) pays 0.19
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            v = getattr(self, f.name)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not (math.isfinite(v) and v >= 0.0):
+                raise ValueError(f"objective weight {f.name} must be a number >= 0, got {v!r}")
+        if not any(getattr(self, f.name) for f in fields(self)):
+            raise ValueError("objective weights are all 0: give at least one term a weight")
+
+    @classmethod
+    def paper(cls) -> Objective:
+        """ITSE alone (eq. 35), as the paper tunes."""
+        return cls(itse=1.0, residual_swing=0.0, swing_settling=0.0, chattering=0.0)
+
+    def describe(self) -> str:
+        terms = [(self.itse, "ITSE"), (self.residual_swing, "residual swing [rad]"),
+                 (self.swing_settling, "swing settling [s]"), (self.chattering, "TV(u) [V]")]
+        return " + ".join(f"{w:g} x {name}" for w, name in terms if w)
 
 
 @dataclass(frozen=True)
@@ -126,7 +166,9 @@ class TuningProblem:
     robust: Robust = Robust.NOMINAL
     variants: tuple[PlantVariant, ...] = ()  # needed by WORST and MEAN, refused by NOMINAL
     voltage_limit: float | None = None  # [V] on the commanded voltage; None: only the controller's u_max
-    chattering_weight: float = 0.0  # fitness per volt of total variation of u [1/V]; 0: ITSE only (paper)
+    objective: Objective = Objective()
+    residual_swing_limit: float | None = None  # [rad] on R (see the module docstring); None: no limit
+    chattering_limit: float | None = None  # [V] on TV(u); None: no limit
     bounds: Mapping[str, tuple[float, float]] = field(default_factory=lambda: dict(DEFAULT_BOUNDS))
 
     def __post_init__(self) -> None:
@@ -145,9 +187,12 @@ class TuningProblem:
         vl = self.voltage_limit
         if vl is not None and not (math.isfinite(vl) and vl > 0.0):
             raise ValueError(f"voltage limit must be a positive number of volts, got {vl!r}")
-        cw = self.chattering_weight
-        if isinstance(cw, bool) or not isinstance(cw, (int, float)) or not (math.isfinite(cw) and cw >= 0.0):
-            raise ValueError(f"chattering weight must be a number >= 0 (per volt of total variation), got {cw!r}")
+        if not isinstance(self.objective, Objective):
+            raise ValueError(f"objective must be an Objective, got {self.objective!r}")
+        for name, unit in (("residual_swing_limit", "rad"), ("chattering_limit", "V")):
+            lim = getattr(self, name)
+            if lim is not None and not (math.isfinite(lim) and lim > 0.0):
+                raise ValueError(f"{name.replace('_', ' ')} must be a positive number of {unit}, got {lim!r}")
         merged = {**DEFAULT_BOUNDS, **dict(self.bounds)}
         unknown = set(merged) - set(DEFAULT_BOUNDS)
         if unknown:
@@ -156,6 +201,12 @@ class TuningProblem:
             if not (math.isfinite(lo) and math.isfinite(hi) and 0.0 < lo < hi):
                 raise ValueError(f"bounds of {name} must satisfy 0 < low < high, got {lo!r}..{hi!r}")
         object.__setattr__(self, "bounds", merged)
+
+    @property
+    def needs_signals(self) -> bool:
+        """The swing terms need the trajectories, not only the batch's running sums."""
+        o = self.objective
+        return bool(o.residual_swing or o.swing_settling or self.residual_swing_limit is not None)
 
     @property
     def base(self) -> ControllerConfig:
@@ -189,6 +240,8 @@ class Evaluation:
     peak_voltage: F64  # (P, V) max |u| commanded [V]; NaN where rejected
     chattering: F64  # (P, V) total variation of u [V]; NaN where rejected
     rejected: tuple[str | None, ...]  # why the law refused candidate p (None: accepted)
+    residual_swing: F64  # (P, V) R [rad]; NaN where rejected or not computed (no swing term)
+    swing_settling: F64  # (P, V) T_theta [s]; NaN likewise
 
 
 def evaluate(problem: TuningProblem, candidates: npt.ArrayLike) -> Evaluation:
@@ -213,25 +266,110 @@ def evaluate(problem: TuningProblem, candidates: npt.ArrayLike) -> Evaluation:
     itse = np.full((P, V), math.nan)
     peak = np.full((P, V), math.nan)
     chat = np.full((P, V), math.nan)
+    resid = np.full((P, V), math.nan)
+    settle = np.full((P, V), math.nan)
     per_run = np.full((P, V), INVALID_FITNESS)
     if scenarios:
-        res = simulate_batch(scenarios, record=False)
+        signals = problem.needs_signals
+        res = simulate_batch(scenarios, record=signals)
         failed = np.zeros(len(scenarios), dtype=bool)
         for g, c in res.guard_counts.items():
             if g & _FAILED:
                 failed |= c > 0
-        f = res.summary.itse + problem.chattering_weight * res.summary.chattering
+        o = problem.objective
+        sm = res.summary
+        f = o.itse * sm.itse + o.chattering * sm.chattering
+        r_sw = t_sw = np.full(len(scenarios), math.nan)
+        if signals:
+            assert res.signals is not None
+            r_sw, t_sw = swing_figures(res.t, res.signals, np.array([s.target for s in scenarios]),
+                                       np.array([s.x0 for s in scenarios]))
+            f = f + o.residual_swing * r_sw + o.swing_settling * t_sw
         if problem.voltage_limit is not None:
-            excess = res.summary.peak_voltage - problem.voltage_limit
+            excess = sm.peak_voltage - problem.voltage_limit
             f = np.where(excess > 0.0, f + VOLTAGE_OFFSET + VOLTAGE_WEIGHT * excess, f)
+        for value, limit in ((r_sw, problem.residual_swing_limit), (sm.chattering, problem.chattering_limit)):
+            if limit is not None:
+                rel = (value - limit) / limit
+                f = np.where(rel > 0.0, f + VOLTAGE_OFFSET + LIMIT_WEIGHT * rel, f)
         f = np.where(failed | ~np.isfinite(f), INVALID_FITNESS, np.minimum(f, INVALID_FITNESS))
         rows = np.array(owners)
-        itse[rows] = res.summary.itse.reshape(len(owners), V)
-        peak[rows] = res.summary.peak_voltage.reshape(len(owners), V)
-        chat[rows] = res.summary.chattering.reshape(len(owners), V)
-        per_run[rows] = f.reshape(len(owners), V)
+        shape = (len(owners), V)
+        itse[rows] = sm.itse.reshape(shape)
+        peak[rows] = sm.peak_voltage.reshape(shape)
+        chat[rows] = sm.chattering.reshape(shape)
+        resid[rows] = r_sw.reshape(shape)
+        settle[rows] = t_sw.reshape(shape)
+        per_run[rows] = f.reshape(shape)
     fitness = per_run.mean(axis=1) if problem.robust is Robust.MEAN else per_run.max(axis=1)
-    return Evaluation(fitness=fitness, itse=itse, peak_voltage=peak, chattering=chat, rejected=tuple(rejected))
+    return Evaluation(fitness=fitness, itse=itse, peak_voltage=peak, chattering=chat, rejected=tuple(rejected),
+                      residual_swing=resid, swing_settling=settle)
+
+
+def swing_figures(t: F64, signals: Mapping[str, F64], target: F64, start: F64) -> tuple[F64, F64]:
+    """Residual swing R [rad] and swing settling T_theta [s] of each batch member (columns)."""
+    x = signals["x"]
+    th = np.abs(signals["theta"])
+    n = len(t)
+    band = SETTLING_BAND * np.where(target != start, np.abs(target - start), np.maximum(np.abs(target), 1e-3))
+    outside = np.abs(x - target) > band
+    idx = np.arange(n)[:, None]
+    last_out = np.where(outside.any(axis=0), np.max(np.where(outside, idx, -1), axis=0), -1)
+    settled = last_out < n - 1
+    after = idx > last_out  # samples after the last exit from the band
+    tail = t[:, None] >= t[-1] - UNSETTLED_TAIL * (t[-1] - t[0])
+    with np.errstate(all="ignore"):
+        resid = np.where(settled, np.max(np.where(after, th, 0.0), axis=0), np.max(np.where(tail, th, 0.0), axis=0))
+        last_swing = np.max(np.where(th > SWING_BAND, idx, -1), axis=0)
+    t_settle = np.where(last_swing >= n - 1, t[-1] - t[0], np.where(last_swing < 0, 0.0,
+                                                                      t[np.minimum(last_swing + 1, n - 1)] - t[0]))
+    return resid.astype(float), t_settle.astype(float)
+
+
+def confidence_variants(crane: CraneParams, options: PlantOptions, estimates: Mapping[str, tuple[float, float]],
+                        *, z: float = 1.959963984540054, max_corners: int = 16) -> tuple[PlantVariant, ...]:
+    """The plants at the corners of a confidence box (value +- z stderr per estimate), or, beyond
+    max_corners, the box's faces (one parameter at a time), always with the centre."""
+    names = [n for n, (v, se) in estimates.items() if math.isfinite(se) and se > 0.0]
+    crane_names = {f.name for f in fields(CraneParams)}
+    plant_names = {f.name for f in fields(PlantOptions)}
+    unknown = [n for n in names if n not in crane_names | plant_names]
+    if unknown:
+        raise ValueError(f"the confidence box names {unknown}, which are neither crane constants nor plant options")
+    sides = {n: (estimates[n][0] - z * estimates[n][1], estimates[n][0] + z * estimates[n][1]) for n in names}
+    centre = {n: estimates[n][0] for n in names}
+    if 2 ** len(names) <= max_corners:
+        points = [dict(zip(names, c, strict=True)) for c in itertools.product(*(sides[n] for n in names))]
+    else:
+        points = [{**centre, n: side} for n in names for side in sides[n]]
+    out = [PlantVariant("centre", *_place(crane, options, centre))]
+    for pt in points:
+        label = ", ".join(f"{n}={v:.4g}" for n, v in pt.items())
+        try:
+            out.append(PlantVariant(label, *_place(crane, options, pt)))
+        except ValueError as exc:
+            raise ValueError(f"confidence box corner {label}: {exc}; the interval reaches an invalid value") from None
+    return tuple(out)
+
+
+def _place(crane: CraneParams, options: PlantOptions, values: Mapping[str, float]) -> tuple[CraneParams, PlantOptions]:
+    crane_names = {f.name for f in fields(CraneParams)}
+    c = {n: v for n, v in values.items() if n in crane_names}
+    o = {n: v for n, v in values.items() if n not in crane_names}
+    return crane.replace(**c) if c else crane, options.replace(**o) if o else options
+
+
+def pareto_front(points: npt.ArrayLike) -> npt.NDArray[np.intp]:
+    """Indices of the non-dominated rows (every column: lower is better), in row order."""
+    P = np.asarray(points, dtype=float)
+    keep = []
+    for i in range(len(P)):
+        if not np.all(np.isfinite(P[i])):
+            continue
+        dominated = np.all(P <= P[i], axis=1) & np.any(P < P[i], axis=1)
+        if not dominated.any():
+            keep.append(i)
+    return np.array(keep, dtype=np.intp)
 
 
 @dataclass(frozen=True)
@@ -241,6 +379,31 @@ class Generation:
     best: float  # best fitness so far
     generation_best: float
     generation_median: float
+
+
+@dataclass(frozen=True)
+class Archive:
+    """Every candidate the search scored, with its worst case over the plant variants."""
+
+    gains: F64  # (K, D) in problem.names order
+    fitness: F64  # (K,)
+    itse: F64  # (K,) worst over the variants
+    chattering: F64  # (K,) [V]
+    residual_swing: F64  # (K,) [rad]; NaN when the objective has no swing term
+    feasible: npt.NDArray[np.bool_]  # (K,) no penalty: every limit met, gains accepted
+
+    def front(self) -> npt.NDArray[np.intp]:
+        """Feasible, non-dominated in (ITSE, TV(u), residual swing), sorted by ITSE."""
+        idx = np.nonzero(self.feasible)[0]
+        cols = [self.itse[idx], self.chattering[idx]]
+        if np.isfinite(self.residual_swing[idx]).all():
+            cols.append(self.residual_swing[idx])
+        pts = np.column_stack(cols)
+        # duplicates (the same gains scored twice) would be kept twice: drop exact repeats first
+        _, first = np.unique(pts, axis=0, return_index=True)
+        idx, pts = idx[np.sort(first)], pts[np.sort(first)]
+        f = idx[pareto_front(pts)]
+        return f[np.argsort(self.itse[f], kind="stable")]
 
 
 @dataclass(frozen=True)
@@ -254,6 +417,7 @@ class TuningResult:
     seed: int
     population: int
     best: Evaluation  # the best candidate's figures per plant variant
+    archive: Archive  # every candidate scored, for the Pareto front
 
     @property
     def gains(self) -> dict[str, float]:
@@ -292,13 +456,16 @@ def tune(
     init[0] = np.log10(start)
 
     history: list[Generation] = []
+    scored: list[tuple[F64, Evaluation]] = []
     best = [math.inf]
     start_fitness = [math.nan]
     evaluations = [0]
 
     def fitness(x: F64) -> F64:
         values = 10.0 ** np.asarray(x, dtype=float).T  # (S, D)
-        f = evaluate(problem, values).fitness
+        ev = evaluate(problem, values)
+        scored.append((values, ev))
+        f = ev.fitness
         if not history and math.isnan(start_fitness[0]):
             start_fitness[0] = float(f[0])
         evaluations[0] += len(f)
@@ -331,4 +498,18 @@ def tune(
     return TuningResult(
         problem=problem, config=cfg, fitness=float(best_eval.fitness[0]), start_fitness=start_fitness[0],
         history=tuple(history), stopped_by=stopped, seed=seed, population=population, best=best_eval,
+        archive=_archive(problem, scored),
     )
+
+
+def _archive(problem: TuningProblem, scored: Sequence[tuple[F64, Evaluation]]) -> Archive:
+    gains = np.concatenate([g for g, _ in scored])
+    ev = [e for _, e in scored]
+
+    def worst(name: str) -> F64:
+        return np.concatenate([np.max(getattr(e, name), axis=1) for e in ev])
+
+    fitness = np.concatenate([e.fitness for e in ev])
+    feasible = np.concatenate([np.array([r is None for r in e.rejected]) for e in ev]) & (fitness < VOLTAGE_OFFSET)
+    return Archive(gains=gains, fitness=fitness, itse=worst("itse"), chattering=worst("chattering"),
+                   residual_swing=worst("residual_swing"), feasible=feasible)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import math
 from dataclasses import replace
 from pathlib import Path
@@ -18,16 +19,22 @@ from ftsm_crane_sim.plant import PlantOptions
 from ftsm_crane_sim.simulator import Scenario, simulate
 from ftsm_crane_sim.tuning import (
     INVALID_FITNESS,
+    LIMIT_WEIGHT,
+    SWING_BAND,
     VOLTAGE_OFFSET,
+    Objective,
     Robust,
     TuningProblem,
+    confidence_variants,
     evaluate,
+    pareto_front,
     plant_variants,
     tune,
 )
 
 POOR = {"k1": 2.0, "k2": 1.0, "alpha1": 0.3, "alpha2": 0.1, "beta1": 0.2, "beta2": 0.1}
 SHORT = Scenario(duration=6.0, dt=2e-3)  # the tuning run of the tests: 1.5 m step
+PAPER = Objective.paper()
 
 
 def itse(sc: Scenario, cfg: ControllerConfig) -> float:
@@ -40,8 +47,8 @@ def itse(sc: Scenario, cfg: ControllerConfig) -> float:
 def test_seeded_tuning_from_poor_gains_beats_the_start_and_table_1(tmp_path: Path) -> None:
     out = tmp_path / "tuned.yaml"
     sets = [a for name, v in POOR.items() for a in ("--set", f"{name}={v}")]
-    rc = main(["tune", "--duration", "6", "--dt", "0.002", "--population", "12", "--generations", "6",
-               "--seed", "1", "--quiet", "--out", str(out), *sets])
+    rc = main(["tune", "--objective", "paper", "--duration", "6", "--dt", "0.002", "--population", "12",
+               "--generations", "6", "--seed", "1", "--quiet", "--out", str(out), *sets])
     assert rc == 0
     params = load_ros_params(out)
     tuned = controller_config_from_params(params)  # what `simulate --params` and the controller node build
@@ -53,7 +60,7 @@ def test_seeded_tuning_from_poor_gains_beats_the_start_and_table_1(tmp_path: Pat
     assert j_tuned < j_start
     assert j_tuned < j_table1
     assert (tmp_path / "tuned_convergence.png").stat().st_size > 10_000
-    assert "Fitness (ITSE + penalties)" in out.read_text()
+    assert "Fitness (1 x ITSE + penalties)" in out.read_text()
 
 
 def _assert_the_controller_node_accepts(params: dict[str, object]) -> None:
@@ -71,7 +78,8 @@ def _assert_the_controller_node_accepts(params: dict[str, object]) -> None:
 
 
 def _tiny_problem(**kw: object) -> TuningProblem:
-    return TuningProblem(scenario=Scenario(duration=2.0, dt=5e-3), **kw)  # type: ignore[arg-type]
+    """A 2 s run on ITSE alone (there the search moves off the paper's gains within a few generations)."""
+    return TuningProblem(scenario=Scenario(duration=2.0, dt=5e-3), **{"objective": PAPER, **kw})  # type: ignore[arg-type]
 
 
 def test_same_seed_same_result_and_history_is_monotonic() -> None:
@@ -93,7 +101,7 @@ def test_fitness_threshold_stops_early() -> None:
 
 
 def test_fitness_is_the_itse_of_the_scalar_simulator() -> None:
-    pb = TuningProblem(scenario=SHORT)
+    pb = TuningProblem(scenario=SHORT, objective=PAPER)
     table1 = [getattr(Gains(), n) for n in pb.names]
     scaled = [v * 1.3 for v in table1]
     ev = evaluate(pb, [table1, scaled])
@@ -115,9 +123,9 @@ def test_rejected_gains_get_the_invalid_fitness_with_the_reason() -> None:
 
 def test_voltage_limit_penalises_by_the_excess() -> None:
     table1 = [6.8, 5.4, 1.75, 0.01, 0.8, 0.4]  # peaks near 8.5 V on this run
-    loose = evaluate(TuningProblem(scenario=SHORT, voltage_limit=9.5), [table1])
-    tight = evaluate(TuningProblem(scenario=SHORT, voltage_limit=6.0), [table1])
-    tighter = evaluate(TuningProblem(scenario=SHORT, voltage_limit=5.0), [table1])
+    loose = evaluate(TuningProblem(scenario=SHORT, objective=PAPER, voltage_limit=9.5), [table1])
+    tight = evaluate(TuningProblem(scenario=SHORT, objective=PAPER, voltage_limit=6.0), [table1])
+    tighter = evaluate(TuningProblem(scenario=SHORT, objective=PAPER, voltage_limit=5.0), [table1])
     peak = loose.peak_voltage[0, 0]
     assert 6.0 < peak < 9.5
     assert loose.fitness[0] == pytest.approx(loose.itse[0, 0])
@@ -129,8 +137,8 @@ def test_robust_fitness_is_the_worst_or_mean_over_the_plant_variants() -> None:
     variants = plant_variants(CraneParams(), PlantOptions(), rope_lengths=[0.8, 1.2], deadbands=[0.0, 1.0])
     assert len(variants) == 4
     table1 = [[6.8, 5.4, 1.75, 0.01, 0.8, 0.4]]
-    worst = evaluate(TuningProblem(scenario=SHORT, robust=Robust.WORST, variants=variants), table1)
-    mean = evaluate(TuningProblem(scenario=SHORT, robust="mean", variants=variants), table1)  # type: ignore[arg-type]
+    worst = evaluate(TuningProblem(scenario=SHORT, robust=Robust.WORST, variants=variants, objective=PAPER), table1)
+    mean = evaluate(TuningProblem(scenario=SHORT, robust="mean", variants=variants, objective=PAPER), table1)  # type: ignore[arg-type]
     per_plant = [itse(replace(SHORT, plant_crane=v.crane, plant=v.options), ControllerConfig()) for v in variants]
     np.testing.assert_allclose(worst.itse[0], per_plant, rtol=1e-9)
     assert worst.fitness[0] == pytest.approx(max(per_plant), rel=1e-9)
@@ -173,11 +181,82 @@ def test_cli_errors_are_one_line_and_exit_2(capsys: pytest.CaptureFixture[str]) 
 
 def test_chattering_weight_adds_the_total_variation_of_u() -> None:
     table1 = [[6.8, 5.4, 1.75, 0.01, 0.8, 0.4]]
-    plain = evaluate(TuningProblem(scenario=SHORT), table1)
-    weighted = evaluate(TuningProblem(scenario=SHORT, chattering_weight=1e-3), table1)
+    plain = evaluate(TuningProblem(scenario=SHORT, objective=PAPER), table1)
+    weighted = evaluate(TuningProblem(scenario=SHORT, objective=replace(PAPER, chattering=1e-3)), table1)
     r = simulate(SHORT)
     tv = compute_metrics(r.t, r.x, r.theta, r.x_dot, r.u, r.x_ref).chattering
     assert weighted.chattering[0, 0] == pytest.approx(tv, rel=1e-9)
     assert weighted.fitness[0] == pytest.approx(plain.fitness[0] + 1e-3 * tv, rel=1e-9)
-    with pytest.raises(ValueError, match="chattering weight"):
-        TuningProblem(scenario=SHORT, chattering_weight=-1.0)
+    with pytest.raises(ValueError, match="weight chattering must be a number >= 0"):
+        Objective(chattering=-1.0)
+
+
+def test_crane_objective_adds_residual_swing_and_swing_settling_as_the_metrics_measure_them() -> None:
+    table1 = [[6.8, 5.4, 1.75, 0.01, 0.8, 0.4]]
+    crane = evaluate(TuningProblem(scenario=SHORT), table1)
+    paper = evaluate(TuningProblem(scenario=SHORT, objective=PAPER), table1)
+    r = simulate(SHORT)
+    m = compute_metrics(r.t, r.x, r.theta, r.x_dot, r.u, r.x_ref)
+    assert crane.residual_swing[0, 0] == pytest.approx(m.residual_swing, rel=1e-12)
+    late = np.nonzero(np.abs(r.theta) > SWING_BAND)[0]
+    assert crane.swing_settling[0, 0] == pytest.approx(r.t[late[-1] + 1], rel=1e-12)
+    o = Objective()
+    expected = (o.itse * m.itse + o.residual_swing * m.residual_swing + o.swing_settling * r.t[late[-1] + 1]
+                + o.chattering * m.chattering)
+    assert crane.fitness[0] == pytest.approx(expected, rel=1e-6)
+    assert crane.fitness[0] > paper.fitness[0]
+
+
+def test_residual_swing_and_chattering_limits_penalise_by_the_relative_excess() -> None:
+    table1 = [[6.8, 5.4, 1.75, 0.01, 0.8, 0.4]]
+    free = evaluate(TuningProblem(scenario=SHORT), table1)
+    rs, tv = free.residual_swing[0, 0], free.chattering[0, 0]
+    ok = evaluate(TuningProblem(scenario=SHORT, residual_swing_limit=2 * rs, chattering_limit=2 * tv), table1)
+    assert ok.fitness[0] == pytest.approx(free.fitness[0])
+    swing = evaluate(TuningProblem(scenario=SHORT, residual_swing_limit=0.5 * rs), table1)
+    assert swing.fitness[0] == pytest.approx(free.fitness[0] + VOLTAGE_OFFSET + LIMIT_WEIGHT * 1.0)
+    chat = evaluate(TuningProblem(scenario=SHORT, chattering_limit=0.5 * tv), table1)
+    assert chat.fitness[0] == pytest.approx(free.fitness[0] + VOLTAGE_OFFSET + LIMIT_WEIGHT * 1.0)
+
+
+def test_pareto_front_is_the_non_dominated_set() -> None:
+    pts = [[1, 5, 1], [2, 4, 1], [3, 3, 3], [2, 6, 1], [1, 5, 1.5], [0.5, 9, 9]]
+    assert pareto_front(pts).tolist() == [0, 1, 2, 5]
+
+
+def test_confidence_box_corners_and_faces() -> None:
+    box = confidence_variants(CraneParams(), PlantOptions(), {"l": (0.9, 0.01), "mp": (2.0, 0.1)}, z=2.0)
+    assert len(box) == 5 and box[0].label == "centre" and box[0].crane.l == 0.9
+    np.testing.assert_allclose(sorted((v.crane.l, v.crane.mp) for v in box[1:]),
+                               [(0.88, 1.8), (0.88, 2.2), (0.92, 1.8), (0.92, 2.2)], rtol=1e-12)
+    many = {n: (v, 0.01 * v) for n, v in (("l", 1.0), ("mp", 2.0), ("mc", 3.0), ("friction_fc", 0.5),
+                                          ("deadband", 0.4))}
+    faces = confidence_variants(CraneParams(), PlantOptions(friction=True, friction_fs=0.8), many)
+    assert len(faces) == 1 + 2 * 5
+
+
+def test_cli_pareto_writes_table_plot_and_the_chosen_point(tmp_path: Path,
+                                                          capsys: pytest.CaptureFixture[str]) -> None:
+    out = tmp_path / "p.yaml"
+    rc = main(["tune", "--duration", "3", "--dt", "0.005", "--population", "6", "--generations", "2", "--seed", "1",
+               "--quiet", "--pareto", "--out", str(out)])
+    assert rc == 0
+    text = capsys.readouterr().out
+    assert "Pareto front" in text and "| # | ITSE | TV(u) [V] | residual swing [rad] |" in text
+    assert (tmp_path / "p_pareto.png").stat().st_size > 10_000
+    assert (tmp_path / "p_pareto.md").read_text().count("\n") >= 3
+    controller_config_from_params(load_ros_params(out))
+
+
+def test_cli_plant_from_identify_json_tunes_on_its_confidence_box(tmp_path: Path,
+                                                                  capsys: pytest.CaptureFixture[str]) -> None:
+    fit = tmp_path / "fit.json"
+    fit.write_text(json.dumps({"l": {"value": 0.85, "stderr": 0.005}, "mp": {"value": 2.0, "stderr": 0.02},
+                               "x0": {"value": 0.0, "stderr": 1e-4}, "_fit": {"rms_x": 1e-4}}))
+    out = tmp_path / "r.yaml"
+    rc = main(["tune", "--duration", "2", "--dt", "0.005", "--population", "5", "--generations", "1", "--quiet",
+               "--plant-from", str(fit), "--robust", "worst", "--out", str(out)])
+    assert rc == 0
+    text = capsys.readouterr().out
+    assert "l=0.8402, mp=1.961" in text and "centre" in text  # the box's corners, value -+ 1.96 stderr
+    assert "robust worst (5 plant(s))" in out.read_text()
