@@ -51,7 +51,7 @@ __all__ = [
     "Robust", "TUNABLE", "DEFAULT_BOUNDS", "INVALID_FITNESS", "VOLTAGE_OFFSET", "VOLTAGE_WEIGHT", "MIN_POPULATION",
     "ROPE_SCALES", "LIGHT_PAYLOAD", "DEADBANDS", "PlantVariant", "plant_variants", "default_variants",
     "TuningProblem", "Evaluation", "evaluate", "Generation", "TuningResult", "tune", "Objective", "SWING_BAND",
-    "UNSETTLED_TAIL", "LIMIT_WEIGHT", "Archive", "swing_figures", "confidence_variants", "pareto_front",
+    "UNSETTLED_TAIL", "LIMIT_WEIGHT", "LIMIT_TOL", "Archive", "swing_figures", "confidence_variants", "pareto_front",
 ]
 
 F64 = npt.NDArray[np.float64]
@@ -80,6 +80,7 @@ INVALID_FITNESS = 1.0e6  # rejected gains or a failed run
 VOLTAGE_OFFSET = 1.0e3  # above any sensible ITSE of a 1-2 m move
 VOLTAGE_WEIGHT = 1.0e2  # per volt beyond the limit
 LIMIT_WEIGHT = 1.0e2  # per unit of relative excess over a residual-swing or TV(u) limit
+LIMIT_TOL = 1e-9  # relative excess still within a limit: sums over a batch differ from one run's in the last bits
 SWING_BAND = 0.01  # [rad] swing settling band (0.57 deg)
 UNSETTLED_TAIL = 0.2  # share of the run at its end whose swing counts as residual if x never settles
 MIN_POPULATION = 5  # differential evolution mixes each member with three others
@@ -291,7 +292,7 @@ def evaluate(problem: TuningProblem, candidates: npt.ArrayLike) -> Evaluation:
         for value, limit in ((r_sw, problem.residual_swing_limit), (sm.chattering, problem.chattering_limit)):
             if limit is not None:
                 rel = (value - limit) / limit
-                f = np.where(rel > 0.0, f + VOLTAGE_OFFSET + LIMIT_WEIGHT * rel, f)
+                f = np.where(rel > LIMIT_TOL, f + VOLTAGE_OFFSET + LIMIT_WEIGHT * rel, f)
         f = np.where(failed | ~np.isfinite(f), INVALID_FITNESS, np.minimum(f, INVALID_FITNESS))
         rows = np.array(owners)
         shape = (len(owners), V)
@@ -453,7 +454,8 @@ def tune(
             raise ValueError(f"start gain {n}={v:g} lies outside its bounds {b[0]:g}..{b[1]:g}; widen the bounds")
     init_rng, de_rng = (np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(2))
     init = qmc.scale(qmc.LatinHypercube(d=len(names), rng=init_rng).random(population), lo, hi)
-    init[0] = np.log10(start)
+    log_start = np.log10(start)
+    init[0] = log_start
 
     history: list[Generation] = []
     scored: list[tuple[F64, Evaluation]] = []
@@ -463,6 +465,9 @@ def tune(
 
     def fitness(x: F64) -> F64:
         values = 10.0 ** np.asarray(x, dtype=float).T  # (S, D)
+        # the start, exactly: the optimiser's scaling and 10**log10(g) move g by a few ulps, and with
+        # sgn(S) that changes the run, so the start could miss a limit set to its own figures
+        values[_is_start(np.asarray(x, dtype=float).T, log_start)] = start
         ev = evaluate(problem, values)
         scored.append((values, ev))
         f = ev.fitness
@@ -493,13 +498,19 @@ def tune(
         stopped = "generations"
     else:
         stopped = "converged"
-    cfg = problem.config(10.0 ** np.asarray(res.x, dtype=float))
+    best_x = np.asarray(res.x, dtype=float)
+    cfg = problem.config(start if _is_start(best_x[None, :], log_start)[0] else 10.0 ** best_x)
     best_eval = evaluate(problem, [[getattr(cfg.gains, n) for n in names]])
     return TuningResult(
         problem=problem, config=cfg, fitness=float(best_eval.fitness[0]), start_fitness=start_fitness[0],
         history=tuple(history), stopped_by=stopped, seed=seed, population=population, best=best_eval,
         archive=_archive(problem, scored),
     )
+
+
+def _is_start(X: F64, log_start: F64) -> npt.NDArray[np.bool_]:
+    """Rows of X (log10 gains) that are the start up to rounding (1e-12 of a decade)."""
+    return np.asarray(np.all(np.abs(X - log_start) <= 1e-12 * (1.0 + np.abs(log_start)), axis=1))
 
 
 def _archive(problem: TuningProblem, scored: Sequence[tuple[F64, Evaluation]]) -> Archive:
