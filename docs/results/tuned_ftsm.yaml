@@ -1,19 +1,19 @@
 # Tuned by `ftsm-crane tune`: law ftsm, robust nominal (1 plant(s)), seed 1, population 24, 30 generations.
-# Tuning run: step 0 -> 1.5 m, 10 s at 0.001 s. Fitness (ITSE + penalties): start 0.561062, tuned 0.320078.
-# Voltage limit 9 V.
+# Tuning run: step 0 -> 1.5 m, 10 s at 0.001 s. Fitness (1 x ITSE + 20 x residual swing [rad] + 0.05 x swing settling [s] + 0.0001 x TV(u) [V] + penalties): start 1.04969, tuned 0.796844.
+# Limits: voltage 9 V, residual swing 0.00714527 rad, TV(u) 1890.2 V.
 ftsm_controller:
   ros__parameters:
     law: ftsm
-    alpha1: 0.07574596765522973
-    alpha2: 0.12400026072124522
-    beta1: 3.3041934590432103
-    beta2: 0.031142598319382937
+    alpha1: 1.4140714506406225
+    alpha2: 0.5154976279089294
+    beta1: 1.5688373973081184
+    beta2: 0.024601438469556095
     q1: 9
     p1: 11
     q2: 7
     p2: 9
-    k1: 0.38310767904201376
-    k2: 0.25380235379746663
+    k1: 19.287865979840298
+    k2: 14.090091761242888
     eta: 0.5
     K: 1.0
     switching: sgn

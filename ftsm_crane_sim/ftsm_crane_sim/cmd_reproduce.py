@@ -126,10 +126,18 @@ def reproduce(out: Path) -> str:
 def register(sub: Any) -> None:
     p = sub.add_parser("reproduce", help="regenerate the paper's simulation figures and the comparison table")
     p.add_argument("--out", type=Path, required=True, help="output folder (e.g. docs/reproduction)")
+    p.add_argument("--experiments", action="store_true",
+                   help="the paper's experiments on the lab crane over the hardware path instead "
+                        "(ftsm_crane_sim.experiments; e.g. --out docs/experiments)")
     p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
+    if args.experiments:
+        from ftsm_crane_sim.experiments import reproduce_experiments
+
+        print(reproduce_experiments(args.out))
+        return 0
     report = reproduce(args.out)
     (args.out / "README.md").write_text(report)
     print(report)
