@@ -21,7 +21,7 @@ crane_sim:
       deadband: 0.2         # eq. 36 Delta [V]; 0 = off
       deadband_gain_pos: 1.0
       deadband_gain_neg: 1.0
-      u_sat: 10.0           # amplifier range [V]
+      u_sat: 3.3            # amplifier range [V]
       dac_bits: 12          # 0 = ideal; 12 for the AD5726
       back_emf: true
       swing_damping: 0.01   # [N m s/rad]

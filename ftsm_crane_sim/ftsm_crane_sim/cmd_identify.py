@@ -80,7 +80,7 @@ def run(args: argparse.Namespace) -> int:
         start[name] = float(value)
     rec = load_recording(args.recording, namespace=args.namespace)
     if args.start_time is not None:
-        keep = rec.t >= args.start_time
+        keep = (rec.t >= args.start_time) & rec.seen
         from ftsm_crane_sim.identify import recording_from_columns
 
         rec = recording_from_columns({k: getattr(rec, k)[keep] for k in ("t", "x", "theta", "x_dot", "theta_dot", "u")},

@@ -63,7 +63,7 @@ PAPER: Mapping[str, float] = {
     "trapezoid_u_max": 4.0,
 }
 # Fitted lab-crane constants and their starting values; the rest of the preset is fixed.
-LAB_FIT: Mapping[str, float] = {"crane.Ra": 1.2, "plant.friction_fc": 0.3, "plant.deadband": 0.2,
+LAB_FIT: Mapping[str, float] = {"plant.u_sat": 3.3, "crane.Ra": 1.2, "plant.friction_fc": 0.3,
                                 "plant.swing_damping": 0.01}
 STICTION_RATIO = 1.25  # friction_fs / friction_fc of the preset (kept while fc is fitted)
 _FIT_SCALE = {"settling": 0.25, "peak_speed": 0.05, "peak_swing": 0.01, "residual_swing": math.radians(0.1)}
@@ -194,7 +194,7 @@ def write_lab_crane(path: Path, params: Mapping[str, Any], fitted: Mapping[str, 
         node[leaf] = value
     head = ["# The lab crane: Table 1 crane + LuGre friction, deadband, weaker drive, pivot damping,",
             "# potentiometers on a 12-bit ADC with noise, 12-bit DAC, 1 kHz. For crane_sim, virtual_mcu and",
-            "# `ftsm-crane simulate --sim-params`. Written by `ftsm-crane reproduce --experiments --fit-lab-crane`:",
+            "# `ftsm-crane simulate --sim-params`. Written by `python -m ftsm_crane_sim.experiments --fit`:",
             "# " + ", ".join(f"{k} = {v:.5g}" for k, v in fitted.items()) + " fitted by least squares to the",
             "# paper's experiment figures; they give " + ", ".join(
                 f"{k} {v:.4g}" for k, v in figs.items() if k in PAPER) + "."]
@@ -474,3 +474,22 @@ def reproduce_experiments(out: Path, *, params_file: Path | None = None, in_proc
     text = "\n".join(lines)
     (out / "README.md").write_text(text)
     return text
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """`python -m ftsm_crane_sim.experiments --fit [--evaluations N]`: refit the lab crane preset."""
+    import argparse
+
+    p = argparse.ArgumentParser(prog="python -m ftsm_crane_sim.experiments")
+    p.add_argument("--fit", action="store_true", required=True, help="fit LAB_FIT to PAPER and rewrite the preset")
+    p.add_argument("--evaluations", type=int, default=25, help="simulations of the three laws at most")
+    p.add_argument("--out", type=Path, default=lab_crane_file())
+    args = p.parse_args(argv)
+    fitted, values, figs = fit_lab_crane(lab_params(), max_evaluations=args.evaluations)
+    write_lab_crane(args.out, fitted, values, figs)
+    print(f"wrote {args.out}: {values}; figures {figs}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

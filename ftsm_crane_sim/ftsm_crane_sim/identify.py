@@ -50,7 +50,7 @@ WEAK_TOL = 0.5  # relative standard error above which a parameter is not identif
 STOP_SPEEDS = 3.0  # Stribeck velocities: closer to rest than this counts as stopping
 FIRST_HORIZON = 1.0  # [s] of the first fit; then doubled up to the whole recording
 DEADBAND_LEVELS = 200  # candidate deadbands scanned at most
-UNIFORM_TOL = 0.01  # relative spread of the sample period tolerated in a recording
+UNIFORM_TOL = 0.1  # a sample may lie this share of a period off its slot (stamps of a mapped MCU clock)
 Z95 = 1.959963984540054  # two-sided 95 % normal quantile
 
 
@@ -104,6 +104,16 @@ class Recording:
     theta_dot: F64  # [rad/s]
     u: F64  # [V] command held over [t_k, t_k+1)
     source: str = ""
+    observed: npt.NDArray[np.bool_] | None = None  # samples recorded (False: lost, x and theta NaN); None: all
+
+    def __post_init__(self) -> None:
+        if self.observed is None:
+            object.__setattr__(self, "observed", np.ones(len(self.t), dtype=bool))
+
+    @property
+    def seen(self) -> npt.NDArray[np.bool_]:
+        assert self.observed is not None
+        return self.observed
 
     @property
     def dt(self) -> float:
@@ -115,7 +125,7 @@ class Recording:
     def head(self, m: int) -> Recording:
         """The first m samples."""
         return Recording(self.t[:m], self.x[:m], self.theta[:m], self.x_dot[:m], self.theta_dot[:m], self.u[:m],
-                         self.source)
+                         self.source, self.seen[:m])
 
 
 def recording_from_columns(columns: Mapping[str, npt.ArrayLike], *, source: str = "") -> Recording:
@@ -132,14 +142,25 @@ def recording_from_columns(columns: Mapping[str, npt.ArrayLike], *, source: str 
         raise ValueError(f"recording {source} holds non-finite values; cut the run to its finite part")
     steps = np.diff(c["t"])
     dt = float(np.median(steps))
-    if not dt > 0.0 or np.max(np.abs(steps - dt)) > UNIFORM_TOL * dt:
+    slots = np.rint(steps / dt) if dt > 0.0 else steps
+    if not dt > 0.0 or np.any(slots < 1) or np.max(np.abs(steps - slots * dt)) > UNIFORM_TOL * dt:
         raise ValueError(
-            f"recording {source} is not uniformly sampled (period {dt:g} s, spread up to "
-            f"{np.max(np.abs(steps - dt)):g} s): replay needs one sample per control period; record in lockstep "
-            "or cut out the gaps"
+            f"recording {source} is not sampled on one period (median {dt:g} s; samples off their slot by up to "
+            f"{np.max(np.abs(steps - slots * dt)):g} s): replay needs one sample per control period, gaps allowed; "
+            "record in lockstep or cut out the irregular part"
         )
-    return Recording(t=c["t"] - c["t"][0], x=c["x"], theta=c["theta"], x_dot=c["x_dot"],
-                     theta_dot=c["theta_dot"], u=c["u"], source=source)
+    # Samples lost on the way (a loaded recorder, a noisy link) leave slots: the command in force is
+    # held over them, as the MCU holds it, and they take no part in the fit.
+    idx = np.concatenate(([0], np.cumsum(slots.astype(np.int64))))
+    m = int(idx[-1]) + 1
+    observed = np.zeros(m, dtype=bool)
+    observed[idx] = True
+    held = np.maximum.accumulate(np.where(observed, np.arange(m), 0))
+    src = np.searchsorted(idx, held)
+    t = c["t"][0] + dt * np.arange(m)
+    full = {k: np.where(observed, c[k][src], np.nan) if k in ("x", "theta") else c[k][src]
+            for k in ("x", "theta", "x_dot", "theta_dot", "u")}
+    return Recording(t=t - t[0], source=source, observed=observed, **full)
 
 
 def load_recording(path: str | Path, *, namespace: str | None = None) -> Recording:
@@ -301,6 +322,7 @@ def identify(
     lo = np.array([-np.inf if s.free else (1e-9 if s.positive else 0.0) for s in specs])
     v0 = p0 / scale
     n = len(rec)
+    n_obs = int(rec.seen.sum())
     evaluations = [0]
     weights = np.array([1.0, 1.0])
     part = [rec]  # the horizon being fitted
@@ -316,12 +338,12 @@ def identify(
             xs, ths = replay(r, c, o, substeps=substeps, **rest)
         if not (np.all(np.isfinite(xs)) and np.all(np.isfinite(ths))):
             return None
-        return xs - r.x, ths - r.theta
+        return (xs - r.x)[r.seen], (ths - r.theta)[r.seen]
 
     def residuals(v: F64) -> F64:
         r = model(v)
         if r is None:  # an invalid or diverging plant: a large, flat residual keeps the solver away
-            return np.full(2 * len(part[0]), 1e6)
+            return np.full(2 * int(part[0].seen.sum()), 1e6)
         return np.concatenate([r[0] * weights[0], r[1] * weights[1]])
 
     def rms(r: tuple[F64, F64] | None) -> tuple[float, float]:
@@ -346,7 +368,8 @@ def identify(
     for m in _horizons(n, rec.dt):
         part[0] = rec.head(m)
         head = part[0]
-        weights = np.array([1.0 / max(float(np.ptp(head.x)), 1e-3), 1.0 / max(float(np.ptp(head.theta)), 1e-3)])
+        weights = np.array([1.0 / max(float(np.ptp(head.x[head.seen])), 1e-3),
+                            1.0 / max(float(np.ptp(head.theta[head.seen])), 1e-3)])
         for _ in range(2):
             if scanned:
                 fixed["deadband"] = _scan(levels, partial(deadband_cost, v=v))
@@ -358,10 +381,10 @@ def identify(
             rx, rth = rms(model(v))
             weights = np.array([1.0 / max(rx, FLOOR_X), 1.0 / max(rth, FLOOR_THETA)])
     r = residuals(v)
-    dof = max(2 * n - len(all_names), 1)
+    dof = max(2 * n_obs - len(all_names), 1)
     # Quantisation and model error make neighbouring residuals alike: fewer independent samples
     # than rows, so the variance is scaled by the residuals' integrated autocorrelation time.
-    s2 = float(r @ r) / dof * max(_correlation_time(r[:n]), _correlation_time(r[n:]))
+    s2 = float(r @ r) / dof * max(_correlation_time(r[:n_obs]), _correlation_time(r[n_obs:]))
     values = v * scale
     warnings: list[str] = []
     weak = np.zeros(len(names), dtype=bool)
@@ -432,7 +455,7 @@ def identify(
     est = tuple(Estimate(name, results[name][0], results[name][1], float(p0_all[i]), FITTABLE[name].unit,
                          results[name][2]) for i, name in enumerate(all_names))
     return Identification(estimates=est, rms_x=rx, rms_theta=rth, rms_x_start=rx0, rms_theta_start=rth0,
-                          samples=n, condition=cond, warnings=tuple(warnings), crane=c_fit, options=o_fit,
+                          samples=n_obs, condition=cond, warnings=tuple(warnings), crane=c_fit, options=o_fit,
                           evaluations=evaluations[0])
 
 

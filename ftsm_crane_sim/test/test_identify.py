@@ -114,9 +114,24 @@ def test_unknown_names_and_irregular_recordings_are_refused() -> None:
         identify(_recorded(res), ["rope"])
     cols = res.columns()
     t = cols["t"].copy()
-    t[50:] += 0.1  # a gap
-    with pytest.raises(ValueError, match="not uniformly sampled"):
+    t[50:] += 0.0007  # off the sampling grid by a third of a period
+    with pytest.raises(ValueError, match="not sampled on one period"):
         recording_from_columns({**cols, "t": t})
+
+
+def test_lost_samples_hold_the_command_and_leave_the_fit_unchanged() -> None:
+    """A bag from a loaded machine misses samples; the MCU held the last command over them."""
+    res = simulate(Scenario(plant_crane=CraneParams(l=0.83), duration=4.0, dt=2e-3))
+    keep = np.random.default_rng(3).random(len(res.t)) > 0.3
+    keep[0] = True
+    cols = {k: v[keep] for k, v in res.columns().items()}
+    rec = recording_from_columns(cols)
+    assert len(rec) == len(res.t) and int(rec.seen.sum()) == int(keep.sum())
+    held = np.maximum.accumulate(np.where(keep, np.arange(len(keep)), 0))
+    np.testing.assert_array_equal(rec.u, res.u[held])
+    ident = identify(rec, ["l"], crane=CraneParams())
+    assert ident.samples == int(keep.sum())
+    assert ident["l"].identifiable and abs(ident["l"].value - 0.83) < 0.01 * 0.83
 
 
 def test_cli_csv_to_json_and_a_sim_params_file_simulate_loads(tmp_path: Path,
