@@ -1,59 +1,62 @@
-# The lab crane preset (before fitting; `ftsm-crane reproduce --experiments --fit-lab-crane` rewrites it).
+# The lab crane: Table 1 crane + LuGre friction, deadband, weaker drive, pivot damping,
+# potentiometers on a 12-bit ADC with noise, 12-bit DAC, 1 kHz. For crane_sim, virtual_mcu and
+# `ftsm-crane simulate --sim-params`. Written by `python -m ftsm_crane_sim.experiments --fit`:
+# plant.u_sat = 3.1968, crane.Ra = 1.2352, plant.friction_fc = 0.11192, plant.swing_damping = 0.0085134 fitted by least squares to the
+# paper's experiment figures; they give ftsm_settling 4.064, peak_speed 0.7098, peak_swing 0.1558, residual_swing 0.006943, tsm_settling 5.417, smc_settling 4.26.
 crane_sim:
   ros__parameters:
-    crane:                  # the plant; may differ from the controller's model (robustness cases)
-      mp: 2.24              # payload [kg]
-      mc: 2.7               # cart [kg]
-      l: 1.0                # rope [m]
-      g: 9.8065             # [m/s^2]
-      kT: 0.05              # [N m/A]
-      kb: 0.05              # [V s/rad]
-      Ra: 1.2               # [ohm]
-      r: 0.01               # pinion radius [m]
+    crane:
+      mp: 2.24
+      mc: 2.7
+      l: 1.0
+      g: 9.8065
+      kT: 0.05
+      kb: 0.05
+      Ra: 1.2351963854699677
+      r: 0.01
     plant:
-      friction: true        # LuGre cart friction (eq. 2)
-      friction_fc: 0.3      # Coulomb [N]
-      friction_fs: 0.375    # stiction [N]
-      friction_vs: 0.01     # Stribeck velocity [m/s]
-      friction_sigma0: 10000.0  # bristle stiffness [N/m]
-      friction_sigma1: 100.0    # bristle damping [N s/m]
-      friction_sigma2: 0.0      # extra viscous [N s/m]
-      deadband: 0.2         # eq. 36 Delta [V]; 0 = off
+      friction: true
+      friction_fc: 0.1119164584289133
+      friction_fs: 0.13989557303614164
+      friction_vs: 0.01
+      friction_sigma0: 10000.0
+      friction_sigma1: 100.0
+      friction_sigma2: 0.0
+      deadband: 0.2
       deadband_gain_pos: 1.0
       deadband_gain_neg: 1.0
-      u_sat: 3.3            # amplifier range [V]
-      dac_bits: 12          # 0 = ideal; 12 for the AD5726
+      u_sat: 3.1968450282182395
+      dac_bits: 12
       back_emf: true
-      swing_damping: 0.01   # [N m s/rad]
-      cart_disturbance: 0.0     # force pulse on the cart [N]
-      payload_disturbance: 0.0  # horizontal force pulse on the payload [N]
-      disturbance_start: 1.0    # [s]
-      disturbance_duration: 0.0 # [s]; 0 = off
+      swing_damping: 0.008513449999845215
+      cart_disturbance: 0.0
+      payload_disturbance: 0.0
+      disturbance_start: 1.0
+      disturbance_duration: 0.0
     sensors:
-      enabled: true         # potentiometers + ADC (eq. 41); false = exact positions
+      enabled: true
       adc_bits: 12
-      cart_gain: 1800.0     # zeta1 of the cart pot [counts/m]
-      cart_offset: 200.0    # zeta2 [counts]
-      swing_gain: 869.0     # [counts/rad]
-      swing_offset: 2048.0  # [counts]
-      noise_counts: 1.0     # ADC noise standard deviation [counts]
-    # --- node only (crane_sim; the command-line tools ignore these) ---
-    dt: 0.001               # control period = joint_states period [s] (1 kHz)
-    substeps: 1             # RK4 steps per period
+      cart_gain: 1800.0
+      cart_offset: 200.0
+      swing_gain: 869.0
+      swing_offset: 2048.0
+      noise_counts: 1.0
+    dt: 0.001
+    substeps: 1
     initial:
-      x: 0.0                # initial cart position [m]
-      theta: 0.0            # initial swing [rad]
-    seed: 0                 # sensor-noise seed
-    mode: realtime          # realtime (wall clock) | lockstep (one step per voltage_cmd, deterministic)
-    lockstep_timeout: 0.5   # lockstep: reuse the last command after this long without one [s]
-    duration: 0.0           # stop by itself after this sim time [s]; 0 = run until stopped
-    wait_for_subscribers: 1 # the clock starts when this many joint_states subscribers are matched
-    start_delay: 0.25       # then wait this long [s], so late-matching readers miss no sample
-    start_paused: false     # resume with `ros2 service call ~/pause std_srvs/srv/SetBool "{data: false}"`
-    publish_clock: true     # /clock with the sim time (for use_sim_time)
+      x: 0.0
+      theta: 0.0
+    seed: 0
+    mode: realtime
+    lockstep_timeout: 0.5
+    duration: 0.0
+    wait_for_subscribers: 1
+    start_delay: 0.25
+    start_paused: false
+    publish_clock: true
     cart_joint: cart
     swing_joint: swing
-    qos_reliability: reliable  # reliable | best_effort (joint_states, voltage_cmd)
-    qos_depth: 1            # keep-last depth: only the newest sample matters
-    diagnostics_period: 1.0 # [s]
-    trace_file: ""          # CSV of every step written at exit (t, state, applied u, ...); "" = none
+    qos_reliability: reliable
+    qos_depth: 1
+    diagnostics_period: 1.0
+    trace_file: ''

@@ -66,8 +66,10 @@ GAIN_ORDER = ("k1", "k2", "alpha1", "alpha2", "beta1", "beta2")
 class ReportSettings:
     duration: float = 10.0  # [s] every run
     dt: float = 1e-3  # [s]
-    population: int = 24
-    generations: int = 30
+    population: int = 16
+    generations: int = 20
+    robust_population: int = 12  # the robust tuning scores each candidate on 12 plants
+    robust_generations: int = 12
     seed: int = 1
     voltage_limit: float = 9.0  # [V] tuning penalty (the paper's step peaks near 8 V)
     eval_ropes: tuple[float, ...] = (0.8, 0.9, 1.0, 1.1, 1.2)  # [m] robustness evaluation grid
@@ -76,7 +78,8 @@ class ReportSettings:
 
 
 FULL = ReportSettings()
-QUICK = ReportSettings(duration=3.0, dt=5e-3, population=6, generations=1, eval_ropes=(0.8, 1.2),
+QUICK = ReportSettings(duration=3.0, dt=5e-3, population=6, generations=1, robust_population=5,
+                       robust_generations=1, eval_ropes=(0.8, 1.2),
                        eval_masses=(2.24,), eval_deadbands=(0.0, 1.0))  # a smoke run, not results
 
 
@@ -142,9 +145,12 @@ def _simulate(label: str, sc: Scenario) -> Run:
 
 
 def _tune(problem: TuningProblem, st: ReportSettings, label: str, quiet: bool) -> TuningResult:
-    progress = Progress(f"results: tune {label}", st.generations, enabled=not quiet)
+    robust = problem.robust is not Robust.NOMINAL
+    pop = st.robust_population if robust else st.population
+    gens = st.robust_generations if robust else st.generations
+    progress = Progress(f"results: tune {label}", gens, enabled=not quiet)
     try:
-        return tune(problem, population=st.population, generations=st.generations, seed=st.seed, progress=progress)
+        return tune(problem, population=pop, generations=gens, seed=st.seed, progress=progress)
     finally:
         progress.close()
 
@@ -418,7 +424,8 @@ def write_report(out: Path, st: ReportSettings, *, quiet: bool = False, command:
         f"Robust: `--robust worst`, the worst fitness over {len(tuning_plants)} plants (the robust set): rope "
         + ", ".join(f"{crane.l * f:g}" for f in ROPE_SCALES) + " m, payload "
         + ", ".join(f"{v:g}" for v in sorted({LIGHT_PAYLOAD, crane.mp})) + " kg, deadband "
-        + ", ".join(f"{v:g}" for v in DEADBANDS) + " V, with the limits set to the paper's gains' worst residual "
+        + ", ".join(f"{v:g}" for v in DEADBANDS) + f" V (population {st.robust_population}, "
+        f"{st.robust_generations} generations), with the limits set to the paper's gains' worst residual "
         f"swing ({np.max(paper_worst.residual_swing):.4f} rad) and worst TV(u) "
         f"({np.max(paper_worst.chattering):.4g} V) over that set. The controller's model stays the nominal crane.",
         "",
@@ -448,7 +455,8 @@ def write_report(out: Path, st: ReportSettings, *, quiet: bool = False, command:
     doc.add(
         "## Settings and runtime",
         "",
-        f"- seed {st.seed}, population {st.population}, {st.generations} generations after the initial one, "
+        f"- seed {st.seed}, population {st.population}, {st.generations} generations after the initial one "
+        f"(robust: {st.robust_population}, {st.robust_generations}), "
         f"differential evolution (scipy, best1bin, mutation 0.5-1, recombination 0.7) in log10 of each gain "
         f"within the default bounds of `ftsm_crane_sim.tuning.DEFAULT_BOUNDS`;",
         f"- voltage limit {st.voltage_limit:g} V; objective {obj.describe()};",

@@ -50,7 +50,6 @@ WEAK_TOL = 0.5  # relative standard error above which a parameter is not identif
 STOP_SPEEDS = 3.0  # Stribeck velocities: closer to rest than this counts as stopping
 FIRST_HORIZON = 1.0  # [s] of the first fit; then doubled up to the whole recording
 DEADBAND_LEVELS = 200  # candidate deadbands scanned at most
-UNIFORM_TOL = 0.1  # a sample may lie this share of a period off its slot (stamps of a mapped MCU clock)
 Z95 = 1.959963984540054  # two-sided 95 % normal quantile
 
 
@@ -141,14 +140,17 @@ def recording_from_columns(columns: Mapping[str, npt.ArrayLike], *, source: str 
     if not all(np.all(np.isfinite(v)) for v in c.values()):
         raise ValueError(f"recording {source} holds non-finite values; cut the run to its finite part")
     steps = np.diff(c["t"])
-    dt = float(np.median(steps))
-    slots = np.rint(steps / dt) if dt > 0.0 else steps
-    if not dt > 0.0 or np.any(slots < 1) or np.max(np.abs(steps - slots * dt)) > UNIFORM_TOL * dt:
-        raise ValueError(
-            f"recording {source} is not sampled on one period (median {dt:g} s; samples off their slot by up to "
-            f"{np.max(np.abs(steps - slots * dt)):g} s): replay needs one sample per control period, gaps allowed; "
-            "record in lockstep or cut out the irregular part"
-        )
+    # The period: the median step to the microsecond (stamps of epoch seconds carry 0.2 us of float
+    # rounding). Each sample goes to its nearest slot of that grid, one sample a slot: a bridge maps
+    # the MCU's clock onto the host's, its stamps jitter and a re-synchronisation may bunch them.
+    dt = round(float(np.median(steps)) * 1e6) / 1e6
+    if not dt > 0.0 or np.any(steps <= 0.0):
+        raise ValueError(f"recording {source}: its times must increase (median step {dt:g} s); replay needs "
+                         "one sample per control period, gaps allowed")
+    k = np.arange(n)
+    slot = np.rint((c["t"] - c["t"][0]) / dt)
+    slot = np.maximum.accumulate(slot - k) + k  # strictly increasing: a bunched sample takes the next slot
+    slots = np.diff(slot)
     # Samples lost on the way (a loaded recorder, a noisy link) leave slots: the command in force is
     # held over them, as the MCU holds it, and they take no part in the fit.
     idx = np.concatenate(([0], np.cumsum(slots.astype(np.int64))))
@@ -286,7 +288,7 @@ def identify(
     options: PlantOptions | None = None,
     start: Mapping[str, float] | None = None,
     substeps: int = 1,
-    max_evaluations: int = 400,
+    max_evaluations: int = 150,
     initial: bool = True,
 ) -> Identification:
     """Fit `names` (keys of FITTABLE) to the recording, from `crane`/`options` (the known rest)."""

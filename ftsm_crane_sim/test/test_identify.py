@@ -114,8 +114,8 @@ def test_unknown_names_and_irregular_recordings_are_refused() -> None:
         identify(_recorded(res), ["rope"])
     cols = res.columns()
     t = cols["t"].copy()
-    t[50:] += 0.0007  # off the sampling grid by a third of a period
-    with pytest.raises(ValueError, match="not sampled on one period"):
+    t[50] = t[49]  # time stands still
+    with pytest.raises(ValueError, match="times must increase"):
         recording_from_columns({**cols, "t": t})
 
 
