@@ -70,6 +70,7 @@ class ReportSettings:
     generations: int = 20
     robust_population: int = 12  # the robust tuning scores each candidate on 12 plants
     robust_generations: int = 12
+    goal_spread: float = 0.3  # [decades] initial population of the goal tunings around the paper's gains
     seed: int = 1
     voltage_limit: float = 9.0  # [V] tuning penalty (the paper's step peaks near 8 V)
     eval_ropes: tuple[float, ...] = (0.8, 0.9, 1.0, 1.1, 1.2)  # [m] robustness evaluation grid
@@ -144,13 +145,14 @@ def _simulate(label: str, sc: Scenario) -> Run:
     return run_from_columns(label, simulate(sc).columns(), source="simulated")
 
 
-def _tune(problem: TuningProblem, st: ReportSettings, label: str, quiet: bool) -> TuningResult:
+def _tune(problem: TuningProblem, st: ReportSettings, label: str, quiet: bool,
+          spread: float | None = None) -> TuningResult:
     robust = problem.robust is not Robust.NOMINAL
     pop = st.robust_population if robust else st.population
     gens = st.robust_generations if robust else st.generations
     progress = Progress(f"results: tune {label}", gens, enabled=not quiet)
     try:
-        return tune(problem, population=pop, generations=gens, seed=st.seed, progress=progress)
+        return tune(problem, population=pop, generations=gens, seed=st.seed, progress=progress, spread=spread)
     finally:
         progress.close()
 
@@ -348,8 +350,15 @@ def write_report(out: Path, st: ReportSettings, *, quiet: bool = False, command:
                             objective=Objective.paper())
     itse_only = _tune(itse_pb, st, "ftsm ITSE only", quiet)
     write_result(itse_only, out / "tuned_ftsm_itse.yaml")
+    pe_f = paper_eval["ftsm"]
+    goal_pb = TuningProblem(scenario=replace(base, controller=paper["ftsm"]), voltage_limit=st.voltage_limit,
+                            objective=Objective.paper(), residual_swing_limit=float(pe_f.residual_swing[0, 0]),
+                            chattering_limit=float(pe_f.chattering[0, 0]))
+    goal = _tune(goal_pb, st, "ftsm goal", quiet, spread=st.goal_spread)
+    write_result(goal, out / "tuned_ftsm_goal.yaml")
     doc.add(_gains_table([("FTSM paper", paper["ftsm"]), ("FTSM tuned", tuned["ftsm"].config),
-                          ("FTSM tuned, ITSE only", itse_only.config), ("TSM paper", paper["tsm"]),
+                          ("FTSM goal", goal.config), ("FTSM tuned, ITSE only", itse_only.config),
+                          ("TSM paper", paper["tsm"]),
                           ("TSM tuned", tuned["tsm"].config), ("SMC paper", paper["smc"]),
                           ("SMC tuned", tuned["smc"].config)]))
     rows: list[tuple[str, Metrics]] = []
@@ -357,6 +366,7 @@ def write_report(out: Path, st: ReportSettings, *, quiet: bool = False, command:
         runs = [_simulate(f"{law.upper()} paper", replace(base, controller=paper[law])),
                 _simulate(f"{law.upper()} tuned", replace(base, controller=tuned[law].config))]
         if law == "ftsm":
+            runs.append(_simulate("FTSM goal", replace(base, controller=goal.config)))
             runs.append(_simulate("FTSM tuned, ITSE only", replace(base, controller=itse_only.config)))
         plot_compare(runs, out / f"tuned_{law}.png", title=f"{law.upper()}: paper vs tuned gains, step to 1.5 m")
         rows += [(r.label, r.metrics()) for r in runs]
@@ -375,7 +385,13 @@ def write_report(out: Path, st: ReportSettings, *, quiet: bool = False, command:
                  f"TV(u) {s_.chattering:.3g} V, residual swing {_fmt(s_.residual_swing, '.4f')} rad: what the "
                  "crane objective and its limits prevent.")
     doc.add("What changed, step to 1.5 m (paper → tuned):", "", *lines, "",
-            _goal_line("Nominal plant", paper_eval["ftsm"], tuned["ftsm"].best))
+            "\"FTSM goal\" aims at the goal directly: ITSE alone (`--objective paper`) under the limits residual "
+            "swing and TV(u) ≤ the paper's gains', initial population within ±"
+            f"{st.goal_spread:g} decades of the paper's gains (`--spread {st.goal_spread:g}`), where candidates "
+            "that meet such tight limits are.", "",
+            _goal_line("Nominal plant, FTSM tuned (crane objective)", paper_eval["ftsm"], tuned["ftsm"].best),
+            "",
+            _goal_line("Nominal plant, FTSM goal", paper_eval["ftsm"], goal.best))
     for law in LAWS:
         doc.add(f"![{law} tuned](tuned_{law}.png)")
     table, front = pareto_table(tuned["ftsm"])
@@ -399,16 +415,16 @@ def write_report(out: Path, st: ReportSettings, *, quiet: bool = False, command:
                                          variants=tuning_plants),
                            [[getattr(paper["ftsm"].gains, n) for n in TUNABLE[Law.FTSM]]])
     robust_pb = TuningProblem(scenario=replace(base, controller=paper["ftsm"]), robust=Robust.WORST,
-                              variants=tuning_plants, voltage_limit=st.voltage_limit,
+                              variants=tuning_plants, voltage_limit=st.voltage_limit, objective=Objective.paper(),
                               residual_swing_limit=float(np.max(paper_worst.residual_swing)),
                               chattering_limit=float(np.max(paper_worst.chattering)))
-    robust = _tune(robust_pb, st, "ftsm robust", quiet)
+    robust = _tune(robust_pb, st, "ftsm robust", quiet, spread=st.goal_spread)
     write_result(robust, out / "tuned_ftsm_robust.yaml")
     nominal_on_set = evaluate(replace(robust_pb, residual_swing_limit=None, chattering_limit=None),
-                              [[tuned["ftsm"].gains[n] for n in TUNABLE[Law.FTSM]]])
+                              [[goal.gains[n] for n in TUNABLE[Law.FTSM]]])
     eval_plants = plant_variants(crane, options, rope_lengths=st.eval_ropes, payload_masses=st.eval_masses,
                                  deadbands=st.eval_deadbands)
-    sets = [("FTSM paper", paper["ftsm"]), ("FTSM nominal tuning", tuned["ftsm"].config),
+    sets = [("FTSM paper", paper["ftsm"]), ("FTSM nominal tuning", goal.config),
             ("FTSM robust tuning", robust.config)]
     evals = [_evaluate_on_plants(label, cfg, base, eval_plants) for label, cfg in sets]
     _plot_robustness(evals, eval_plants, out / "robust.png")
@@ -420,7 +436,8 @@ def write_report(out: Path, st: ReportSettings, *, quiet: bool = False, command:
     doc.add(
         "## 3. Robust tuning against nominal tuning",
         "",
-        f"Both FTSM, same objective as section 2. Nominal: the nominal plant only (section 2's \"FTSM tuned\"). "
+        f"Both FTSM, tuned as \"FTSM goal\" of section 2 (worst-case ITSE under the limits, population around "
+        "the paper's gains). Nominal: the nominal plant only (section 2's \"FTSM goal\"). "
         f"Robust: `--robust worst`, the worst fitness over {len(tuning_plants)} plants (the robust set): rope "
         + ", ".join(f"{crane.l * f:g}" for f in ROPE_SCALES) + " m, payload "
         + ", ".join(f"{v:g}" for v in sorted({LIGHT_PAYLOAD, crane.mp})) + " kg, deadband "
@@ -431,7 +448,9 @@ def write_report(out: Path, st: ReportSettings, *, quiet: bool = False, command:
         "",
         _set_table([("FTSM paper", paper_worst), ("FTSM nominal tuning", nominal_on_set),
                     ("FTSM robust tuning", robust.best)]),
-        _goal_line("Worst case of the robust set", paper_worst, robust.best),
+        _goal_line("Worst case of the robust set, FTSM robust tuning", paper_worst,
+                   evaluate(replace(robust_pb, residual_swing_limit=None, chattering_limit=None),
+                            [[robust.gains[n] for n in TUNABLE[Law.FTSM]]])),
         "",
         f"Evaluated on {len(eval_plants)} plants (rope " + ", ".join(f"{v:g}" for v in st.eval_ropes)
         + " m × payload " + ", ".join(f"{v:g}" for v in st.eval_masses) + " kg × deadband "
@@ -461,7 +480,8 @@ def write_report(out: Path, st: ReportSettings, *, quiet: bool = False, command:
         f"within the default bounds of `ftsm_crane_sim.tuning.DEFAULT_BOUNDS`;",
         f"- voltage limit {st.voltage_limit:g} V; objective {obj.describe()};",
         "- tuned parameter files, loadable by `ftsm-crane simulate --params FILE` and the controller node: "
-        + ", ".join(f"[`tuned_{n}.yaml`](tuned_{n}.yaml)" for n in (*LAWS, "ftsm_itse", "ftsm_robust")) + ";",
+        + ", ".join(f"[`tuned_{n}.yaml`](tuned_{n}.yaml)" for n in (*LAWS, "ftsm_goal", "ftsm_itse", "ftsm_robust"))
+        + ";",
         f"- generated in {elapsed:.0f} s on {os.cpu_count()} CPU(s) ({platform.machine()}, Python "
         f"{platform.python_version()}), shared with other work, so timings vary.",
     )

@@ -105,6 +105,9 @@ def register(sub: Any) -> None:
                    help="nominal: the run's plant only (paper); worst/mean: worst case or mean over plant "
                         "variations (rope +-20 %%, payload, deadband, unless given below; with a --plant-from "
                         "JSON, its confidence box)")
+    p.add_argument("--spread", type=float, metavar="DECADES",
+                   help="initial population within start x 10^(+-DECADES) instead of the whole bounds "
+                        "(for tight limits the start already meets)")
     p.add_argument("--pareto", action="store_true",
                    help="print and plot the front of ITSE vs TV(u) vs residual swing of every candidate scored")
     p.add_argument("--pick", type=int, metavar="N",
@@ -303,7 +306,7 @@ def run(args: argparse.Namespace) -> int:
     t0 = time.perf_counter()
     try:
         result = tune(problem, population=args.population, generations=args.generations, seed=args.seed,
-                      fitness_threshold=args.fitness_threshold, progress=progress)
+                      fitness_threshold=args.fitness_threshold, progress=progress, spread=args.spread)
     finally:
         progress.close()
     elapsed = time.perf_counter() - t0

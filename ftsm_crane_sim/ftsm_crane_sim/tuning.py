@@ -433,8 +433,12 @@ def tune(
     seed: int = 0,
     fitness_threshold: float | None = None,
     progress: Callable[[Generation], None] | None = None,
+    spread: float | None = None,
 ) -> TuningResult:
-    """Differential evolution from the problem's start gains; deterministic for a given seed."""
+    """Differential evolution from the problem's start gains; deterministic for a given seed.
+
+    The initial population covers the bounds, or with `spread` [decades] only start x 10^(+-spread)
+    within them: near gains that already meet tight limits, where feasible candidates are."""
     from scipy.optimize import differential_evolution
     from scipy.stats import qmc
 
@@ -453,7 +457,13 @@ def tune(
         if not b[0] <= v <= b[1]:
             raise ValueError(f"start gain {n}={v:g} lies outside its bounds {b[0]:g}..{b[1]:g}; widen the bounds")
     init_rng, de_rng = (np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(2))
-    init = qmc.scale(qmc.LatinHypercube(d=len(names), rng=init_rng).random(population), lo, hi)
+    if spread is not None and not (math.isfinite(spread) and spread > 0.0):
+        raise ValueError(f"spread must be a positive number of decades, got {spread!r}")
+    ilo, ihi = lo, hi
+    if spread is not None:
+        ilo = np.maximum(lo, np.log10(start) - spread)
+        ihi = np.minimum(hi, np.log10(start) + spread)
+    init = qmc.scale(qmc.LatinHypercube(d=len(names), rng=init_rng).random(population), ilo, ihi)
     log_start = np.log10(start)
     init[0] = log_start
 

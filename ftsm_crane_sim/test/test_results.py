@@ -18,7 +18,7 @@ def test_quick_report_writes_every_figure_and_parameter_file_it_cites(tmp_path: 
     text = (out / "README.md").read_text()
     images = re.findall(r"!\[[^\]]*\]\(([^)]+)\)", text)
     links = re.findall(r"\[`([^`]+\.yaml)`\]", text)
-    assert len(images) >= 8 and len(links) == 5
+    assert len(images) >= 8 and len(links) == 6
     for name in images:
         assert (out / name).stat().st_size > 10_000, name
     for name in links:
