@@ -107,8 +107,20 @@ class Experiment:
         return compute_metrics(r.t, r.x, r.theta, r.x_dot, r.u, r.x_ref, target=TARGET, start=float(r.x[0]))
 
 
+SMOOTH = 0.02  # [s] moving average of the recorded velocities for peak speed and swing rate
+
+
+def _smooth(v: F64, dt: float) -> F64:
+    """A centred SMOOTH-long moving average: the bridge's velocities are differences of ADC counts."""
+    k = max(1, int(round(SMOOTH / dt)))
+    return np.convolve(v, np.ones(k) / k, mode="same") if len(v) > k else v
+
+
 def figures(exps: Sequence[Experiment]) -> dict[str, float]:
-    """The paper's experiment figures computed from the runs (keys as PAPER, plus ISE/ITSE per law)."""
+    """The paper's experiment figures computed from the runs (keys as PAPER, plus ISE/ITSE per law).
+
+    Peak speed and swing rate from the recorded velocities averaged over SMOOTH; voltages are the
+    commanded ones (the drive clips them at plant.u_sat)."""
     by = {(e.law, e.reference): e for e in exps}
     out: dict[str, float] = {}
     for law in LAWS:
@@ -118,13 +130,14 @@ def figures(exps: Sequence[Experiment]) -> dict[str, float]:
             out[f"{law}_ise"] = m.ise
             out[f"{law}_itse"] = m.itse
             if law == "ftsm":
-                out["peak_speed"] = m.peak_speed
+                r = by[(law, ReferenceKind.STEP)].run
+                out["peak_speed"] = float(np.max(np.abs(_smooth(r.x_dot, float(np.median(np.diff(r.t)))))))
                 out["peak_swing"] = m.peak_swing
                 out["residual_swing"] = m.residual_swing
     if ("ftsm", ReferenceKind.TRAPEZOID) in by:
         r = by[("ftsm", ReferenceKind.TRAPEZOID)].run
         out["trapezoid_swing_max"] = float(np.max(np.abs(r.theta)))
-        out["trapezoid_rate_max"] = float(np.max(np.abs(r.theta_dot)))
+        out["trapezoid_rate_max"] = float(np.max(np.abs(_smooth(r.theta_dot, float(np.median(np.diff(r.t)))))))
         out["trapezoid_u_min"] = float(np.min(r.u))
         out["trapezoid_u_max"] = float(np.max(r.u))
         out["trapezoid_arrival"] = float(r.t[np.argmax(np.abs(r.x - TARGET) <= 0.02 * TARGET)])
@@ -364,7 +377,7 @@ def comparison_rows(figs: Mapping[str, float]) -> list[tuple[str, str, str, str]
     def near(key: str, label: str, spec: str, unit: str, tol: float) -> None:
         v = figs.get(key, math.nan)
         ok = math.isfinite(v) and abs(v - PAPER[key]) <= tol
-        rows.append((label, f"{format(PAPER[key], spec)}{unit}", f"{_cell(v, spec)}{unit}",
+        rows.append((label, f"{format(PAPER[key], spec)}{unit}", _cell(v, spec) + (unit if math.isfinite(v) else ""),
                      "yes" if ok else f"no (±{tol:g}{unit})"))
 
     for law in LAWS:
@@ -375,16 +388,20 @@ def comparison_rows(figs: Mapping[str, float]) -> list[tuple[str, str, str, str]
     rows.append(("step: FTSM residual swing", f"{math.degrees(PAPER['residual_swing']):.2g}°",
                  f"{_cell(math.degrees(rs), '.2g')}°", "yes" if math.isfinite(rs) and rs <= 2 * PAPER["residual_swing"]
                  else "no (≤ 2 × paper)"))
-    order = sorted(LAWS, key=lambda law: figs.get(f"{law}_settling", math.inf))
+    def settle(law: str) -> float:
+        v = figs.get(f"{law}_settling", math.nan)
+        return v if math.isfinite(v) else math.inf  # not settled: last
+
+    order = sorted(LAWS, key=settle)
     rows.append(("step: settling order", "FTSM, TSM, SMC", ", ".join(x.upper() for x in order),
                  "yes" if order == list(LAWS) else "no"))
-    for key, label, unit, f in (("trapezoid_swing_max", "trapezoid: max |swing|", "°", math.degrees),
-                                ("trapezoid_rate_max", "trapezoid: max |swing rate|", "°/s", math.degrees)):
+    for key, label, unit, f in (("trapezoid_swing_max", "trapezoid: max \\|swing\\|", "°", math.degrees),
+                                ("trapezoid_rate_max", "trapezoid: max \\|swing rate\\|", "°/s", math.degrees)):
         v = figs.get(key, math.nan)
         rows.append((label, f"< {f(PAPER[key]):.3g}{unit}", f"{_cell(f(v), '.3g')}{unit}",
                      "yes" if v < PAPER[key] else "no"))
     lo, hi = figs.get("trapezoid_u_min", math.nan), figs.get("trapezoid_u_max", math.nan)
-    rows.append(("trapezoid: voltage range", "-2 to 4 V", f"{_cell(lo, '.2f')} to {_cell(hi, '.2f')} V",
+    rows.append(("trapezoid: commanded voltage range", "-2 to 4 V", f"{_cell(lo, '.2f')} to {_cell(hi, '.2f')} V",
                  "yes" if lo >= PAPER["trapezoid_u_min"] and hi <= PAPER["trapezoid_u_max"] else "no"))
     for metric in ("ise", "itse"):
         vals = {law: figs.get(f"{law}_{metric}", math.nan) for law in LAWS}
@@ -455,8 +472,11 @@ def reproduce_experiments(out: Path, *, params_file: Path | None = None, in_proc
         f"Plant: the lab crane preset [`{pf.name}`](../../ftsm_crane_sim/config/lab_crane.yaml) "
         "(its header says how its constants were fitted to the paper's experiment figures); controllers: the "
         "shipped parameter files (Tables 1 and 2), their model Table 1. Each run: 1.5 m from rest, "
-        f"{duration:g} s from the first command. Figures computed from the recorded values by "
-        "`ftsm_crane_sim.experiments.figures`.",
+        f"{duration:g} s from the move's command. Figures computed from the recorded values by "
+        f"`ftsm_crane_sim.experiments.figures` (peak speed and swing rate: the recorded velocities averaged over "
+        f"{SMOOTH * 1e3:g} ms; voltages: commanded, which the drive clips at {params.get('plant.u_sat', 10.0):.3g} V). "
+        "Tolerances of the \"agrees?\" column: settling ±0.5 s, speed ±0.1 m/s, swing ±0.03 rad, residual swing "
+        "at most twice the paper's, bounds and orders as stated.",
         "",
         "| quantity | paper (experiment) | this project | agrees? |",
         "|---|---|---|---|",

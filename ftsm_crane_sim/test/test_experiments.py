@@ -51,7 +51,7 @@ def test_figures_and_the_comparison_table_are_computed_from_the_runs() -> None:
     assert f["trapezoid_u_min"] == -1.0 and f["trapezoid_u_max"] == 3.0
     rows = {r[0]: r for r in comparison_rows(f)}
     assert rows["step: settling order"][2] == "FTSM, TSM, SMC" and rows["step: settling order"][3] == "yes"
-    assert rows["trapezoid: voltage range"][3] == "yes"
+    assert rows["trapezoid: commanded voltage range"][3] == "yes"
     assert rows["step: FTSM settling (2 % band)"][1] == "5.00 s"
 
 

@@ -260,3 +260,13 @@ def test_cli_plant_from_identify_json_tunes_on_its_confidence_box(tmp_path: Path
     text = capsys.readouterr().out
     assert "l=0.8402, mp=1.961" in text and "centre" in text  # the box's corners, value -+ 1.96 stderr
     assert "robust worst (5 plant(s))" in out.read_text()
+
+
+def test_spread_keeps_the_initial_population_near_the_start() -> None:
+    pb = _tiny_problem()
+    r = tune(pb, population=6, generations=1, seed=3, spread=0.1)
+    first = r.archive.gains[:6]
+    ratio = np.log10(first / pb.start)
+    assert np.all(np.abs(ratio) <= 0.1 + 1e-12)
+    with pytest.raises(ValueError, match="spread must be a positive number of decades"):
+        tune(pb, population=6, generations=1, spread=0.0)
