@@ -69,7 +69,7 @@ class ReportSettings:
     population: int = 16
     generations: int = 20
     robust_population: int = 12  # the robust tuning scores each candidate on 12 plants
-    robust_generations: int = 12
+    robust_generations: int = 20
     goal_spread: float = 0.3  # [decades] initial population of the goal tunings around the paper's gains
     seed: int = 1
     voltage_limit: float = 9.0  # [V] tuning penalty (the paper's step peaks near 8 V)
@@ -189,7 +189,7 @@ def _goal_line(where: str, paper: Evaluation, tuned: Evaluation) -> str:
     """Does tuned FTSM beat the paper on ITSE with no more residual swing and no more TV(u)?"""
     (pi, pt, pr), (ti, tt, tr) = _worst(paper), _worst(tuned)
     met = ti < pi and tr <= pr and tt <= pt
-    return (f"**Goal ({where.lower()}): {'met' if met else 'NOT met'}.** Tuned FTSM against the paper's gains: "
+    return (f"**Goal ({where}): {'met' if met else 'NOT met'}.** Tuned FTSM against the paper's gains: "
             f"ITSE {ti:.4g} vs {pi:.4g} ({'lower' if ti < pi else 'not lower'}), residual swing {tr:.4f} vs "
             f"{pr:.4f} rad ({'no more' if tr <= pr else 'more'}), TV(u) {tt:.4g} vs {pt:.4g} V "
             f"({'no more' if tt <= pt else 'more'}).")
@@ -420,8 +420,7 @@ def write_report(out: Path, st: ReportSettings, *, quiet: bool = False, command:
                               chattering_limit=float(np.max(paper_worst.chattering)))
     robust = _tune(robust_pb, st, "ftsm robust", quiet, spread=st.goal_spread)
     write_result(robust, out / "tuned_ftsm_robust.yaml")
-    nominal_on_set = evaluate(replace(robust_pb, residual_swing_limit=None, chattering_limit=None),
-                              [[goal.gains[n] for n in TUNABLE[Law.FTSM]]])
+    nominal_on_set = evaluate(robust_pb, [[goal.gains[n] for n in TUNABLE[Law.FTSM]]])
     eval_plants = plant_variants(crane, options, rope_lengths=st.eval_ropes, payload_masses=st.eval_masses,
                                  deadbands=st.eval_deadbands)
     sets = [("FTSM paper", paper["ftsm"]), ("FTSM nominal tuning", goal.config),
@@ -448,9 +447,7 @@ def write_report(out: Path, st: ReportSettings, *, quiet: bool = False, command:
         "",
         _set_table([("FTSM paper", paper_worst), ("FTSM nominal tuning", nominal_on_set),
                     ("FTSM robust tuning", robust.best)]),
-        _goal_line("Worst case of the robust set, FTSM robust tuning", paper_worst,
-                   evaluate(replace(robust_pb, residual_swing_limit=None, chattering_limit=None),
-                            [[robust.gains[n] for n in TUNABLE[Law.FTSM]]])),
+        _goal_line("Worst case of the robust set, FTSM robust tuning", paper_worst, robust.best),
         "",
         f"Evaluated on {len(eval_plants)} plants (rope " + ", ".join(f"{v:g}" for v in st.eval_ropes)
         + " m × payload " + ", ".join(f"{v:g}" for v in st.eval_masses) + " kg × deadband "

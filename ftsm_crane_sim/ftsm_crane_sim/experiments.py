@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import math
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -301,6 +302,8 @@ def run_on_hardware_path(params_file: Path, law: str, reference: ReferenceKind, 
     fhs = {k: open(p, "wb") for k, p in logs.items()}
     procs: dict[str, subprocess.Popen[bytes]] = {}
     bag = work / "bag"
+    if bag.exists():  # this run's own output of an earlier call (the recorder never overwrites a bag)
+        shutil.rmtree(bag)
     link = work / "mcu"
     context = rclpy.Context()
     rclpy.init(context=context, domain_id=int(env.get("ROS_DOMAIN_ID", "0")))
