@@ -1,20 +1,19 @@
-# Tuned by `ftsm-crane tune`: law ftsm, robust worst (12 plant(s)), seed 1, population 24, 30 generations.
-# Tuning run: step 0 -> 1.5 m, 10 s at 0.001 s. Fitness (ITSE + penalties): start 0.84116, tuned 0.581263.
-# Voltage limit 9 V.
-# Chattering weight 0.0001 per volt of total variation of u.
+# Tuned by `ftsm-crane tune`: law ftsm, robust worst (12 plant(s)), seed 1, population 12, 20 generations.
+# Tuning run: step 0 -> 1.5 m, 10 s at 0.001 s. Fitness (1 x ITSE + penalties): start 0.839461, tuned 0.839461.
+# Limits: voltage 9 V, residual swing 0.00850131 rad, TV(u) 1890.2 V.
 ftsm_controller:
   ros__parameters:
     law: ftsm
-    alpha1: 0.19142666799423777
-    alpha2: 0.03587775579333252
-    beta1: 4.691480120225833
-    beta2: 0.017057411296165188
+    alpha1: 1.75
+    alpha2: 0.01
+    beta1: 0.8
+    beta2: 0.4
     q1: 9
     p1: 11
     q2: 7
     p2: 9
-    k1: 4.915580809313118
-    k2: 3.1535201870937186
+    k1: 6.8
+    k2: 5.4
     eta: 0.5
     K: 1.0
     switching: sgn

@@ -1,0 +1,33 @@
+# Tuned by `ftsm-crane tune`: law ftsm, robust nominal (1 plant(s)), seed 1, population 16, 20 generations.
+# Tuning run: step 0 -> 1.5 m, 10 s at 0.001 s. Fitness (1 x ITSE + penalties): start 0.561062, tuned 0.491895.
+# Limits: voltage 9 V, residual swing 0.00714527 rad, TV(u) 1890.2 V.
+ftsm_controller:
+  ros__parameters:
+    law: ftsm
+    alpha1: 2.432805198170545
+    alpha2: 0.002275100876701252
+    beta1: 1.018905342864729
+    beta2: 0.32717075476716817
+    q1: 9
+    p1: 11
+    q2: 7
+    p2: 9
+    k1: 10.548418026643972
+    k2: 7.732062673279678
+    eta: 0.5
+    K: 1.0
+    switching: sgn
+    phi: 0.05
+    model:
+      mp: 2.24
+      mc: 2.7
+      l: 1.0
+      g: 9.8065
+      kT: 0.05
+      kb: 0.05
+      Ra: 0.8
+      r: 0.01
+    u_max: 10.0
+    theta_max: 1.0
+    singularity_margin: 0.05
+    e_floor: 1.0e-05

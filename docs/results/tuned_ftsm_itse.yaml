@@ -1,0 +1,33 @@
+# Tuned by `ftsm-crane tune`: law ftsm, robust nominal (1 plant(s)), seed 1, population 16, 20 generations.
+# Tuning run: step 0 -> 1.5 m, 10 s at 0.001 s. Fitness (1 x ITSE + penalties): start 0.561062, tuned 0.381681.
+# Limits: voltage 9 V.
+ftsm_controller:
+  ros__parameters:
+    law: ftsm
+    alpha1: 0.03583218199946035
+    alpha2: 0.004045337381571759
+    beta1: 4.418064985522929
+    beta2: 0.03479912024166412
+    q1: 9
+    p1: 11
+    q2: 7
+    p2: 9
+    k1: 1.67739618446524
+    k2: 1.087225908657478
+    eta: 0.5
+    K: 1.0
+    switching: sgn
+    phi: 0.05
+    model:
+      mp: 2.24
+      mc: 2.7
+      l: 1.0
+      g: 9.8065
+      kT: 0.05
+      kb: 0.05
+      Ra: 0.8
+      r: 0.01
+    u_max: 10.0
+    theta_max: 1.0
+    singularity_margin: 0.05
+    e_floor: 1.0e-05
