@@ -12,8 +12,10 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, fields
 
+from ftsm_crane_bridge.errors import BridgeError
 from ftsm_crane_bridge.link import LinkConfig, ReceivedSample
 from ftsm_crane_bridge.protocol import StatusFlags
+from ftsm_crane_bridge.watchdog import DEFAULT_TIMEOUT_US
 from ftsm_crane_control.estimation import VelocityEstimator
 from ftsm_crane_control.interface import CART_JOINT, SWING_JOINT
 from ftsm_crane_sim.sensors import Potentiometer, SensorOptions
@@ -57,23 +59,28 @@ class BridgeSettings:
         for name, unit in (("cart_gain", "counts per metre"), ("swing_gain", "counts per radian")):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v != 0.0):
-                raise ValueError(f"{name} must be a finite, non-zero number of {unit} (zeta1 of eq. 41; "
+                raise BridgeError(f"{name} must be a finite, non-zero number of {unit} (zeta1 of eq. 41; "
                                  f"`ftsm-crane calibrate` fits it), got {v!r}")
         for name in ("cart_offset", "swing_offset"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v)):
-                raise ValueError(f"{name} must be a finite number of counts (zeta2 of eq. 41), got {v!r}")
+                raise BridgeError(f"{name} must be a finite number of counts (zeta2 of eq. 41), got {v!r}")
         link = self.link_config  # validates the serial settings and timers
+        watchdog_s = DEFAULT_TIMEOUT_US * 1e-6
+        if self.command_timeout >= watchdog_s:
+            raise BridgeError(
+                f"command_timeout={self.command_timeout} s must be below the MCU's command watchdog "
+                f"({watchdog_s * 1e3:g} ms), so the bridge sends 0 V before the MCU trips; e.g. 0.04")
         fc = self.velocity_cutoff_hz
         nyquist = 0.5e6 / link.sample_period_us
         if not (isinstance(fc, (int, float)) and math.isfinite(fc) and 0.0 < fc < nyquist):
-            raise ValueError(f"velocity_cutoff_hz must be in (0, {nyquist:g}) Hz, below the Nyquist frequency "
+            raise BridgeError(f"velocity_cutoff_hz must be in (0, {nyquist:g}) Hz, below the Nyquist frequency "
                              f"of the {link.sample_period_us} µs sampling, got {fc!r}")
         for name in ("cart_joint", "swing_joint"):
             if not isinstance(getattr(self, name), str) or not getattr(self, name).strip():
-                raise ValueError(f"{name} must be a non-empty joint name")
+                raise BridgeError(f"{name} must be a non-empty joint name")
         if self.cart_joint == self.swing_joint:
-            raise ValueError(f"cart_joint and swing_joint must differ, both are {self.cart_joint!r}")
+            raise BridgeError(f"cart_joint and swing_joint must differ, both are {self.cart_joint!r}")
 
     @property
     def link_config(self) -> LinkConfig:

@@ -57,8 +57,9 @@ from ftsm_crane_control.ros_params import (
     side_pub_events,
     specs_from_dataclass,
 )
+from ftsm_crane_control.schema import Schema
 
-__all__ = ["BridgeNodeSettings", "BRIDGE_SPECS", "build_bridge", "BridgeNode", "main"]
+__all__ = ["BridgeNodeSettings", "BRIDGE_SPECS", "BRIDGE_SCHEMA", "build_bridge", "BridgeNode", "main"]
 
 NODE_NAME = "serial_bridge"
 _LOG_THROTTLE = 1.0  # [s]
@@ -91,7 +92,8 @@ _TABLE: dict[str, Range | str] = {
     "swing_joint": "JointState name of the swing [rad, rad/s]",
     "voltage_min": (-32.768, 32.767, "lowest voltage forwarded [V]; below is clamped"),
     "voltage_max": (-32.768, 32.767, "highest voltage forwarded [V]; above is clamped"),
-    "command_timeout": (0.0, 10.0, "no voltage_cmd for this long: 0 V is sent [s]"),
+    "command_timeout": (0.0, 10.0, "no voltage_cmd for this long: 0 V is sent [s]; below the MCU's "
+                                   "50 ms command watchdog"),
     "late_threshold": (0.0, 10.0, "a sample received later than this after it was taken counts as late [s]"),
     "hello_interval": (0.0, 10.0, "HELLO repeat until the MCU answers [s]"),
     "handshake_timeout": (0.0, 600.0, "no MCU HELLO for this long: close and reopen the port [s]"),
@@ -111,10 +113,13 @@ BRIDGE_SPECS: tuple[ParamSpec, ...] = (
 
 
 def build_bridge(values: Mapping[str, Any]) -> tuple[BridgeSettings, BridgeNodeSettings]:
-    """Validated settings from flat parameter values; ValueError says which value is wrong."""
+    """Validated settings from flat parameter values; BridgeError says which value is wrong."""
     core = BridgeSettings(**{f.name: values[f.name] for f in fields(BridgeSettings) if f.name in values})
     node = BridgeNodeSettings(**{f.name: values[f.name] for f in fields(BridgeNodeSettings) if f.name in values})
     return core, node
+
+
+BRIDGE_SCHEMA: Schema[tuple[BridgeSettings, BridgeNodeSettings]] = Schema(NODE_NAME, BRIDGE_SPECS, build_bridge)
 
 
 def _stamp(ns: int) -> Time:
@@ -130,7 +135,7 @@ class BridgeNode(Node):
         super().__init__(NODE_NAME, **kwargs)
         self._log = self.get_logger()  # type: ignore[no-untyped-call]  # rclpy leaves it unannotated
         try:
-            values = declare_parameters(self, BRIDGE_SPECS)
+            values = declare_parameters(self, BRIDGE_SCHEMA)
             core, node_settings = build_bridge(values)
         except ValueError:
             self.destroy_node()  # type: ignore[no-untyped-call]

@@ -36,6 +36,7 @@ from typing import Any, Final, Protocol
 
 import serial
 
+from ftsm_crane_bridge.errors import BridgeError
 from ftsm_crane_bridge.protocol import (
     DEFAULT_BAUD,
     DEFAULT_SAMPLE_PERIOD_US,
@@ -117,17 +118,17 @@ class LinkConfig:
 
     def __post_init__(self) -> None:
         if not isinstance(self.port, str) or not self.port.strip():
-            raise ValueError("port must name the serial device, e.g. /dev/ttyACM0 or the virtual MCU's --link path")
+            raise BridgeError("port must name the serial device, e.g. /dev/ttyACM0 or the virtual MCU's --link path")
         _check_int("baud", self.baud, 50, 12_000_000, "bit/s (921600 is the protocol's default)")
         _check_int("sample_period_us", self.sample_period_us, 1, _HALF_CLOCK - 1,
                    "µs (1000 for the paper's 1 kHz); it must equal the MCU's period")
         for name in ("voltage_min", "voltage_max"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and MIN_VOLTAGE <= v <= MAX_VOLTAGE):
-                raise ValueError(f"{name}={v!r} V must be a finite voltage within the wire range "
+                raise BridgeError(f"{name}={v!r} V must be a finite voltage within the wire range "
                                  f"[{MIN_VOLTAGE}, {MAX_VOLTAGE}] V")
         if not self.voltage_min <= 0.0 <= self.voltage_max or self.voltage_min == self.voltage_max:
-            raise ValueError(
+            raise BridgeError(
                 f"need voltage_min <= 0 <= voltage_max with voltage_min < voltage_max (0 V must be "
                 f"reachable to stop the motor), got [{self.voltage_min}, {self.voltage_max}] V")
         for f in fields(self):
@@ -135,19 +136,19 @@ class LinkConfig:
                 continue
             v = getattr(self, f.name)
             if not (isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) and v > 0.0):
-                raise ValueError(f"{f.name} must be a positive number of seconds, got {v!r}")
+                raise BridgeError(f"{f.name} must be a positive number of seconds, got {v!r}")
         if self.reconnect_min > self.reconnect_max:
-            raise ValueError(f"reconnect_min={self.reconnect_min} s must not exceed reconnect_max="
+            raise BridgeError(f"reconnect_min={self.reconnect_min} s must not exceed reconnect_max="
                              f"{self.reconnect_max} s")
         if self.hello_interval >= self.handshake_timeout:
-            raise ValueError(f"hello_interval={self.hello_interval} s must be shorter than handshake_timeout="
+            raise BridgeError(f"hello_interval={self.hello_interval} s must be shorter than handshake_timeout="
                              f"{self.handshake_timeout} s, or the MCU gets a single chance to answer")
         period = self.sample_period_us * 1e-6
         if self.sample_timeout <= period:
-            raise ValueError(f"sample_timeout={self.sample_timeout} s must exceed the sample period {period:g} s")
+            raise BridgeError(f"sample_timeout={self.sample_timeout} s must exceed the sample period {period:g} s")
         for name in ("command_timeout", "heartbeat_period", "hello_interval"):
             if getattr(self, name) <= self.read_timeout:
-                raise ValueError(f"{name}={getattr(self, name)} s must exceed read_timeout={self.read_timeout} s, "
+                raise BridgeError(f"{name}={getattr(self, name)} s must exceed read_timeout={self.read_timeout} s, "
                                  "the granularity of the link's timers")
 
     @property
@@ -157,7 +158,7 @@ class LinkConfig:
 
 def _check_int(name: str, value: Any, lo: int, hi: int, unit: str) -> None:
     if isinstance(value, bool) or not isinstance(value, int) or not lo <= value <= hi:
-        raise ValueError(f"{name} must be an integer in {lo}..{hi} {unit}, got {value!r}")
+        raise BridgeError(f"{name} must be an integer in {lo}..{hi} {unit}, got {value!r}")
 
 
 PortFactory = Callable[[LinkConfig], SerialPort]
@@ -266,7 +267,7 @@ class Backoff:
 
     def __init__(self, lo: float, hi: float) -> None:
         if not 0.0 < lo <= hi:
-            raise ValueError(f"back-off needs 0 < lo <= hi, got {lo}, {hi}")
+            raise BridgeError(f"back-off needs 0 < lo <= hi, got {lo}, {hi}")
         self._lo, self._hi = lo, hi
         self._next = lo
 
@@ -291,7 +292,7 @@ class ClockMapper:
 
     def __init__(self, window_ns: int) -> None:
         if window_ns < 2:
-            raise ValueError(f"clock window must be >= 2 ns, got {window_ns}")
+            raise BridgeError(f"clock window must be >= 2 ns, got {window_ns}")
         self._half = window_ns // 2
         self._last_us: int | None = None
         self._mcu_us = 0

@@ -22,6 +22,8 @@ from enum import IntEnum, IntFlag
 from types import MappingProxyType
 from typing import Final, TypeAlias
 
+from ftsm_crane_bridge.errors import BridgeError
+
 __all__ = [
     "PROTOCOL_VERSION",
     "DELIMITER",
@@ -214,7 +216,7 @@ def cobs_decode(data: bytes) -> bytes:
     """Inverse of cobs_encode; raises ValueError on a malformed encoding."""
     out = _cobs_decode(data)
     if out is None:
-        raise ValueError(f"not a valid COBS encoding: {data.hex(' ')}")
+        raise BridgeError(f"not a valid COBS encoding: {data.hex(' ')}")
     return out
 
 
@@ -226,19 +228,19 @@ def next_seq(seq: int) -> int:
 def _uint(owner: str, name: str, value: int, bits: int) -> int:
     top = (1 << bits) - 1
     if not 0 <= value <= top:
-        raise ValueError(f"{owner}.{name}={value!r} is outside the u{bits} range 0..{top}")
+        raise BridgeError(f"{owner}.{name}={value!r} is outside the u{bits} range 0..{top}")
     return value
 
 
 def _millivolts(owner: str, name: str, volts: float) -> int:
     if not math.isfinite(volts):
-        raise ValueError(
+        raise BridgeError(
             f"{owner}.{name}={volts!r} V is not finite; sanitise it before encoding "
             "(send 0.0 V with enable=False to stop the motor)"
         )
     mv = round(volts * 1000.0)
     if not -0x8000 <= mv <= 0x7FFF:
-        raise ValueError(
+        raise BridgeError(
             f"{owner}.{name}={volts!r} V is outside [{MIN_VOLTAGE}, {MAX_VOLTAGE}] V, "
             "the int16 millivolt range of the wire format; clamp it to the amplifier "
             "limit first"

@@ -43,6 +43,7 @@ from pathlib import Path
 from types import FrameType
 from typing import IO, Any, Final
 
+from ftsm_crane_bridge.errors import BridgeError
 from ftsm_crane_bridge.protocol import (
     PROTOCOL_VERSION,
     Command,
@@ -55,13 +56,14 @@ from ftsm_crane_bridge.protocol import (
     next_seq,
 )
 from ftsm_crane_bridge.watchdog import DEFAULT_TIMEOUT_US, Watchdog, WatchdogConfig, WatchdogMode
-from ftsm_crane_control.config import load_ros_params
+from ftsm_crane_control.errors import ControlError
 from ftsm_crane_control.model import CraneParams
 from ftsm_crane_control.resources import config_path
-from ftsm_crane_sim.config import CRANE_PREFIX, PLANT_OPTION_NAMES, PLANT_PREFIX, plant_from_params, sensors_from_params
+from ftsm_crane_control.schema import nearest
+from ftsm_crane_sim.config import CRANE_PREFIX, PLANT_OPTION_NAMES, PLANT_PREFIX, SIM_SCHEMA
 from ftsm_crane_sim.plant import Plant, PlantOptions, PlantState
 from ftsm_crane_sim.sensors import SensorOptions
-from ftsm_crane_sim.setup_run import SENSOR_NAMES, parse_assignment
+from ftsm_crane_sim.setup_run import parse_assignment
 
 __all__ = ["McuOptions", "TickRecord", "VirtualMcu", "McuSetup", "load_setup", "Pty", "run", "main", "LOG_COLUMNS"]
 
@@ -69,7 +71,6 @@ PROGRAM = "virtual_mcu"
 DEFAULT_DAC_BITS: Final = 12  # AD5726
 _CLOCK_MODULUS: Final = 1 << 32
 _CRANE_NAMES: Final = tuple(f.name for f in fields(CraneParams))
-_MCU_KEYS: Final = ("dt", "substeps", "seed", "initial.x", "initial.theta")
 LOG_COLUMNS: Final = ("t", "t_us", "x", "theta", "x_dot", "theta_dot", "cart_adc", "swing_adc", "applied_v",
                       "flags", "wd_mode", "commands", "port_open")
 
@@ -87,15 +88,15 @@ class McuOptions:
 
     def __post_init__(self) -> None:
         if isinstance(self.period_us, bool) or not isinstance(self.period_us, int) or not 1 <= self.period_us < 2**31:
-            raise ValueError(f"sampling period must be an integer number of µs in 1..2147483647, got "
+            raise BridgeError(f"sampling period must be an integer number of µs in 1..2147483647, got "
                              f"{self.period_us!r}")
         WatchdogConfig(self.watchdog_timeout_us)  # raises with the watchdog's own message
         if isinstance(self.dac_bits, bool) or not isinstance(self.dac_bits, int) or not 1 <= self.dac_bits <= 24:
-            raise ValueError(f"dac_bits must be an integer in 1..24, got {self.dac_bits!r}")
+            raise BridgeError(f"dac_bits must be an integer in 1..24, got {self.dac_bits!r}")
         for name in ("corrupt", "drop"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and 0.0 <= v < 1.0):
-                raise ValueError(f"--{name} is a fraction of the bytes in [0, 1), got {v!r}")
+                raise BridgeError(f"--{name} is a fraction of the bytes in [0, 1), got {v!r}")
 
 
 @dataclass(frozen=True, slots=True)
@@ -293,23 +294,23 @@ class McuSetup:
                           state=PlantState(x=self.x0, theta=self.theta0))
 
 
-def _known_names() -> str:
-    return (f"crane.<{'|'.join(_CRANE_NAMES)}>, plant.<option> ({', '.join(PLANT_OPTION_NAMES)}), "
-            f"sensors.<{'|'.join(SENSOR_NAMES)}>, {', '.join(_MCU_KEYS)}; crane constants and plant options "
-            "also without their prefix")
-
-
-def _resolve(name: str) -> str:
+def _resolve(name: str, value: Any) -> tuple[str, Any]:
+    """A --set name as a crane_sim parameter (crane constants and plant options also without their
+    prefix), and its value read with that parameter's type."""
     if name in _CRANE_NAMES:
-        return CRANE_PREFIX + name
-    if name in PLANT_OPTION_NAMES:
-        return PLANT_PREFIX + name
-    prefix, _, rest = name.partition(".")
-    ok = (name in _MCU_KEYS or (prefix == "crane" and rest in _CRANE_NAMES)
-          or (prefix == "plant" and rest in PLANT_OPTION_NAMES) or (prefix == "sensors" and rest in SENSOR_NAMES))
-    if not ok:
-        raise ValueError(f"unknown parameter {name!r} for --set; known: {_known_names()}")
-    return name
+        name = CRANE_PREFIX + name
+    elif name in PLANT_OPTION_NAMES:
+        name = PLANT_PREFIX + name
+    if name not in SIM_SCHEMA.names:
+        raise BridgeError(f"unknown parameter {name!r} for --set: "
+                          + _did_you_mean(name, SIM_SCHEMA.names + _CRANE_NAMES + PLANT_OPTION_NAMES))
+    spec = SIM_SCHEMA.spec(name)
+    return name, spec.parse_text(value) if isinstance(value, str) and not isinstance(spec.default, str) else value
+
+
+def _did_you_mean(name: str, known: Sequence[str]) -> str:
+    best = nearest(name, known)
+    return f"did you mean {best!r}?" if best else "see crane_sim.yaml for the names"
 
 
 def load_setup(
@@ -325,36 +326,22 @@ def load_setup(
     """The MCU and its plant from flat simulator parameters (crane_sim.yaml) and --set overrides."""
     values = dict(params)
     for name, value in overrides:
-        values[_resolve(name)] = value
-    crane, plant = plant_from_params({k: v for k, v in values.items() if k.startswith((CRANE_PREFIX, PLANT_PREFIX))})
-    sensors = sensors_from_params(values)
+        key, typed = _resolve(name, value)
+        values[key] = typed
+    cfg = SIM_SCHEMA.load(values, source="the simulator parameters")
+    crane, plant, sensors, st = cfg.crane, cfg.plant, cfg.sensors, cfg.settings
     if period_us is None:
-        dt = values.get("dt", 0.001)
-        if not (isinstance(dt, (int, float)) and math.isfinite(dt) and dt > 0.0):
-            raise ValueError(f"dt must be a sampling period in seconds, got {dt!r}")
-        period_us = round(dt * 1e6)
-        if abs(period_us * 1e-6 - dt) > 1e-12:
-            raise ValueError(f"dt={dt} s is not a whole number of microseconds; use --period-us")
+        period_us = round(st.dt * 1e6)
+        if abs(period_us * 1e-6 - st.dt) > 1e-12:
+            raise BridgeError(f"dt={st.dt} s is not a whole number of microseconds; use --period-us")
     if watchdog_ms is not None and not (math.isfinite(watchdog_ms) and watchdog_ms > 0.0):
-        raise ValueError(f"--watchdog-ms must be > 0, got {watchdog_ms}")
+        raise BridgeError(f"--watchdog-ms must be > 0, got {watchdog_ms}")
     bits = dac_bits if dac_bits is not None else (plant.dac_bits or DEFAULT_DAC_BITS)
-    seed = values.get("seed", 0)
-    if isinstance(seed, bool) or not isinstance(seed, int):
-        raise ValueError(f"seed must be an integer, got {seed!r}")
     options = McuOptions(
         period_us=period_us,
         watchdog_timeout_us=DEFAULT_TIMEOUT_US if watchdog_ms is None else round(watchdog_ms * 1000.0),
-        dac_bits=bits, corrupt=corrupt, drop=drop, seed=seed)
-    substeps = values.get("substeps", 1)
-    if isinstance(substeps, bool) or not isinstance(substeps, int) or not 1 <= substeps <= 1000:
-        raise ValueError(f"substeps must be an integer in 1..1000, got {substeps!r}")
-    x0, th0 = values.get("initial.x", 0.0), values.get("initial.theta", 0.0)
-    for name, v in (("initial.x", x0), ("initial.theta", th0)):
-        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
-            raise ValueError(f"{name} must be a finite number, got {v!r}")
-    if abs(th0) >= math.pi / 2:
-        raise ValueError(f"initial.theta must be within (-pi/2, pi/2) rad, got {th0}")
-    return McuSetup(crane, plant, sensors, options, substeps, float(x0), float(th0))
+        dac_bits=bits, corrupt=corrupt, drop=drop, seed=st.seed)
+    return McuSetup(crane, plant, sensors, options, st.substeps, st.initial_x, st.initial_theta)
 
 
 # --- the pseudo-terminal ---------------------------------------------------------------------
@@ -689,8 +676,8 @@ def _strip_ros_args(argv: list[str]) -> list[str]:
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(_strip_ros_args(list(sys.argv[1:] if argv is None else argv)))
     try:
-        params = (load_ros_params(args.params, "crane_sim") if args.params is not None
-                  else load_ros_params(config_path("ftsm_crane_sim", "crane_sim.yaml"), "crane_sim"))
+        params = SIM_SCHEMA.read_file(args.params if args.params is not None
+                                      else config_path("ftsm_crane_sim", "crane_sim.yaml"))
         setup = load_setup(params, [parse_assignment(a) for a in args.overrides], period_us=args.period_us,
                            watchdog_ms=args.watchdog_ms, dac_bits=args.dac_bits, corrupt=args.corrupt,
                            drop=args.drop)
@@ -699,11 +686,11 @@ def main(argv: Sequence[str] | None = None) -> int:
             print(f"{PROGRAM}: {n} readings written to {args.calibration_readings}", file=sys.stderr)
             return 0
         if not (math.isfinite(args.max_lag_ms) and args.max_lag_ms > 0.0):
-            raise ValueError(f"--max-lag-ms must be > 0, got {args.max_lag_ms}")
+            raise BridgeError(f"--max-lag-ms must be > 0, got {args.max_lag_ms}")
         if args.link is not None and not args.link.parent.is_dir():
-            raise ValueError(f"--link {args.link}: directory {args.link.parent} does not exist")
+            raise BridgeError(f"--link {args.link}: directory {args.link.parent} does not exist")
         mcu = setup.build()
-    except ValueError as exc:
+    except ControlError as exc:
         print(f"{PROGRAM}: error: {exc}", file=sys.stderr)
         return 2
     opts = RunOptions(duration=args.duration, epoch_first_command=args.epoch == "first-command",

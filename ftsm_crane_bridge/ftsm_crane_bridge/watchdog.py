@@ -19,6 +19,7 @@ from dataclasses import dataclass
 from enum import IntEnum
 from typing import Final
 
+from ftsm_crane_bridge.errors import BridgeError
 from ftsm_crane_bridge.protocol import Command, StatusFlags
 
 __all__ = [
@@ -48,7 +49,7 @@ class WatchdogConfig:
 
     def __post_init__(self) -> None:
         if not 0 < self.timeout_us < _CLOCK_MODULUS // 2:
-            raise ValueError(
+            raise BridgeError(
                 f"watchdog timeout_us={self.timeout_us!r} must be in 1..2147483647 µs "
                 f"(default {DEFAULT_TIMEOUT_US} µs = 50 ms)"
             )
@@ -83,7 +84,7 @@ class Watchdog:
     def command(self, now_us: int, command: Command) -> None:
         """Take a COMMAND received at MCU time now_us."""
         if not math.isfinite(command.voltage):
-            raise ValueError(
+            raise BridgeError(
                 f"watchdog got a non-finite voltage {command.voltage!r} V; only decoded "
                 "COMMANDs (finite by construction) may be fed"
             )

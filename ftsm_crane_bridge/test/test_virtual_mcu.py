@@ -185,7 +185,7 @@ def test_setup_takes_the_simulator_parameters_and_overrides() -> None:
 
 @pytest.mark.parametrize(("over", "kwargs", "words"), [
     ([("lenght", 1.0)], {}, "unknown parameter 'lenght'"),
-    ([("crane.l", -1.0)], {}, "crane parameter l must be a positive"),
+    ([("crane.l", -1.0)], {}, r"crane.l = -1.0 is outside its range \[0, 100\]"),
     ([("initial.theta", 2.0)], {}, "initial.theta"),
     ([("dt", 0.0012345)], {}, "whole number of microseconds"),
     ([], {"watchdog_ms": 0.0}, "--watchdog-ms"),

@@ -5,6 +5,8 @@ from __future__ import annotations
 import enum
 from typing import Any, TypeVar
 
+from ftsm_crane_control.errors import ControlError
+
 __all__ = ["as_enum"]
 
 E = TypeVar("E", bound=enum.Enum)
@@ -18,4 +20,4 @@ def as_enum(kind: type[E], value: Any, name: str) -> E:
         return kind(str(value).lower())
     except ValueError:
         options = ", ".join(str(m.value) for m in kind)
-        raise ValueError(f"{name} must be one of {options}, got {value!r}") from None
+        raise ControlError(f"{name} must be one of {options}, got {value!r}") from None

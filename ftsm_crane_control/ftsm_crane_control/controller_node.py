@@ -28,11 +28,12 @@ from std_srvs.srv import SetBool, Trigger
 
 from ftsm_crane_control import interface as itf
 from ftsm_crane_control.diagnostics import LatencyHistogram, Level, make_array, make_status
+from ftsm_crane_control.errors import ControlError
 from ftsm_crane_control.estimation import VelocityEstimator, VelocitySource
 from ftsm_crane_control.law import ControllerConfig, Guard, SlidingModeController
 from ftsm_crane_control.reference import Reference, ReferenceKind, StepReference, make_reference
 from ftsm_crane_control.ros_params import (
-    CONTROLLER_SPECS,
+    CONTROLLER_SCHEMA,
     ControllerNodeSettings,
     LiveParameters,
     build_controller,
@@ -55,9 +56,9 @@ class ControllerNode(Node):
         super().__init__(NODE_NAME, **kwargs)
         self._log = self.get_logger()  # type: ignore[no-untyped-call]  # rclpy leaves it unannotated
         try:
-            values = declare_parameters(self, CONTROLLER_SPECS)
+            values = declare_parameters(self, CONTROLLER_SCHEMA)
             config, settings = build_controller(values)
-        except ValueError:
+        except ControlError:
             self.destroy_node()  # type: ignore[no-untyped-call]
             raise
         self._cfg = config

@@ -13,6 +13,8 @@ from collections.abc import Iterable, Mapping
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 
+from ftsm_crane_control.errors import ControlError
+
 __all__ = ["Level", "LatencyHistogram", "make_status", "make_array", "format_value"]
 
 HARDWARE_ID = "ftsm_crane"
@@ -64,7 +66,7 @@ class LatencyHistogram:
     def percentile(self, p: float) -> float:
         """The p-th percentile [s] (0 < p <= 100); NaN when empty."""
         if not 0.0 < p <= 100.0:
-            raise ValueError(f"percentile must be in (0, 100], got {p}")
+            raise ControlError(f"percentile must be in (0, 100], got {p}")
         if self.count == 0:
             return math.nan
         rank = math.ceil(p / 100.0 * self.count)

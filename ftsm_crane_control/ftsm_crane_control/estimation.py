@@ -5,6 +5,8 @@ from __future__ import annotations
 import enum
 import math
 
+from ftsm_crane_control.errors import ControlError
+
 __all__ = ["VelocityEstimator", "VelocitySource"]
 
 
@@ -20,9 +22,9 @@ class VelocityEstimator:
 
     def __init__(self, ts: float, cutoff_hz: float) -> None:
         if not (math.isfinite(ts) and ts > 0.0):
-            raise ValueError(f"sample period must be > 0 s, got {ts!r}")
+            raise ControlError(f"sample period must be > 0 s, got {ts!r}")
         if not (math.isfinite(cutoff_hz) and cutoff_hz > 0.0):
-            raise ValueError(f"velocity filter cutoff must be > 0 Hz, got {cutoff_hz!r}")
+            raise ControlError(f"velocity filter cutoff must be > 0 Hz, got {cutoff_hz!r}")
         self.ts = ts
         self._tau = 1.0 / (2.0 * math.pi * cutoff_hz)  # filter time constant [s]
         self._last: float | None = None

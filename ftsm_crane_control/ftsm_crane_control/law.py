@@ -24,6 +24,7 @@ from dataclasses import dataclass, fields
 from typing import Any, NamedTuple
 
 from ftsm_crane_control.choices import as_enum
+from ftsm_crane_control.errors import ControlError
 from ftsm_crane_control.model import CraneParams, terms_function
 
 __all__ = ["Law", "Switching", "Guard", "Gains", "ControllerConfig", "ControlOutput", "SlidingModeController"]
@@ -93,7 +94,7 @@ class Gains:
                 continue
             v = getattr(self, f.name)
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
-                raise ValueError(f"gain {f.name} must be a finite number, got {v!r}")
+                raise ControlError(f"gain {f.name} must be a finite number, got {v!r}")
         uses_alpha = law in (Law.FTSM, Law.SMC)
         uses_beta = law in (Law.FTSM, Law.TSM)
         positive = ["k1", "k2", "eta", "K", "phi"]
@@ -101,20 +102,20 @@ class Gains:
         positive += ["beta1", "beta2"] if uses_beta else []
         for name in positive:
             if getattr(self, name) <= 0.0:
-                raise ValueError(f"gain {name} must be > 0 for law {law.value}, got {getattr(self, name)!r}")
+                raise ControlError(f"gain {name} must be > 0 for law {law.value}, got {getattr(self, name)!r}")
         if uses_beta:
             for q, p in (("q1", "p1"), ("q2", "p2")):
                 qv, pv = getattr(self, q), getattr(self, p)
                 if not (_is_odd_positive_int(qv) and _is_odd_positive_int(pv)):
-                    raise ValueError(
+                    raise ControlError(
                         f"{q}={qv!r} and {p}={pv!r} must be positive odd integers (e.g. {q}=9, {p}=11)"
                     )
                 if not qv < pv:
-                    raise ValueError(f"{q}={qv} must be smaller than {p}={pv} so that {q}/{p} < 1")
+                    raise ControlError(f"{q}={qv} must be smaller than {p}={pv} so that {q}/{p} < 1")
                 object.__setattr__(self, q, int(qv))
                 object.__setattr__(self, p, int(pv))
         if self.k1 == self.k2:
-            raise ValueError(f"k1 and k2 must differ (paper eq. 13 requires k1 != k2), both are {self.k1}")
+            raise ControlError(f"k1 and k2 must differ (paper eq. 13 requires k1 != k2), both are {self.k1}")
 
     @classmethod
     def from_mapping(cls, values: Mapping[str, Any]) -> Gains:
@@ -124,7 +125,7 @@ class Gains:
     def replace(self, **changes: Any) -> Gains:
         unknown = set(changes) - {f.name for f in fields(self)}
         if unknown:
-            raise ValueError(f"unknown gain(s) {sorted(unknown)}; known: {[f.name for f in fields(self)]}")
+            raise ControlError(f"unknown gain(s) {sorted(unknown)}; known: {[f.name for f in fields(self)]}")
         return Gains(**{**self.__dict__, **changes})
 
 
@@ -143,17 +144,17 @@ class ControllerConfig:
         for name in ("u_max", "theta_max", "e_floor"):
             v = getattr(self, name)
             if not math.isfinite(v) or v <= 0.0:
-                raise ValueError(f"{name} must be a positive finite number, got {v!r}")
+                raise ControlError(f"{name} must be a positive finite number, got {v!r}")
         if not 0.0 < self.theta_max < math.pi / 2:
-            raise ValueError(f"theta_max must be in (0, pi/2) rad, got {self.theta_max}")
+            raise ControlError(f"theta_max must be in (0, pi/2) rad, got {self.theta_max}")
         if not 0.0 <= self.singularity_margin < 1.0:
-            raise ValueError(f"singularity_margin must be in [0, 1), got {self.singularity_margin}")
+            raise ControlError(f"singularity_margin must be in [0, 1), got {self.singularity_margin}")
         k1, k2, l = self.gains.k1, self.gains.k2, self.model.l  # noqa: E741
         # k1 b1 + k2 b2 = a mp l (k1 l - k2 cos theta) / D, monotonic in |theta| on [0, pi/2).
         ends = (k1 * l - k2, k1 * l - k2 * math.cos(self.theta_max))
         worst = min(abs(ends[0]), abs(ends[1])) if ends[0] * ends[1] > 0 else 0.0
         if worst < self.singularity_margin * k1 * l:
-            raise ValueError(
+            raise ControlError(
                 f"condition (14) fails: k1*l - k2*cos(theta) comes within {worst:.3g} of zero for "
                 f"|theta| <= {self.theta_max} rad (k1={k1}, k2={k2}, model l={l} m; need at least "
                 f"{self.singularity_margin} * k1 * l = {self.singularity_margin * k1 * l:.3g}). "

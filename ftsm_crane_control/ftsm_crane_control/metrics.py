@@ -17,6 +17,8 @@ from dataclasses import asdict, dataclass
 import numpy as np
 import numpy.typing as npt
 
+from ftsm_crane_control.errors import ControlError
+
 __all__ = ["Metrics", "compute_metrics", "SETTLING_BAND"]
 
 SETTLING_BAND = 0.02  # fraction of the move
@@ -61,7 +63,7 @@ def compute_metrics(
     xr = np.asarray(x_ref, dtype=float)
     n = len(t_)
     if n == 0 or any(len(a) != n for a in (x_, th, xd, u_, xr)):
-        raise ValueError("metrics need non-empty signals of equal length")
+        raise ControlError("metrics need non-empty signals of equal length")
     tgt = float(xr[-1]) if target is None else float(target)
     x0 = float(xr[0]) if start is None else float(start)
     band = SETTLING_BAND * abs(tgt - x0) if tgt != x0 else SETTLING_BAND * max(abs(tgt), 1e-3)

@@ -24,6 +24,8 @@ from collections.abc import Callable, Mapping
 from dataclasses import dataclass, fields
 from typing import Any
 
+from ftsm_crane_control.errors import ControlError
+
 __all__ = ["CraneParams", "crane_terms", "terms_function", "accelerations"]
 
 
@@ -44,9 +46,9 @@ class CraneParams:
         for f in fields(self):
             value = getattr(self, f.name)
             if not isinstance(value, (int, float)) or isinstance(value, bool):
-                raise ValueError(f"crane parameter {f.name} must be a number, got {value!r}")
+                raise ControlError(f"crane parameter {f.name} must be a number, got {value!r}")
             if not math.isfinite(value) or value <= 0.0:
-                raise ValueError(
+                raise ControlError(
                     f"crane parameter {f.name} must be a positive finite number, got {value!r}"
                 )
             object.__setattr__(self, f.name, float(value))
@@ -71,7 +73,7 @@ class CraneParams:
     def replace(self, **changes: float) -> CraneParams:
         unknown = set(changes) - {f.name for f in fields(self)}
         if unknown:
-            raise ValueError(
+            raise ControlError(
                 f"unknown crane parameter(s) {sorted(unknown)}; "
                 f"known: {[f.name for f in fields(self)]}"
             )

@@ -11,6 +11,7 @@ import math
 from dataclasses import dataclass
 
 from ftsm_crane_control.choices import as_enum
+from ftsm_crane_control.errors import ControlError
 
 __all__ = ["ReferenceKind", "StepReference", "TrapezoidReference", "Reference", "make_reference"]
 
@@ -47,9 +48,9 @@ class TrapezoidReference:
     def __post_init__(self) -> None:
         for name in ("start", "target", "t0", "t1", "t2"):
             if not math.isfinite(getattr(self, name)):
-                raise ValueError(f"trapezoid {name} must be finite, got {getattr(self, name)!r}")
+                raise ControlError(f"trapezoid {name} must be finite, got {getattr(self, name)!r}")
         if not 0.0 < self.t1 <= self.t2:
-            raise ValueError(f"trapezoid needs 0 < t1 <= t2, got t1={self.t1}, t2={self.t2}")
+            raise ControlError(f"trapezoid needs 0 < t1 <= t2, got t1={self.t1}, t2={self.t2}")
 
     @property
     def accel(self) -> float:
@@ -85,7 +86,7 @@ def make_reference(
 ) -> Reference:
     kind = as_enum(ReferenceKind, kind, "reference")
     if not (math.isfinite(start) and math.isfinite(target)):
-        raise ValueError(f"reference start and target must be finite, got {start!r}, {target!r}")
+        raise ControlError(f"reference start and target must be finite, got {start!r}, {target!r}")
     if kind is ReferenceKind.STEP:
         return StepReference(start, target, t0)
     return TrapezoidReference(start, target, t0, t1, t2)

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from ftsm_crane_control.errors import ControlError
+
 __all__ = ["config_path"]
 
 
@@ -24,8 +26,8 @@ def config_path(package: str, name: str) -> Path:
 
     spec = importlib.util.find_spec(package)
     if spec is None or spec.origin is None:
-        raise ValueError(f"package {package} is not installed; run ./dev.sh setup")
+        raise ControlError(f"package {package} is not installed; run ./dev.sh setup")
     candidate = Path(spec.origin).resolve().parents[1] / "config" / name
     if not candidate.exists():
-        raise ValueError(f"no parameter file {name} in {candidate.parent}")
+        raise ControlError(f"no parameter file {name} in {candidate.parent}")
     return candidate

@@ -1,21 +1,18 @@
-"""ROS 2 parameters built from the frozen configuration dataclasses.
+"""The ROS side of the parameter schemas (ftsm_crane_control.schema), with public rclpy API only.
 
-Every field of a configuration dataclass becomes one declared parameter whose type comes from the
-field's default, with a description and a range (ParameterDescriptor with FloatingPointRange or
-IntegerRange) from the tables below. The ranges are a broad envelope shown by
-`ros2 param describe`; the dataclasses stay the one place that validates (odd q/p, k1 != k2,
-condition 14, ...). `declare_parameters` turns the parameter file into values or one ValueError
-listing what was wrong; `LiveParameters` validates each run-time change by rebuilding the
-configuration and refuses it with the ValueError text, keeping the old value.
+Every spec of a node's schema becomes one declared parameter with a description and a range
+(ParameterDescriptor with FloatingPointRange or IntegerRange), shown by `ros2 param describe`.
+What the node was given is read from its own `--ros-args` with the project's parser and checked
+against the schema before anything is declared, so the node and the command-line tool refuse the
+same names, types and ranges in the same words; the dataclasses stay the one place that checks
+relations (odd q/p, k1 != k2, condition 14, ...). `LiveParameters` validates each run-time change
+by rebuilding the configuration and refuses it with the ControlError text, keeping the old value.
 """
 
 from __future__ import annotations
 
-import enum
-import math
 import sys
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import MISSING, dataclass, fields
 from typing import Any, Generic, TypeVar
 
 import rclpy
@@ -23,18 +20,29 @@ from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescri
 from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
 from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
 from rclpy.executors import ExternalShutdownException
-from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
-from ftsm_crane_control.choices import as_enum
-from ftsm_crane_control.config import LIMIT_NAMES, MODEL_PREFIX, controller_config_from_params
-from ftsm_crane_control.estimation import VelocitySource
-from ftsm_crane_control.interface import CART_JOINT, SWING_JOINT
-from ftsm_crane_control.law import ControllerConfig, Gains
-from ftsm_crane_control.model import CraneParams
-from ftsm_crane_control.reference import ReferenceKind
+from ftsm_crane_control.config import (
+    CONTROLLER_SCHEMA,
+    CONTROLLER_SPECS,
+    CRANE_TABLE,
+    ControllerNodeSettings,
+    build_controller,
+)
+from ftsm_crane_control.errors import ControlError
+from ftsm_crane_control.schema import (
+    NODE_COMMON_TABLE,
+    ParamSpec,
+    Range,
+    Reliability,
+    Schema,
+    check_node_common,
+    labelled,
+    parse_ros_args,
+    specs_from_dataclass,
+)
 
 __all__ = [
     "ParamSpec",
@@ -44,6 +52,8 @@ __all__ = [
     "NODE_COMMON_TABLE",
     "check_node_common",
     "labelled",
+    "descriptor",
+    "given_parameters",
     "declare_parameters",
     "LiveParameters",
     "Reliability",
@@ -52,119 +62,55 @@ __all__ = [
     "side_sub_events",
     "ControllerNodeSettings",
     "CONTROLLER_SPECS",
+    "CONTROLLER_SCHEMA",
     "build_controller",
     "init_rclpy",
     "run_node",
 ]
 
-Scalar = bool | int | float | str
-Range = tuple[float, float, str]  # (lowest, highest, description with units)
-
-# Parameters every rclpy node may carry besides ours (never reported as unknown).
-_FOREIGN = ("use_sim_time", "start_type_description_service", "qos_overrides.")
+_ARGS: list[str] = []  # the command line rclpy was started with (init_rclpy), for declare_parameters
 
 
-@dataclass(frozen=True)
-class ParamSpec:
-    """One declared parameter: name, typed default, description, optional range or choices."""
-
-    name: str
-    default: Scalar
-    description: str
-    lo: float | None = None
-    hi: float | None = None
-    choices: tuple[str, ...] = ()
-    read_only: bool = False  # fixed after start-up (topics, QoS, joint names)
-
-    @property
-    def kind(self) -> str:
-        if isinstance(self.default, bool):
-            return "a boolean (true or false)"
-        if isinstance(self.default, int):
-            return "an integer"
-        if isinstance(self.default, float):
-            return "a floating-point number"
-        return f"a string, one of: {', '.join(self.choices)}" if self.choices else "a string"
-
-    def descriptor(self) -> ParameterDescriptor:
-        d = ParameterDescriptor(description=self.description, read_only=self.read_only)
-        if self.choices:
-            d.additional_constraints = "one of: " + ", ".join(self.choices)
-        if self.lo is not None and self.hi is not None and not isinstance(self.default, bool):
-            if isinstance(self.default, int):
-                d.integer_range = [IntegerRange(from_value=int(self.lo), to_value=int(self.hi), step=1)]
-            elif isinstance(self.default, float):
-                d.floating_point_range = [FloatingPointRange(from_value=float(self.lo), to_value=float(self.hi))]
-        return d
+def descriptor(spec: ParamSpec) -> ParameterDescriptor:
+    """The ROS descriptor of a spec: description, read-only flag, range or choices."""
+    d = ParameterDescriptor(description=spec.description, read_only=spec.read_only)
+    if spec.choices:
+        d.additional_constraints = "one of: " + ", ".join(spec.choices)
+    if spec.lo is not None and spec.hi is not None and not isinstance(spec.default, bool):
+        if isinstance(spec.default, int):
+            d.integer_range = [IntegerRange(from_value=int(spec.lo), to_value=int(spec.hi), step=1)]
+        elif isinstance(spec.default, float):
+            d.floating_point_range = [FloatingPointRange(from_value=float(spec.lo), to_value=float(spec.hi))]
+    return d
 
 
-def specs_from_dataclass(
-    cls: type,
-    table: Mapping[str, Range | str],
-    *,
-    prefix: str = "",
-    only: Sequence[str] | None = None,
-    read_only: Sequence[str] = (),
-) -> tuple[ParamSpec, ...]:
-    """One spec per field of `cls` (or the fields in `only`), defaults from the dataclass.
-
-    `table` maps each field to (lo, hi, description) or, for booleans, strings and enums, to its
-    description; a field missing from the table is a programming error, reported at import.
-    """
-    out: list[ParamSpec] = []
-    for f in fields(cls):
-        if only is not None and f.name not in only:
-            continue
-        if f.name not in table:
-            raise KeyError(f"{cls.__name__}.{f.name} has no entry in the parameter table; add its range")
-        default: Any = f.default if f.default is not MISSING else f.default_factory()  # type: ignore[operator]
-        entry = table[f.name]
-        choices: tuple[str, ...] = ()
-        if isinstance(default, enum.Enum):
-            choices = tuple(str(m.value) for m in type(default))
-            default = default.value
-        if isinstance(entry, str):
-            out.append(ParamSpec(prefix + f.name, default, entry, choices=choices,
-                                 read_only=f.name in read_only))
-        else:
-            lo, hi, desc = entry
-            out.append(ParamSpec(prefix + f.name, default, desc, lo, hi, choices, f.name in read_only))
-    return tuple(out)
+def given_parameters(node: Node, args: Sequence[str] | None = None) -> dict[str, Any]:
+    """The parameter values the node's command line gives it (`--params-file` sections matching
+    its fully qualified name, then `-p`), read with the project's parser, not rclpy internals.
+    `args` defaults to the command line init_rclpy saw (sys.argv when rclpy was started otherwise)."""
+    ros_args = parse_ros_args(_ARGS or sys.argv if args is None else args)
+    ns = node.get_namespace()
+    fqn = (ns.rstrip("/") + "/" + node.get_name()) if ns else "/" + node.get_name()
+    return ros_args.parameters(node.get_name(), fqn)
 
 
-def _override(node: Node, name: str) -> Any:
-    overrides = getattr(node, "_parameter_overrides", {})  # rclpy keeps no public accessor
-    p = overrides.get(name)
-    return None if p is None else p.value
-
-
-def declare_parameters(node: Node, specs: Sequence[ParamSpec]) -> dict[str, Any]:
-    """Declare all specs on the node; returns their values or raises one ValueError listing every problem."""
+def declare_parameters(node: Node, schema: Schema[Any], given: Mapping[str, Any] | None = None) -> dict[str, Any]:
+    """Check what the node was given against its schema (unknown names with the nearest valid one,
+    types, ranges: one ControlError listing every problem), then declare every parameter."""
+    if given is None:
+        given = given_parameters(node)
+    schema.check(given, source=f"the parameters of node {node.get_fully_qualified_name()}")
     values: dict[str, Any] = {}
     problems: list[str] = []
-    for spec in specs:
+    for spec in schema.specs:
         try:
-            values[spec.name] = node.declare_parameter(spec.name, spec.default, spec.descriptor()).value
-        except InvalidParameterTypeException:
-            given = _override(node, spec.name)
-            hint = f": write {float(given)!r}, not {given!r}" if isinstance(given, int) and isinstance(
-                spec.default, float) and not isinstance(given, bool) else f", got {given!r}"
-            problems.append(f"parameter {spec.name} must be {spec.kind}{hint} ({spec.description})")
-        except InvalidParameterValueException:
-            problems.append(
-                f"parameter {spec.name} = {_override(node, spec.name)!r} is outside its range "
-                f"[{spec.lo:g}, {spec.hi:g}] ({spec.description})"
-            )
-    declared = {s.name for s in specs}
-    overrides = getattr(node, "_parameter_overrides", {})
-    unknown = sorted(n for n in overrides if n not in declared and not n.startswith(_FOREIGN))
-    if unknown:
-        problems.append(
-            f"unknown parameter(s) {unknown} for node {node.get_name()}: check the spelling in the "
-            f"parameter file or -p options (`ros2 param list` shows the known names)"
-        )
+            values[spec.name] = node.declare_parameter(spec.name, spec.ros_default, descriptor(spec)).value
+        except (InvalidParameterTypeException, InvalidParameterValueException) as exc:
+            problems.append(f"parameter {spec.name} must be {spec.kind} ({spec.description}): {exc}")
+        if isinstance(values.get(spec.name), list):
+            values[spec.name] = tuple(values[spec.name])
     if problems:
-        raise ValueError("; ".join(problems))
+        raise ControlError("; ".join(problems))
     return values
 
 
@@ -203,7 +149,7 @@ class LiveParameters(Generic[T]):
         proposed = {**self._values, **ours}
         try:
             built = self._build(proposed)
-        except ValueError as exc:
+        except ControlError as exc:
             self._pending = None
             return SetParametersResult(successful=False, reason=str(exc))
         self._pending = (proposed, built)
@@ -215,11 +161,6 @@ class LiveParameters(Generic[T]):
         self._values, built = self._pending
         self._pending = None
         self._apply(built)
-
-
-class Reliability(enum.Enum):
-    RELIABLE = "reliable"
-    BEST_EFFORT = "best_effort"
 
 
 PUBLISHER_HISTORY = 100  # samples a control-topic writer keeps for resends (100 ms at 1 kHz)
@@ -257,160 +198,16 @@ def side_sub_events() -> SubscriptionEventCallbacks:
     return SubscriptionEventCallbacks(use_default_callbacks=False)
 
 
-@dataclass(frozen=True)
-class ControllerNodeSettings:
-    """What the controller node needs besides the control law (units in the comments)."""
-
-    enabled: bool = False  # start enabled; at run time use the ~/enable service
-    cart_joint: str = CART_JOINT
-    swing_joint: str = SWING_JOINT
-    velocity_source: VelocitySource = VelocitySource.MEASURED
-    velocity_cutoff_hz: float = 50.0  # low-pass of the estimated velocities [Hz]
-    dt: float = 0.001  # nominal sample period [s]: gaps above 1.5 dt count as late samples
-    state_timeout: float = 0.05  # wall-clock time without a state before 0 V [s]
-    track_min: float = -0.1  # soft track limits: outside them the output is 0 V [m]
-    track_max: float = 2.1
-    initial_target: float = math.nan  # move started at the first state [m]; NaN = hold position
-    reference: ReferenceKind = ReferenceKind.STEP  # profile of the initial move
-    trapezoid_t1: float = 1.5  # trapezoid ramp time [s] (Table 3), also for target/trapezoid
-    trapezoid_t2: float = 3.5  # trapezoid deceleration start [s] (Table 3)
-    qos_reliability: Reliability = Reliability.RELIABLE
-    qos_depth: int = 1
-    diagnostics_period: float = 1.0  # [s]
-
-    def __post_init__(self) -> None:
-        object.__setattr__(self, "velocity_source", as_enum(VelocitySource, self.velocity_source, "velocity_source"))
-        object.__setattr__(self, "reference", as_enum(ReferenceKind, self.reference, "reference"))
-        check_node_common(self)
-        for name in ("cart_joint", "swing_joint"):
-            if not str(getattr(self, name)).strip():
-                raise ValueError(f"{name} must be a non-empty joint name")
-        if self.cart_joint == self.swing_joint:
-            raise ValueError(f"cart_joint and swing_joint must differ, both are {self.cart_joint!r}")
-        for name in ("velocity_cutoff_hz", "dt", "state_timeout", "trapezoid_t1", "trapezoid_t2"):
-            v = getattr(self, name)
-            if not (math.isfinite(v) and v > 0.0):
-                raise ValueError(f"{name} must be a positive number, got {v!r}")
-        if self.velocity_cutoff_hz >= 0.5 / self.dt:
-            raise ValueError(
-                f"velocity_cutoff_hz={self.velocity_cutoff_hz} must be below the Nyquist frequency "
-                f"1/(2 dt) = {0.5 / self.dt:g} Hz"
-            )
-        if self.state_timeout < self.dt:
-            raise ValueError(f"state_timeout={self.state_timeout} s must be at least one sample period dt={self.dt} s")
-        if not (math.isfinite(self.track_min) and math.isfinite(self.track_max) and self.track_min < self.track_max):
-            raise ValueError(f"need finite track_min < track_max, got {self.track_min} and {self.track_max} m")
-        if math.isinf(self.initial_target):
-            raise ValueError("initial_target must be a position in m, or .nan to hold the first position")
-        if math.isfinite(self.initial_target) and not self.track_min <= self.initial_target <= self.track_max:
-            raise ValueError(
-                f"initial_target={self.initial_target} m is outside the soft track limits "
-                f"[{self.track_min}, {self.track_max}] m"
-            )
-        if self.trapezoid_t1 > self.trapezoid_t2:
-            raise ValueError(f"trapezoid needs t1 <= t2, got t1={self.trapezoid_t1}, t2={self.trapezoid_t2}")
-
-    @classmethod
-    def from_mapping(cls, values: Mapping[str, Any]) -> ControllerNodeSettings:
-        return cls(**{f.name: values[f.name] for f in fields(cls) if f.name in values})
-
-
-_GAINS_TABLE: dict[str, Range | str] = {
-    "law": "control law: ftsm (eq. 13), tsm (eq. 37) or smc (eq. 38)",
-    "alpha1": (0.0, 100.0, "linear term of s1 [1/s] (ftsm, smc)"),
-    "alpha2": (0.0, 100.0, "linear term of s2 [1/s] (ftsm, smc)"),
-    "beta1": (0.0, 100.0, "terminal term of s1 (ftsm, tsm)"),
-    "beta2": (0.0, 100.0, "terminal term of s2 (ftsm, tsm)"),
-    "q1": (1, 99, "numerator of the s1 exponent q1/p1, odd, q1 < p1 (ftsm, tsm)"),
-    "p1": (1, 99, "denominator of the s1 exponent, odd"),
-    "q2": (1, 99, "numerator of the s2 exponent q2/p2, odd, q2 < p2 (ftsm, tsm)"),
-    "p2": (1, 99, "denominator of the s2 exponent, odd"),
-    "k1": (0.0, 1000.0, "weight of s1 in S = k1 s1 + k2 s2; k1 != k2"),
-    "k2": (0.0, 1000.0, "weight of s2 in S"),
-    "eta": (0.0, 1000.0, "switching gain of eta sw(S)"),
-    "K": (0.0, 1000.0, "proportional reaching gain of K S [1/s]"),
-    "switching": "sw(S): sgn (the paper) or sat (S/phi, against chattering)",
-    "phi": (0.0, 100.0, "boundary-layer width of sat(S/phi)"),
-}
-CRANE_TABLE: dict[str, Range | str] = {  # ranges and units of CraneParams, for every node that has one
-    "mp": (0.0, 1000.0, "payload mass [kg]"),
-    "mc": (0.0, 1000.0, "cart mass [kg]"),
-    "l": (0.0, 100.0, "rope length [m]"),
-    "g": (0.0, 100.0, "gravity [m/s^2]"),
-    "kT": (0.0, 100.0, "motor torque constant [N m/A]"),
-    "kb": (0.0, 100.0, "back-EMF constant [V s/rad]"),
-    "Ra": (0.0, 10000.0, "armature resistance [ohm]"),
-    "r": (0.0, 10.0, "pinion radius [m]"),
-}
-
-
-def labelled(table: Mapping[str, Range | str], label: str) -> dict[str, Range | str]:
-    """The same table with `label` in front of every description."""
-    return {k: (label + v if isinstance(v, str) else (v[0], v[1], label + v[2])) for k, v in table.items()}
-
-
-_MODEL_TABLE = labelled(CRANE_TABLE, "controller model: ")
-
-def check_node_common(settings: Any) -> None:
-    """Normalise and check the NODE_COMMON_TABLE fields of a node's settings dataclass (frozen)."""
-    object.__setattr__(settings, "qos_reliability",
-                       as_enum(Reliability, settings.qos_reliability, "qos_reliability"))
-    if not 1 <= settings.qos_depth <= 10000:
-        raise ValueError(f"qos_depth must be in 1..10000, got {settings.qos_depth}")
-    if not (math.isfinite(settings.diagnostics_period) and settings.diagnostics_period > 0.0):
-        raise ValueError(f"diagnostics_period must be > 0 s, got {settings.diagnostics_period!r}")
-
-
-NODE_COMMON_TABLE: dict[str, Range | str] = {  # the same three settings on every crane node
-    "qos_reliability": "QoS of the control topics (joint_states, voltage_cmd, ...): reliable or best_effort",
-    "qos_depth": (1, 10000, "QoS keep-last depth of the control topics' readers (writers keep at least 100)"),
-    "diagnostics_period": (0.0, 3600.0, "period of /diagnostics [s]"),
-}
-_LIMITS_TABLE: dict[str, Range | str] = {
-    "u_max": (0.0, 100.0, "output voltage limit |u| <= u_max [V]"),
-    "theta_max": (0.0, 1.5707963, "swing range over which condition (14) must hold [rad]"),
-    "singularity_margin": (0.0, 0.999, "min |k1 l - k2 cos(theta)| / (k1 l) accepted"),
-    "e_floor": (0.0, 1.0, "floor of |e| inside |e|^(q/p-1) [m or rad]"),
-}
-_NODE_TABLE: dict[str, Range | str] = {
-    "enabled": "start enabled (otherwise 0 V until ~/enable true)",
-    "cart_joint": "JointState name of the cart [m, m/s]",
-    "swing_joint": "JointState name of the swing [rad, rad/s]",
-    "velocity_source": "measured (JointState velocities) or estimated (difference + low-pass of positions)",
-    "velocity_cutoff_hz": (0.0, 100000.0, "low-pass cutoff of the estimated velocities [Hz]"),
-    "dt": (0.0, 1.0, "nominal sample period [s]; stamp gaps above 1.5 dt count as late"),
-    "state_timeout": (0.0, 10.0, "wall-clock time without a new state before 0 V is commanded [s]"),
-    "track_min": (-1000.0, 1000.0, "soft track limit, lower end [m]; beyond it 0 V"),
-    "track_max": (-1000.0, 1000.0, "soft track limit, upper end [m]; beyond it 0 V"),
-    "initial_target": "cart target of a move started at the first state [m]; .nan = hold position",
-    "reference": "profile of the initial move: step or trapezoid",
-    "trapezoid_t1": (0.0, 1000.0, "trapezoid: end of acceleration after the move starts [s]"),
-    "trapezoid_t2": (0.0, 1000.0, "trapezoid: start of deceleration after the move starts [s]"),
-    **NODE_COMMON_TABLE,
-}
-_NODE_READ_ONLY = ("enabled", "cart_joint", "swing_joint", "initial_target", "reference", "qos_reliability",
-                   "qos_depth", "diagnostics_period")
-
-CONTROLLER_SPECS: tuple[ParamSpec, ...] = (
-    specs_from_dataclass(Gains, _GAINS_TABLE)
-    + specs_from_dataclass(CraneParams, _MODEL_TABLE, prefix=MODEL_PREFIX)
-    + specs_from_dataclass(ControllerConfig, _LIMITS_TABLE, only=LIMIT_NAMES)
-    + specs_from_dataclass(ControllerNodeSettings, _NODE_TABLE, read_only=_NODE_READ_ONLY)
-)
-
-
-def build_controller(values: Mapping[str, Any]) -> tuple[ControllerConfig, ControllerNodeSettings]:
-    """The validated control-law configuration and node settings; ValueError names what is wrong."""
-    return controller_config_from_params(values), ControllerNodeSettings.from_mapping(values)
-
-
 def init_rclpy(args: list[str] | None, program: str) -> bool:
     """rclpy.init, turning a bad command line (e.g. a missing --params-file) into one line on stderr."""
+    argv = list(sys.argv if args is None else args)
     try:
-        rclpy.init(args=args)
-    except _rclpy.RCLError as exc:
-        print(f"{program}: cannot start: {exc}".split(", at /")[0], file=sys.stderr)
+        parse_ros_args(argv)  # what rcl would refuse with a traceback, refused here in one line
+    except ControlError as exc:
+        print(f"{program}: error: {exc}", file=sys.stderr)
         return False
+    _ARGS[:] = argv
+    rclpy.init(args=args)
     return True
 
 
@@ -431,7 +228,7 @@ def run_node(
         return 2
     try:
         node = make()
-    except ValueError as exc:
+    except ControlError as exc:
         rclpy.logging.get_logger(name).fatal(f"invalid parameters, not starting: {exc}")
         rclpy.try_shutdown()
         return 2

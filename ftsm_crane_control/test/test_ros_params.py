@@ -16,10 +16,12 @@ from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, ReliabilityPolicy
 
 from ftsm_crane_control.config import controller_config_from_params, load_ros_params
+from ftsm_crane_control.errors import ControlError
 from ftsm_crane_control.law import Gains, Law
 from ftsm_crane_control.model import CraneParams
 from ftsm_crane_control.resources import config_path
 from ftsm_crane_control.ros_params import (
+    CONTROLLER_SCHEMA,
     CONTROLLER_SPECS,
     ControllerNodeSettings,
     LiveParameters,
@@ -27,6 +29,7 @@ from ftsm_crane_control.ros_params import (
     build_controller,
     control_qos,
     declare_parameters,
+    descriptor,
 )
 
 
@@ -52,8 +55,8 @@ def test_every_dataclass_field_is_a_declared_parameter() -> None:
     assert names == expected
     by_name = {s.name: s for s in CONTROLLER_SPECS}
     assert by_name["law"].choices == ("ftsm", "tsm", "smc") and by_name["law"].default == "ftsm"
-    assert by_name["q1"].default == 9 and by_name["q1"].descriptor().integer_range[0].to_value == 99
-    fp = by_name["model.l"].descriptor().floating_point_range[0]
+    assert by_name["q1"].default == 9 and descriptor(by_name["q1"]).integer_range[0].to_value == 99
+    fp = descriptor(by_name["model.l"]).floating_point_range[0]
     assert (fp.from_value, fp.to_value) == (0.0, 100.0) and "rope length [m]" in by_name["model.l"].description
     assert by_name["qos_depth"].read_only and not by_name["k1"].read_only
     assert math.isnan(by_name["initial_target"].default)  # no range: NaN would fall outside any
@@ -64,7 +67,7 @@ def test_shipped_parameter_files_declare_and_build_the_same_config(context: Cont
     params = load_ros_params(config_path("ftsm_crane_control", f"{name}.yaml"))
     node = _node(context, params)
     try:
-        values = declare_parameters(node, CONTROLLER_SPECS)
+        values = declare_parameters(node, CONTROLLER_SCHEMA, params)
         config, settings = build_controller(values)
     finally:
         node.destroy_node()
@@ -76,16 +79,17 @@ def test_shipped_parameter_files_declare_and_build_the_same_config(context: Cont
 
 
 def test_start_up_problems_are_reported_together(context: Context) -> None:
-    node = _node(context, {"k1": 7, "u_max": 500.0, "k_1": 1.0, "law": 3.0})
+    given = {"k1": 7, "u_max": 500.0, "k_1": 1.0, "law": 3.0}
+    node = _node(context, {})
     try:
-        with pytest.raises(ValueError) as err:
-            declare_parameters(node, CONTROLLER_SPECS)
+        with pytest.raises(ControlError) as err:
+            declare_parameters(node, CONTROLLER_SCHEMA, given)
     finally:
         node.destroy_node()
     text = str(err.value)
     assert "parameter k1 must be a floating-point number: write 7.0, not 7" in text
     assert "parameter u_max = 500.0 is outside its range [0, 100]" in text
-    assert "unknown parameter(s) ['k_1']" in text
+    assert "unknown parameter(s) for ftsm_controller" in text and "'k_1' (did you mean 'k1'?)" in text
     assert "parameter law must be a string, one of: ftsm, tsm, smc" in text
 
 
@@ -93,7 +97,7 @@ def test_run_time_changes_are_validated_by_rebuilding(context: Context) -> None:
     node = _node(context, {})
     applied: list[Any] = []
     try:
-        values = declare_parameters(node, CONTROLLER_SPECS)
+        values = declare_parameters(node, CONTROLLER_SCHEMA, {})
         live = LiveParameters(node, values, build_controller, applied.append)
         bad = node.set_parameters([Parameter("k2", value=6.8)])[0]
         assert not bad.successful and "k1 and k2 must differ" in bad.reason

@@ -44,6 +44,7 @@ from ftsm_crane_control.interface import (
     TARGET_TRAPEZOID,
     VOLTAGE_CMD,
 )
+from ftsm_crane_sim.errors import SimError
 from ftsm_crane_sim.trace import Trace, TraceBuilder, stamp_seconds
 
 __all__ = [
@@ -97,10 +98,10 @@ class TopicSpec:
 
     def __post_init__(self) -> None:
         if not self.name or any(c.isspace() for c in self.name):
-            raise ValueError(f"topic name must be non-empty without spaces, got {self.name!r}")
+            raise SimError(f"topic name must be non-empty without spaces, got {self.name!r}")
         parts = self.msgtype.split("/")
         if len(parts) != 3 or parts[1] != "msg" or not all(parts):
-            raise ValueError(f"message type of {self.name} must read pkg/msg/Type, got {self.msgtype!r}")
+            raise SimError(f"message type of {self.name} must read pkg/msg/Type, got {self.msgtype!r}")
 
 
 def parse_topic_spec(text: str) -> TopicSpec:
@@ -111,7 +112,7 @@ def parse_topic_spec(text: str) -> TopicSpec:
         known = next((v for k, v in CRANE_TOPIC_TYPES.items() if name == k or name.endswith("/" + k.lstrip("/"))),
                      None)
         if known is None:
-            raise ValueError(
+            raise SimError(
                 f"unknown message type for topic {name!r}; give it as '{name}:pkg/msg/Type' "
                 f"(known crane topics: {', '.join(CRANE_TOPIC_TYPES)})"
             )
@@ -310,7 +311,7 @@ class BagWriter:
     def __init__(self, path: str | Path, *, storage: Storage = Storage.MCAP) -> None:
         self.path = Path(path)
         if self.path.exists():
-            raise ValueError(f"bag {self.path} exists already; choose a new path or remove it")
+            raise SimError(f"bag {self.path} exists already; choose a new path or remove it")
         self.storage = storage
         self.file = self.path / f"{self.path.name}_0.{'mcap' if storage is Storage.MCAP else 'db3'}"
         self._store = typestore()
@@ -323,7 +324,7 @@ class BagWriter:
             self._storage: _McapStorage | _Sqlite3Storage = (
                 _McapStorage(self.file) if storage is Storage.MCAP else _Sqlite3Storage(self.file))
         except (WriterError, OSError) as exc:
-            raise ValueError(f"cannot create bag {self.path}: {exc}") from None
+            raise SimError(f"cannot create bag {self.path}: {exc}") from None
         self._open = True
 
     @property
@@ -336,7 +337,7 @@ class BagWriter:
         if topic in self._topics:
             return
         if msgtype not in self._store.fielddefs:
-            raise ValueError(f"message type {msgtype} of {topic} is not a ROS 2 Jazzy type known to rosbags")
+            raise SimError(f"message type {msgtype} of {topic} is not a ROS 2 Jazzy type known to rosbags")
         msgdef = _installed_msgdef(msgtype) or self._store.generate_msgdef(msgtype, ros_version=2)[0]
         entry = _Topic(topic, msgtype, msgdef, self._store.hash_rihs01(msgtype), list(qos))
         entry.channel = self._storage.add_topic(entry)
@@ -350,7 +351,7 @@ class BagWriter:
         try:
             entry = self._topics[topic]
         except KeyError:
-            raise ValueError(f"topic {topic} was not added to bag {self.path}") from None
+            raise SimError(f"topic {topic} was not added to bag {self.path}") from None
         log_ns = int(log_ns)
         self._storage.write(entry.channel, log_ns, log_ns if publish_ns is None else int(publish_ns), data)
         entry.count += 1
@@ -407,9 +408,9 @@ def _bag_dir(path: str | Path) -> Path:
     if p.is_file() and (p.parent / "metadata.yaml").exists():
         return p.parent  # the .mcap / .db3 file inside a bag directory
     if not p.exists():
-        raise ValueError(f"bag {p} does not exist")
+        raise SimError(f"bag {p} does not exist")
     if not (p / "metadata.yaml").exists():
-        raise ValueError(f"{p} is not a rosbag2 bag directory (no metadata.yaml)")
+        raise SimError(f"{p} is not a rosbag2 bag directory (no metadata.yaml)")
     return p
 
 
@@ -426,7 +427,7 @@ class _open_reader:
             self.reader = AnyReader([self.path], default_typestore=typestore())
             self.reader.open()
         except (AnyReaderError, OSError) as exc:
-            raise ValueError(f"cannot read bag {self.path}: {exc}") from None
+            raise SimError(f"cannot read bag {self.path}: {exc}") from None
 
     def __enter__(self) -> AnyReader:
         return self.reader
@@ -442,9 +443,9 @@ def _find_namespace(topics: Iterable[str], namespace: str | None) -> str:
     if len(candidates) == 1:
         return candidates[0][: -len(JOINT_STATES) - 1]
     if not candidates:
-        raise ValueError(f"the bag has no {JOINT_STATES} topic (topics: {', '.join(sorted(topics)) or 'none'})")
+        raise SimError(f"the bag has no {JOINT_STATES} topic (topics: {', '.join(sorted(topics)) or 'none'})")
     spaces = ", ".join(c[: -len(JOINT_STATES) - 1] or "/" for c in candidates)
-    raise ValueError(f"the bag holds several cranes ({spaces}); choose one with --namespace")
+    raise SimError(f"the bag holds several cranes ({spaces}); choose one with --namespace")
 
 
 def read_trace(
@@ -460,9 +461,9 @@ def read_trace(
         for c in conns:
             expected = CRANE_TOPIC_TYPES[wanted[c.topic]]
             if c.msgtype != expected:
-                raise ValueError(f"topic {c.topic} in the bag has type {c.msgtype}, expected {expected}")
+                raise SimError(f"topic {c.topic} in the bag has type {c.msgtype}, expected {expected}")
         if not any(wanted[c.topic] == JOINT_STATES for c in conns):
-            raise ValueError(f"the bag has no {resolve_topic(JOINT_STATES, ns)} (namespace {ns or '/'!r})")
+            raise SimError(f"the bag has no {resolve_topic(JOINT_STATES, ns)} (namespace {ns or '/'!r})")
         for conn, log_ns, raw in reader.messages(connections=conns):
             msg: Any = reader.deserialize(raw, conn.msgtype)
             kind = wanted[conn.topic]

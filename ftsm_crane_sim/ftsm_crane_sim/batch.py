@@ -29,6 +29,7 @@ from ftsm_crane_control.estimation import VelocitySource
 from ftsm_crane_control.law import Guard, Law, Switching
 from ftsm_crane_control.metrics import Metrics, compute_metrics
 from ftsm_crane_control.reference import ReferenceKind
+from ftsm_crane_sim.errors import SimError
 from ftsm_crane_sim.simulator import CSV_COLUMNS, Scenario, SimResult
 
 __all__ = ["BatchSummary", "BatchResult", "simulate_batch", "SHARED_FIELDS"]
@@ -180,7 +181,7 @@ class BatchResult:
     def member(self, i: int) -> SimResult:
         """Member i as the scalar simulator returns it."""
         if self.signals is None:
-            raise ValueError("this batch ran with record=False: run it with record=True to get trajectories")
+            raise SimError("this batch ran with record=False: run it with record=True to get trajectories")
         cols = {name: self.signals[name][:, i].copy() for name in _SIGNALS}
         return SimResult(scenario=self.scenarios[i], t=self.t.copy(), guards=self.guards(i), **cols)
 
@@ -192,19 +193,19 @@ class BatchResult:
 
 def _check_shared(scs: Sequence[Scenario]) -> None:
     if not scs:
-        raise ValueError("a batch needs at least one scenario")
+        raise SimError("a batch needs at least one scenario")
     first = scs[0]
     for name in SHARED_FIELDS:
         v0 = getattr(first, name)
         for i, sc in enumerate(scs):
             if getattr(sc, name) != v0:
-                raise ValueError(
+                raise SimError(
                     f"batch members must share {name}: member 0 has {v0!r}, member {i} has {getattr(sc, name)!r}; "
                     f"run them in separate batches"
                 )
     enabled = {sc.sensors.enabled for sc in scs}
     if len(enabled) > 1:
-        raise ValueError("batch members must all have sensors enabled or all disabled; run them in separate batches")
+        raise SimError("batch members must all have sensors enabled or all disabled; run them in separate batches")
 
 
 class _Reference:
@@ -218,7 +219,7 @@ class _Reference:
         self.t2 = sc.trapezoid_t2
         if self.kind is ReferenceKind.TRAPEZOID:
             if not 0.0 < self.t1 <= self.t2:
-                raise ValueError(f"trapezoid needs 0 < t1 <= t2, got t1={self.t1}, t2={self.t2}")
+                raise SimError(f"trapezoid needs 0 < t1 <= t2, got t1={self.t1}, t2={self.t2}")
             a = _col([(tg - s) / (self.t1 * self.t2) for s, tg in zip(start.tolist(), target.tolist(), strict=True)])
             self.a = a
             self.ha = 0.5 * a

@@ -1,8 +1,9 @@
 """`ftsm-crane`: the command-line tool. Each subcommand lives in its own `cmd_*.py` module.
 
 A subcommand module defines `register(subparsers)`, which adds its parser and sets `func`
-to a callable taking the parsed arguments and returning an exit code. Errors raised as
-ValueError (bad parameters, files, values) become one line on stderr and exit code 2.
+to a callable taking the parsed arguments and returning an exit code. The packages' own errors
+(ControlError and its subclasses SimError, BridgeError: bad parameters, files, values) become
+one line on stderr and exit code 2; any other exception is a bug and stays a traceback.
 """
 
 from __future__ import annotations
@@ -11,6 +12,8 @@ import argparse
 import importlib
 import sys
 from collections.abc import Sequence
+
+from ftsm_crane_control.errors import ControlError
 
 __all__ = ["main", "SUBCOMMANDS"]
 
@@ -51,7 +54,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(argv)
     try:
         code: int = args.func(args)
-    except ValueError as exc:
+    except ControlError as exc:
         print(f"ftsm-crane {args.command}: error: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

@@ -31,6 +31,7 @@ from typing import Any
 
 import yaml
 
+from ftsm_crane_sim.errors import SimError
 from ftsm_crane_sim.sensors import Fit, fit_potentiometer
 
 __all__ = ["register", "run", "read_readings", "calibrate", "JointFit", "BRIDGE_NODE", "JOINTS", "bridge_yaml"]
@@ -68,15 +69,15 @@ def read_readings(path: Path, *, adc_bits: int) -> dict[str, tuple[list[float], 
     try:
         text = path.read_text()
     except OSError as exc:
-        raise ValueError(f"cannot read {path}: {exc.strerror}") from None
+        raise SimError(f"cannot read {path}: {exc.strerror}") from None
     lines = [ln for ln in text.splitlines() if ln.strip() and not ln.lstrip().startswith("#")]
     if not lines:
-        raise ValueError(f"{path} holds no readings; expected a CSV with header joint,position,raw")
+        raise SimError(f"{path} holds no readings; expected a CSV with header joint,position,raw")
     reader = csv.DictReader(lines)
     header = [h.strip() for h in (reader.fieldnames or [])]
     missing = [c for c in ("joint", "position", "raw") if c not in header]
     if missing:
-        raise ValueError(f"{path}: the header must name the columns joint,position,raw; missing {missing} "
+        raise SimError(f"{path}: the header must name the columns joint,position,raw; missing {missing} "
                          f"(got {header})")
     full_scale = (1 << adc_bits) - 1
     out: dict[str, tuple[list[float], list[float]]] = {j: ([], []) for j in JOINTS}
@@ -85,18 +86,18 @@ def read_readings(path: Path, *, adc_bits: int) -> dict[str, tuple[list[float], 
         joint = row["joint"].lower()
         where = f"{path} line {i}"
         if joint not in JOINTS:
-            raise ValueError(f"{where}: joint {row['joint']!r} is neither 'cart' nor 'swing'")
+            raise SimError(f"{where}: joint {row['joint']!r} is neither 'cart' nor 'swing'")
         try:
             q, raw = float(row["position"]), float(row["raw"])
         except ValueError:
-            raise ValueError(f"{where}: position {row['position']!r} and raw {row['raw']!r} must be numbers") from None
+            raise SimError(f"{where}: position {row['position']!r} and raw {row['raw']!r} must be numbers") from None
         if not (math.isfinite(q) and math.isfinite(raw)):
-            raise ValueError(f"{where}: position and raw must be finite, got {row['position']}, {row['raw']}")
+            raise SimError(f"{where}: position and raw must be finite, got {row['position']}, {row['raw']}")
         if not 0.0 <= raw <= full_scale:
-            raise ValueError(f"{where}: raw {raw:g} is outside the {adc_bits}-bit ADC range 0..{full_scale} "
+            raise SimError(f"{where}: raw {raw:g} is outside the {adc_bits}-bit ADC range 0..{full_scale} "
                              "(set --adc-bits to the ADC's resolution)")
         if raw in (0.0, float(full_scale)):
-            raise ValueError(
+            raise SimError(
                 f"{where}: raw {raw:g} sits at the ADC limit, so the {joint} potentiometer is out of range at "
                 f"{q:g} {JOINTS[joint]} and the reading says nothing about its position; re-mount or re-centre "
                 "the potentiometer, or leave out readings beyond its range")
@@ -108,7 +109,7 @@ def read_readings(path: Path, *, adc_bits: int) -> dict[str, tuple[list[float], 
 def calibrate(readings: dict[str, tuple[list[float], list[float]]], *, max_rms: float | None = None) -> list[JointFit]:
     """One least-squares fit per joint that has readings; ValueError when they cannot calibrate it."""
     if not any(q for q, _ in readings.values()):
-        raise ValueError("no readings for either potentiometer")
+        raise SimError("no readings for either potentiometer")
     fits = []
     for joint, (q, raw) in readings.items():
         if not q:
@@ -116,17 +117,17 @@ def calibrate(readings: dict[str, tuple[list[float], list[float]]], *, max_rms: 
         unit = JOINTS[joint]
         distinct = len(set(q))
         if distinct < 2:
-            raise ValueError(f"{joint}: readings at only one position ({q[0]:g} {unit}); take readings at two or "
+            raise SimError(f"{joint}: readings at only one position ({q[0]:g} {unit}); take readings at two or "
                              "more known positions, spread over the working range (more points average noise "
                              "and show non-linearity)")
         span = max(raw) - min(raw)
         if span < MIN_SPAN_COUNTS:
-            raise ValueError(f"{joint}: the raw readings span only {span:g} counts over {min(q):g} .. {max(q):g} "
+            raise SimError(f"{joint}: the raw readings span only {span:g} counts over {min(q):g} .. {max(q):g} "
                              f"{unit}; the potentiometer does not follow the joint (wiring, or a slipping coupling?)")
         fit = fit_potentiometer(q, raw)
         limit = max_rms if max_rms is not None else DEFAULT_MAX_RMS_FRACTION * span
         if fit.rms_residual > limit:
-            raise ValueError(
+            raise SimError(
                 f"{joint}: the readings are not on a line: rms residual {fit.rms_residual:.3g} counts "
                 f"(max {fit.max_residual:.3g}) exceeds {limit:.3g} counts; check for swapped columns, wrong "
                 "positions or a non-linear potentiometer (--max-rms raises the limit)")
@@ -139,7 +140,7 @@ def bridge_yaml(fits: list[JointFit], base: dict[str, Any] | None = None, node: 
     doc: dict[str, Any] = dict(base) if base else {}
     section = doc.get(node) if base else None
     if base is not None and not (isinstance(section, dict) and isinstance(section.get("ros__parameters"), dict)):
-        raise ValueError(f"the base parameter file has no '{node}: ros__parameters:' section")
+        raise SimError(f"the base parameter file has no '{node}: ros__parameters:' section")
     params: dict[str, Any] = dict(section["ros__parameters"]) if isinstance(section, dict) else {}
     for f in fits:
         params[f"{f.joint}_gain"] = round(f.fit.gain, 6)
@@ -168,19 +169,19 @@ def register(sub: Any) -> None:
 
 def run(args: argparse.Namespace) -> int:
     if not 1 <= args.adc_bits <= 24:
-        raise ValueError(f"--adc-bits must be in 1..24, got {args.adc_bits}")
+        raise SimError(f"--adc-bits must be in 1..24, got {args.adc_bits}")
     if args.max_rms is not None and not (math.isfinite(args.max_rms) and args.max_rms > 0.0):
-        raise ValueError(f"--max-rms must be a positive number of counts, got {args.max_rms}")
+        raise SimError(f"--max-rms must be a positive number of counts, got {args.max_rms}")
     base = None
     if args.base is not None:
         try:
             base = yaml.safe_load(args.base.read_text())
         except OSError as exc:
-            raise ValueError(f"cannot read --base {args.base}: {exc.strerror}") from None
+            raise SimError(f"cannot read --base {args.base}: {exc.strerror}") from None
         except yaml.YAMLError as exc:
-            raise ValueError(f"--base {args.base} is not valid YAML: {exc}") from None
+            raise SimError(f"--base {args.base} is not valid YAML: {exc}") from None
         if not isinstance(base, dict):
-            raise ValueError(f"--base {args.base} must map node names to 'ros__parameters'")
+            raise SimError(f"--base {args.base} must map node names to 'ros__parameters'")
     fits = calibrate(read_readings(args.readings, adc_bits=args.adc_bits), max_rms=args.max_rms)
     doc = bridge_yaml(fits, base)
     print(f"{args.readings}: eq. 41 raw = gain * q + offset, least squares")
@@ -198,6 +199,6 @@ def run(args: argparse.Namespace) -> int:
     try:
         args.out.write_text(header + yaml.safe_dump(doc, sort_keys=False))
     except OSError as exc:
-        raise ValueError(f"cannot write {args.out}: {exc.strerror}") from None
+        raise SimError(f"cannot write {args.out}: {exc.strerror}") from None
     print(f"wrote {args.out}; use it with: serial_bridge --ros-args --params-file {args.out}", file=sys.stderr)
     return 0

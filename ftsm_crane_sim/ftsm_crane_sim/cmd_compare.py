@@ -14,6 +14,7 @@ from pathlib import Path
 from typing import Any
 
 from ftsm_crane_control.metrics import Metrics
+from ftsm_crane_sim.errors import SimError
 from ftsm_crane_sim.plotting import plot_runs
 from ftsm_crane_sim.runs import Run, load_run
 
@@ -58,7 +59,7 @@ def _labels(paths: Sequence[Path], given: Sequence[str] | None) -> list[str | No
     if given is None:
         return [None] * len(paths)
     if len(given) != len(paths):
-        raise ValueError(f"--labels needs one label per run: {len(paths)} run(s), {len(given)} label(s)")
+        raise SimError(f"--labels needs one label per run: {len(paths)} run(s), {len(given)} label(s)")
     return list(given)
 
 

@@ -29,6 +29,7 @@ from ftsm_crane_control.law import Law
 from ftsm_crane_control.metrics import Metrics
 from ftsm_crane_control.resources import config_path
 from ftsm_crane_sim.bag import read_trace
+from ftsm_crane_sim.errors import SimError
 from ftsm_crane_sim.plotting import plot_runs
 from ftsm_crane_sim.trace import Trace, TraceBuilder, stamp_seconds
 
@@ -83,7 +84,7 @@ def find_executable(package: str, executable: str) -> Path:
     for candidate in (Path(sys.executable).parent / executable, Path(shutil.which(executable) or "")):
         if candidate.name == executable and candidate.is_file():
             return candidate
-    raise ValueError(f"cannot find the executable {executable} of {package}: run ./dev.sh setup, "
+    raise SimError(f"cannot find the executable {executable} of {package}: run ./dev.sh setup, "
                      f"or source install/setup.bash of a colcon build")
 
 
@@ -233,14 +234,14 @@ def _interrupt(signum: int, frame: object) -> None:
 
 def _check_finite(name: str, value: float, lo: float, hi: float) -> float:
     if not (math.isfinite(value) and lo <= value <= hi):
-        raise ValueError(f"--{name} must be in [{lo:g}, {hi:g}], got {value!r}")
+        raise SimError(f"--{name} must be in [{lo:g}, {hi:g}], got {value!r}")
     return value
 
 
 def _out_dir(out: Path | None) -> Path:
     path = out if out is not None else Path("out") / time.strftime("demo_%Y%m%d-%H%M%S")
     if (path / "bag").exists():
-        raise ValueError(f"{path / 'bag'} exists already; choose another --out")
+        raise SimError(f"{path / 'bag'} exists already; choose another --out")
     path.mkdir(parents=True, exist_ok=True)
     return path
 

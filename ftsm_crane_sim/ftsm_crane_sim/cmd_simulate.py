@@ -8,12 +8,14 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from ftsm_crane_control.config import load_ros_params
+from ftsm_crane_control.config import CONTROLLER_SCHEMA
 from ftsm_crane_control.law import Law
 from ftsm_crane_control.metrics import compute_metrics
 from ftsm_crane_control.reference import ReferenceKind
+from ftsm_crane_control.resources import config_path
+from ftsm_crane_sim.config import SIM_SCHEMA
 from ftsm_crane_sim.plotting import plot_runs
-from ftsm_crane_sim.setup_run import build_scenario, controller_file, default_sim_params, parse_assignment
+from ftsm_crane_sim.setup_run import build_scenario, controller_file, parse_assignment
 from ftsm_crane_sim.simulator import VelocitySource, simulate
 
 __all__ = ["register", "run", "add_scenario_arguments", "scenario_from_args"]
@@ -35,13 +37,15 @@ def add_scenario_arguments(p: argparse.ArgumentParser) -> None:
                    help="control law; loads the shipped parameter file of that law (default ftsm)")
     p.add_argument("--params", type=Path, help="controller parameter file (ROS 2 YAML), instead of --controller")
     p.add_argument("--sim-params", type=Path, help="simulator parameter file (default: the shipped crane_sim.yaml)")
-    p.add_argument("--reference", choices=[k.value for k in ReferenceKind], default="step")
-    p.add_argument("--target", type=_finite_float, default=1.5, help="cart target [m] (default 1.5)")
-    p.add_argument("--start", type=_finite_float, default=0.0, help="initial cart position [m]")
-    p.add_argument("--theta0", type=_finite_float, default=0.0, help="initial swing [rad]")
+    p.add_argument("--reference", choices=[k.value for k in ReferenceKind],
+                   help="reference profile (default: the controller file's `reference`, step)")
+    p.add_argument("--target", type=_finite_float,
+                   help="cart target [m] (default: the controller file's initial_target, or 1.5 when it is .nan)")
+    p.add_argument("--start", type=_finite_float, help="initial cart position [m] (default: the sim file's initial.x)")
+    p.add_argument("--theta0", type=_finite_float, help="initial swing [rad] (default: the sim file's initial.theta)")
     p.add_argument("--duration", type=_finite_float, default=10.0, help="[s] (default 10)")
-    p.add_argument("--dt", type=_finite_float, default=1e-3, help="control period [s] (default 0.001)")
-    p.add_argument("--substeps", type=int, default=1, help="RK4 steps per control period (default 1)")
+    p.add_argument("--dt", type=_finite_float, help="control period [s] (default: the sim file's dt, 0.001)")
+    p.add_argument("--substeps", type=int, help="RK4 steps per control period (default: the sim file's, 1)")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="NAME=VALUE",
                    help="override a gain, limit, crane constant (controller and plant), model.NAME "
                         "(controller only), plant option or sensors.NAME; repeatable")
@@ -52,30 +56,37 @@ def add_scenario_arguments(p: argparse.ArgumentParser) -> None:
                    help="LuGre cart friction in the plant (default: as in the sim parameter file, off)")
     p.add_argument("--sensors", action=argparse.BooleanOptionalAction, default=None,
                    help="potentiometer + ADC model (default: as in the sim parameter file, off)")
-    p.add_argument("--velocity", choices=[v.value for v in VelocitySource], default="measured",
-                   help="velocities for the controller: plant's (measured) or finite-difference estimate")
-    p.add_argument("--seed", type=int, default=0, help="sensor noise seed")
+    p.add_argument("--velocity", choices=[v.value for v in VelocitySource],
+                   help="velocities for the controller: plant's (measured) or finite-difference estimate "
+                        "(default: the controller file's velocity_source)")
+    p.add_argument("--seed", type=int, help="sensor noise seed (default: the sim file's seed)")
 
 
 def scenario_from_args(args: argparse.Namespace) -> Any:
+    """The Scenario of the common options: both files read with the nodes' schemas, then --set,
+    --plant and the explicit options on top (an option left out keeps the file's value)."""
     ctrl_file = args.params if args.params is not None else controller_file(args.controller)
-    ctrl = load_ros_params(ctrl_file)
-    sim = load_ros_params(args.sim_params, "crane_sim") if args.sim_params else default_sim_params()
-    plant_over = [parse_assignment(a) for a in args.plant_overrides]
+    sim_file = args.sim_params if args.sim_params is not None else config_path("ftsm_crane_sim", "crane_sim.yaml")
+    ctrl = CONTROLLER_SCHEMA.read_file(ctrl_file)
+    sim = SIM_SCHEMA.read_file(sim_file)
+    plant_over: list[tuple[str, Any]] = [parse_assignment(a) for a in args.plant_overrides]
     if args.deadband is not None:
         plant_over.append(("deadband", args.deadband))
     if args.friction is not None:
         plant_over.append(("friction", args.friction))
-    overrides = [parse_assignment(a) for a in args.overrides]
+    overrides: list[tuple[str, Any]] = [parse_assignment(a) for a in args.overrides]
     if args.sensors is not None:
         overrides.append(("sensors.enabled", args.sensors))
-    if args.substeps < 1:
-        raise ValueError(f"--substeps must be >= 1, got {args.substeps}")
+    given = {"reference": args.reference, "target": args.target, "x0": args.start, "theta0": args.theta0,
+             "dt": args.dt, "substeps": args.substeps, "seed": args.seed, "velocity": args.velocity}
+    explicit: dict[str, Any] = {k: v for k, v in given.items() if v is not None}
+    if "reference" in explicit:
+        explicit["reference"] = ReferenceKind(explicit["reference"])
+    if "velocity" in explicit:
+        explicit["velocity"] = VelocitySource(explicit["velocity"])
     return build_scenario(
         controller_params=ctrl, sim_params=sim, overrides=overrides, plant_overrides=plant_over,
-        reference=ReferenceKind(args.reference), target=args.target, x0=args.start, theta0=args.theta0,
-        duration=args.duration, dt=args.dt, substeps=args.substeps, seed=args.seed,
-        velocity=VelocitySource(args.velocity),
+        controller_source=str(ctrl_file), sim_source=str(sim_file), duration=args.duration, **explicit,
     )
 
 

@@ -18,6 +18,7 @@ from typing import Any, TextIO
 
 from ftsm_crane_control.config import controller_params_to_yaml
 from ftsm_crane_sim.cmd_simulate import add_scenario_arguments, scenario_from_args
+from ftsm_crane_sim.errors import SimError
 from ftsm_crane_sim.plotting import pyplot, save_figure
 from ftsm_crane_sim.tuning import (
     DEFAULT_BOUNDS,
@@ -54,7 +55,7 @@ def parse_bounds(items: Sequence[str]) -> dict[str, tuple[float, float]]:
                 raise ValueError
             out[name.strip()] = (float(lo), float(hi))
         except ValueError:
-            raise ValueError(f"--bounds takes NAME=LOW:HIGH, e.g. k1=0.5:20; got {item!r}") from None
+            raise SimError(f"--bounds takes NAME=LOW:HIGH, e.g. k1=0.5:20; got {item!r}") from None
     return out
 
 
@@ -101,7 +102,7 @@ def problem_from_args(args: argparse.Namespace) -> TuningProblem:
     variants: tuple[Any, ...] = ()
     if robust is Robust.NOMINAL:
         if any(v is not None for v in lists):
-            raise ValueError("--rope-lengths, --payload-masses and --deadbands need --robust worst or mean")
+            raise SimError("--rope-lengths, --payload-masses and --deadbands need --robust worst or mean")
     elif all(v is None for v in lists):
         variants = default_variants(sc.plant_crane, sc.plant)
     else:

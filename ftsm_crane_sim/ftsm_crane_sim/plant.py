@@ -22,6 +22,7 @@ from dataclasses import dataclass, fields
 from typing import Any
 
 from ftsm_crane_control.model import CraneParams
+from ftsm_crane_sim.errors import SimError
 
 __all__ = ["PlantOptions", "Plant", "PlantState"]
 
@@ -55,20 +56,20 @@ class PlantOptions:
             if isinstance(v, bool):
                 continue
             if not isinstance(v, (int, float)) or not math.isfinite(v):
-                raise ValueError(f"plant option {f.name} must be a finite number, got {v!r}")
+                raise SimError(f"plant option {f.name} must be a finite number, got {v!r}")
         for name in ("friction_fc", "friction_vs", "friction_sigma0", "u_sat"):
             if getattr(self, name) <= 0.0:
-                raise ValueError(f"plant option {name} must be > 0, got {getattr(self, name)}")
+                raise SimError(f"plant option {name} must be > 0, got {getattr(self, name)}")
         for name in ("friction_fs", "friction_sigma1", "friction_sigma2", "deadband", "swing_damping",
                      "disturbance_duration", "deadband_gain_pos", "deadband_gain_neg"):
             if getattr(self, name) < 0.0:
-                raise ValueError(f"plant option {name} must be >= 0, got {getattr(self, name)}")
+                raise SimError(f"plant option {name} must be >= 0, got {getattr(self, name)}")
         if self.friction_fs < self.friction_fc:
-            raise ValueError(
+            raise SimError(
                 f"friction_fs ({self.friction_fs} N) must be >= friction_fc ({self.friction_fc} N)"
             )
         if not (float(self.dac_bits).is_integer() and 0 <= self.dac_bits <= 24):
-            raise ValueError(f"dac_bits must be an integer in 0..24 (0 = ideal), got {self.dac_bits}")
+            raise SimError(f"dac_bits must be an integer in 0..24 (0 = ideal), got {self.dac_bits}")
         object.__setattr__(self, "dac_bits", int(self.dac_bits))
 
     @classmethod
@@ -79,7 +80,7 @@ class PlantOptions:
     def replace(self, **changes: Any) -> PlantOptions:
         unknown = set(changes) - {f.name for f in fields(self)}
         if unknown:
-            raise ValueError(f"unknown plant option(s) {sorted(unknown)}")
+            raise SimError(f"unknown plant option(s) {sorted(unknown)}")
         return PlantOptions(**{**self.__dict__, **changes})
 
 
@@ -105,9 +106,9 @@ class Plant:
         state: PlantState | None = None,
     ) -> None:
         if not (math.isfinite(dt) and dt > 0.0):
-            raise ValueError(f"plant step dt must be > 0 s, got {dt!r}")
+            raise SimError(f"plant step dt must be > 0 s, got {dt!r}")
         if isinstance(substeps, bool) or not isinstance(substeps, int) or substeps < 1:
-            raise ValueError(f"substeps must be an integer >= 1, got {substeps!r}")
+            raise SimError(f"substeps must be an integer >= 1, got {substeps!r}")
         self.crane = crane = crane if crane is not None else CraneParams()
         self.options = options = options if options is not None else PlantOptions()
         self.dt = dt

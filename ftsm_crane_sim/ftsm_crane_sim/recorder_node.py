@@ -46,6 +46,7 @@ from ftsm_crane_sim.bag import (
     qos_from_policies,
     typestore,
 )
+from ftsm_crane_sim.errors import SimError
 from ftsm_crane_sim.ros_drain import receive_time, subscribe_draining
 
 __all__ = ["RecorderNode", "main"]
@@ -56,7 +57,7 @@ def _message_class(msgtype: str) -> Any:
     try:
         return getattr(importlib.import_module(f"{pkg}.msg"), name)
     except (ImportError, AttributeError):
-        raise ValueError(f"message type {msgtype} is not installed for Python (no module {pkg}.msg.{name})") from None
+        raise SimError(f"message type {msgtype} is not installed for Python (no module {pkg}.msg.{name})") from None
 
 
 def _qos_of(profile: Any) -> Any:
@@ -92,16 +93,16 @@ class RecorderNode(Node):
         try:
             kind = Storage(str(storage).lower())
         except ValueError:
-            raise ValueError(f"storage must be mcap or sqlite3, got {storage!r}") from None
+            raise SimError(f"storage must be mcap or sqlite3, got {storage!r}") from None
         if not topics:
-            raise ValueError("topics is empty: name at least one topic to record")
+            raise SimError("topics is empty: name at least one topic to record")
         policies = {"reliable": ReliabilityPolicy.RELIABLE, "best_effort": ReliabilityPolicy.BEST_EFFORT}
         if reliability not in policies:
-            raise ValueError(f"qos_reliability must be reliable or best_effort, got {reliability!r}")
+            raise SimError(f"qos_reliability must be reliable or best_effort, got {reliability!r}")
         specs = [parse_topic_spec(t) for t in topics]
         for spec in specs:
             if spec.msgtype not in typestore().fielddefs:
-                raise ValueError(f"{spec.name}: {spec.msgtype} is not a ROS 2 Jazzy message type known to rosbags")
+                raise SimError(f"{spec.name}: {spec.msgtype} is not a ROS 2 Jazzy message type known to rosbags")
         classes = {spec.msgtype: _message_class(spec.msgtype) for spec in specs}
         path = bag or time.strftime("crane_%Y%m%d-%H%M%S")
         self.writer = BagWriter(path, storage=kind)

@@ -17,6 +17,7 @@ import numpy as np
 import numpy.typing as npt
 
 from ftsm_crane_control.metrics import Metrics, compute_metrics
+from ftsm_crane_sim.errors import SimError
 from ftsm_crane_sim.simulator import CSV_COLUMNS
 
 __all__ = ["Run", "load_run", "read_csv", "run_from_columns", "is_bag"]
@@ -52,14 +53,14 @@ def run_from_columns(label: str, columns: Mapping[str, npt.ArrayLike], *, source
     """A run from CSV_COLUMNS arrays (e.g. `SimResult.columns()`), its time moved to start at 0."""
     missing = [c for c in CSV_COLUMNS if c not in columns]
     if missing:
-        raise ValueError(f"run {label!r} lacks column(s) {missing}; a run needs {', '.join(CSV_COLUMNS)}")
+        raise SimError(f"run {label!r} lacks column(s) {missing}; a run needs {', '.join(CSV_COLUMNS)}")
     cols = {c: np.array(columns[c], dtype=float) for c in CSV_COLUMNS}
     n = len(cols["t"])
     if n < 2 or any(len(v) != n for v in cols.values()):
-        raise ValueError(f"run {label!r} needs at least two samples and columns of equal length")
+        raise SimError(f"run {label!r} needs at least two samples and columns of equal length")
     t = cols["t"]
     if not (np.all(np.isfinite(t)) and np.all(np.diff(t) >= 0.0) and t[-1] > t[0]):
-        raise ValueError(f"run {label!r}: the times t must be finite and increasing")
+        raise SimError(f"run {label!r}: the times t must be finite and increasing")
     cols["t"] = t - t[0]
     return Run(label=label, source=source, **cols)
 
@@ -71,18 +72,18 @@ def read_csv(path: str | Path) -> dict[str, F64]:
         with open(p, newline="") as fh:
             rows = list(csv.reader(fh))
     except OSError as exc:
-        raise ValueError(f"cannot read {p}: {exc.strerror}") from None
+        raise SimError(f"cannot read {p}: {exc.strerror}") from None
     expected = ",".join(CSV_COLUMNS)
     if not rows or tuple(c.strip() for c in rows[0]) != CSV_COLUMNS:
         got = ",".join(rows[0]) if rows else "an empty file"
-        raise ValueError(f"{p} is not a simulator CSV: its header must be {expected} "
+        raise SimError(f"{p} is not a simulator CSV: its header must be {expected} "
                          f"(as `ftsm-crane simulate --csv` writes it), got {got}")
     try:
         data = np.array([[float(v) for v in row] for row in rows[1:] if row], dtype=float)
     except ValueError:
-        raise ValueError(f"{p}: every row after the header must hold {len(CSV_COLUMNS)} numbers") from None
+        raise SimError(f"{p}: every row after the header must hold {len(CSV_COLUMNS)} numbers") from None
     if data.ndim != 2 or data.shape[0] == 0 or data.shape[1] != len(CSV_COLUMNS):
-        raise ValueError(f"{p}: every row after the header must hold {len(CSV_COLUMNS)} numbers")
+        raise SimError(f"{p}: every row after the header must hold {len(CSV_COLUMNS)} numbers")
     return {name: data[:, i].copy() for i, name in enumerate(CSV_COLUMNS)}
 
 
@@ -101,15 +102,15 @@ def load_run(path: str | Path, *, label: str | None = None, whole: bool = False,
         try:
             from ftsm_crane_sim.bag import read_trace
         except ImportError as exc:
-            raise ValueError(f"reading bags needs ftsm_crane_sim.bag and rosbags ({exc}); run ./dev.sh setup") from None
+            raise SimError(f"reading bags needs ftsm_crane_sim.bag and rosbags ({exc}); run ./dev.sh setup") from None
         trace = read_trace(p, namespace=namespace)
         if not whole:
             trace = trace.move()
         if len(trace) < 2:
-            raise ValueError(f"bag {p} holds fewer than two samples of its move; try --whole")
+            raise SimError(f"bag {p} holds fewer than two samples of its move; try --whole")
         return run_from_columns(name, trace.columns(), source=str(p))
     if p.is_dir():
-        raise ValueError(f"{p} is a directory but not a rosbag2 bag (no metadata.yaml)")
+        raise SimError(f"{p} is a directory but not a rosbag2 bag (no metadata.yaml)")
     if not p.exists():
-        raise ValueError(f"run {p} does not exist")
+        raise SimError(f"run {p} does not exist")
     return run_from_columns(name, read_csv(p), source=str(p))

@@ -13,6 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ftsm_crane_control.model import CraneParams
+from ftsm_crane_sim.errors import SimError
 from ftsm_crane_sim.plant import Plant, PlantOptions, PlantState
 from ftsm_crane_sim.sensors import SensorOptions
 
@@ -46,7 +47,7 @@ class SampledPlant:
     ) -> None:
         dt_ns = round(dt * 1e9)
         if dt_ns < 1000 or abs(dt * 1e9 - dt_ns) > 1e-3:
-            raise ValueError(f"dt must be a whole number of nanoseconds and at least 1 us, got {dt!r} s")
+            raise SimError(f"dt must be a whole number of nanoseconds and at least 1 us, got {dt!r} s")
         self.dt = dt
         self.dt_ns = dt_ns
         self.x0 = x0

@@ -12,6 +12,8 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
+from ftsm_crane_sim.errors import SimError
+
 __all__ = ["Potentiometer", "SensorOptions", "Fit", "fit_potentiometer"]
 
 
@@ -23,11 +25,11 @@ class Potentiometer:
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.gain) and self.gain != 0.0):
-            raise ValueError(f"potentiometer gain must be finite and non-zero, got {self.gain!r}")
+            raise SimError(f"potentiometer gain must be finite and non-zero, got {self.gain!r}")
         if not math.isfinite(self.offset):
-            raise ValueError(f"potentiometer offset must be finite, got {self.offset!r}")
+            raise SimError(f"potentiometer offset must be finite, got {self.offset!r}")
         if not (isinstance(self.bits, int) and 1 <= self.bits <= 24):
-            raise ValueError(f"ADC bits must be an integer in 1..24, got {self.bits!r}")
+            raise SimError(f"ADC bits must be an integer in 1..24, got {self.bits!r}")
 
     @property
     def full_scale(self) -> int:
@@ -60,7 +62,7 @@ class SensorOptions:
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.noise_counts) and self.noise_counts >= 0.0):
-            raise ValueError(f"noise_counts must be >= 0, got {self.noise_counts!r}")
+            raise SimError(f"noise_counts must be >= 0, got {self.noise_counts!r}")
 
     def measure(self, x: float, theta: float, noise_x: float, noise_theta: float) -> tuple[float, float]:
         """Positions as the host reads them: through each potentiometer's ADC count and back."""
@@ -83,11 +85,11 @@ def fit_potentiometer(
     q = np.asarray(positions, dtype=float)
     y = np.asarray(raw, dtype=float)
     if q.shape != y.shape or q.ndim != 1:
-        raise ValueError(f"positions and raw readings must be 1-D and of equal length, got {q.shape} and {y.shape}")
+        raise SimError(f"positions and raw readings must be 1-D and of equal length, got {q.shape} and {y.shape}")
     if q.size < 2 or np.ptp(q) == 0.0:
-        raise ValueError("need readings at two or more distinct positions to fit a potentiometer")
+        raise SimError("need readings at two or more distinct positions to fit a potentiometer")
     if not (np.all(np.isfinite(q)) and np.all(np.isfinite(y))):
-        raise ValueError("positions and raw readings must be finite numbers")
+        raise SimError("positions and raw readings must be finite numbers")
     A = np.column_stack([q, np.ones_like(q)])
     (gain, offset), *_ = np.linalg.lstsq(A, y, rcond=None)
     res = y - (gain * q + offset)

@@ -20,13 +20,10 @@ too so it accepts the restarted stamps. ~/pause (SetBool) freezes the sim and it
 from __future__ import annotations
 
 import csv
-import enum
 import math
 import sys
 import threading
 import time
-from collections.abc import Mapping
-from dataclasses import dataclass, fields
 from typing import Any
 
 import rclpy
@@ -42,28 +39,16 @@ from std_msgs.msg import Float64
 from std_srvs.srv import SetBool, Trigger
 
 from ftsm_crane_control import interface as itf
-from ftsm_crane_control.choices import as_enum
 from ftsm_crane_control.diagnostics import LatencyHistogram, Level, make_array, make_status
-from ftsm_crane_control.model import CraneParams
 from ftsm_crane_control.ros_params import (
-    CRANE_TABLE,
-    NODE_COMMON_TABLE,
     LiveParameters,
-    ParamSpec,
-    Range,
-    Reliability,
-    check_node_common,
     control_qos,
     declare_parameters,
-    labelled,
     run_node,
     side_pub_events,
-    specs_from_dataclass,
 )
-from ftsm_crane_sim.config import CRANE_PREFIX, PLANT_PREFIX, plant_from_params, sensors_from_params
-from ftsm_crane_sim.plant import PlantOptions
+from ftsm_crane_sim.config import SIM_SCHEMA, SIM_SPECS, SimConfig, SimMode, SimNodeSettings, build_sim
 from ftsm_crane_sim.sampled_plant import Sample, SampledPlant
-from ftsm_crane_sim.sensors import SensorOptions
 
 __all__ = ["SimMode", "SimNodeSettings", "SimConfig", "SIM_SPECS", "TRACE_COLUMNS", "build_sim", "SimNode", "main"]
 
@@ -72,150 +57,6 @@ NODE_NAME = "crane_sim"
 # published as measured positions, and 1 if that command arrived after this sample went out.
 TRACE_COLUMNS = ("t", "x", "theta", "x_dot", "theta_dot", "u", "x_measured", "theta_measured", "fresh")
 _TRACE_LIMIT = 3_600_000  # rows kept (an hour at 1 kHz); later steps are not traced
-
-
-class SimMode(enum.Enum):
-    REALTIME = "realtime"
-    LOCKSTEP = "lockstep"
-
-
-@dataclass(frozen=True)
-class SimNodeSettings:
-    """How the node plays the crane (units in the comments)."""
-
-    dt: float = 0.001  # control period and joint_states period [s]
-    substeps: int = 1  # RK4 steps per period
-    initial_x: float = 0.0  # initial cart position [m] (parameter initial.x)
-    initial_theta: float = 0.0  # initial swing [rad] (parameter initial.theta)
-    seed: int = 0  # sensor-noise seed
-    cart_joint: str = itf.CART_JOINT
-    swing_joint: str = itf.SWING_JOINT
-    mode: SimMode = SimMode.REALTIME
-    lockstep_timeout: float = 0.5  # wait for the answering command before using the last one [s]
-    duration: float = 0.0  # stop after this sim time [s]; 0 = run until stopped
-    wait_for_subscribers: int = 1  # joint_states subscribers to wait for before the clock starts
-    start_delay: float = 0.25  # wall time between the match and the first sample [s]
-    start_paused: bool = False
-    publish_clock: bool = True
-    qos_reliability: Reliability = Reliability.RELIABLE
-    qos_depth: int = 1
-    diagnostics_period: float = 1.0  # [s]
-    trace_file: str = ""  # CSV of every step (TRACE_COLUMNS), written when the node stops; "" = none
-
-    def __post_init__(self) -> None:
-        object.__setattr__(self, "mode", as_enum(SimMode, self.mode, "mode"))
-        check_node_common(self)
-        if not (math.isfinite(self.dt) and 1e-6 <= self.dt <= 0.1):
-            raise ValueError(f"dt must be in [1e-6, 0.1] s, got {self.dt!r}")
-        if abs(self.dt * 1e9 - round(self.dt * 1e9)) > 1e-3:
-            raise ValueError(f"dt must be a whole number of nanoseconds (stamps are k * dt exactly), got {self.dt!r} s")
-        if not 1 <= self.substeps <= 1000:
-            raise ValueError(f"substeps must be in 1..1000, got {self.substeps}")
-        for name in ("initial_x", "initial_theta"):
-            if not math.isfinite(getattr(self, name)):
-                raise ValueError(f"{name.replace('_', '.')} must be finite, got {getattr(self, name)!r}")
-        if abs(self.initial_theta) >= math.pi / 2:
-            raise ValueError(f"initial.theta must be within (-pi/2, pi/2) rad, got {self.initial_theta}")
-        if not (math.isfinite(self.lockstep_timeout) and self.lockstep_timeout > 0.0):
-            raise ValueError(f"lockstep_timeout must be > 0 s, got {self.lockstep_timeout!r}")
-        if not (math.isfinite(self.duration) and self.duration >= 0.0):
-            raise ValueError(f"duration must be >= 0 s (0 = run until stopped), got {self.duration!r}")
-        if not (math.isfinite(self.start_delay) and 0.0 <= self.start_delay <= 60.0):
-            raise ValueError(f"start_delay must be in [0, 60] s, got {self.start_delay!r}")
-        if self.wait_for_subscribers < 0:
-            raise ValueError(f"wait_for_subscribers must be >= 0, got {self.wait_for_subscribers}")
-        if not self.cart_joint.strip() or not self.swing_joint.strip() or self.cart_joint == self.swing_joint:
-            raise ValueError(f"cart_joint and swing_joint must be two different non-empty names, got "
-                             f"{self.cart_joint!r} and {self.swing_joint!r}")
-
-    @property
-    def steps(self) -> int:
-        """Steps of a run with a duration (0 = unlimited)."""
-        return int(round(self.duration / self.dt))
-
-
-@dataclass(frozen=True)
-class SimConfig:
-    crane: CraneParams
-    plant: PlantOptions
-    sensors: SensorOptions
-    settings: SimNodeSettings
-
-
-_RENAME = {"initial_x": "initial.x", "initial_theta": "initial.theta"}
-
-_CRANE_TABLE = labelled(CRANE_TABLE, "plant: ")
-_PLANT_TABLE: dict[str, Range | str] = {
-    "friction": "LuGre cart friction (paper eq. 2)",
-    "friction_fc": (0.0, 1000.0, "Coulomb friction [N]"),
-    "friction_fs": (0.0, 1000.0, "stiction [N], >= friction_fc"),
-    "friction_vs": (0.0, 10.0, "Stribeck velocity [m/s]"),
-    "friction_sigma0": (0.0, 1e9, "bristle stiffness [N/m]"),
-    "friction_sigma1": (0.0, 1e6, "bristle damping [N s/m]"),
-    "friction_sigma2": (0.0, 1e6, "viscous friction beyond back-EMF [N s/m]"),
-    "deadband": (0.0, 100.0, "input deadband Delta of eq. 36 [V]; 0 = off"),
-    "deadband_gain_pos": (0.0, 100.0, "gamma1 of eq. 36"),
-    "deadband_gain_neg": (0.0, 100.0, "gamma2 of eq. 36"),
-    "u_sat": (0.0, 1000.0, "amplifier / DAC range [V]"),
-    "dac_bits": (0, 24, "DAC resolution over [-u_sat, u_sat]; 0 = ideal (AD5726: 12)"),
-    "back_emf": "motor back-EMF damping (false only for energy checks)",
-    "swing_damping": (0.0, 1000.0, "pivot viscous damping [N m s/rad]"),
-    "cart_disturbance": (-1e4, 1e4, "cart force pulse [N]"),
-    "payload_disturbance": (-1e4, 1e4, "horizontal force pulse on the payload [N]"),
-    "disturbance_start": (0.0, 1e6, "start of the disturbance pulse [s]"),
-    "disturbance_duration": (0.0, 1e6, "length of the disturbance pulse [s]; 0 = off"),
-}
-_S = SensorOptions()
-_SENSOR_SPECS = (
-    ParamSpec("sensors.enabled", _S.enabled, "potentiometers + ADC (eq. 41); false = exact positions"),
-    ParamSpec("sensors.adc_bits", _S.cart.bits, "ADC resolution [bits]", 1, 24),
-    ParamSpec("sensors.cart_gain", _S.cart.gain, "zeta1 of the cart pot [counts/m]", -1e9, 1e9),
-    ParamSpec("sensors.cart_offset", _S.cart.offset, "zeta2 of the cart pot [counts]", -1e9, 1e9),
-    ParamSpec("sensors.swing_gain", _S.swing.gain, "zeta1 of the swing pot [counts/rad]", -1e9, 1e9),
-    ParamSpec("sensors.swing_offset", _S.swing.offset, "zeta2 of the swing pot [counts]", -1e9, 1e9),
-    ParamSpec("sensors.noise_counts", _S.noise_counts, "ADC noise standard deviation [counts]", 0.0, 1e6),
-)
-_NODE_TABLE: dict[str, Range | str] = {
-    "dt": (1e-6, 0.1, "control period = joint_states period [s]"),
-    "substeps": (1, 1000, "RK4 steps per period"),
-    "initial_x": (-1000.0, 1000.0, "initial cart position [m]"),
-    "initial_theta": (-1.57, 1.57, "initial swing [rad]"),
-    "seed": (0, 2**31 - 1, "sensor-noise seed"),
-    "cart_joint": "JointState name of the cart",
-    "swing_joint": "JointState name of the swing",
-    "mode": "realtime (wall clock at dt) or lockstep (one step per command)",
-    "lockstep_timeout": (0.0, 60.0, "lockstep: wait this long for the command, then reuse the last one [s]"),
-    "duration": (0.0, 1e6, "stop by itself after this sim time [s]; 0 = run until stopped"),
-    "wait_for_subscribers": (0, 1000, "joint_states subscribers to wait for before the clock starts"),
-    "start_delay": (0.0, 60.0, "wall time from the subscribers' match to the first sample, for the readers' "
-                               "side of discovery to finish [s]"),
-    "start_paused": "start paused (resume with ~/pause false)",
-    "publish_clock": "publish /clock with the sim time",
-    **NODE_COMMON_TABLE,
-    "trace_file": "CSV of every step (t, true state, applied command, measurements), written at exit; '' = none",
-}
-_NODE_LIVE = ("lockstep_timeout", "duration")  # node settings that may change at run time
-
-SIM_SPECS: tuple[ParamSpec, ...] = (
-    specs_from_dataclass(CraneParams, _CRANE_TABLE, prefix=CRANE_PREFIX)
-    + specs_from_dataclass(PlantOptions, _PLANT_TABLE, prefix=PLANT_PREFIX)
-    + _SENSOR_SPECS
-    + tuple(
-        ParamSpec(_RENAME.get(s.name, s.name), s.default, s.description, s.lo, s.hi, s.choices,
-                  s.name not in _NODE_LIVE)
-        for s in specs_from_dataclass(SimNodeSettings, _NODE_TABLE)
-    )
-)
-
-
-def build_sim(values: Mapping[str, Any]) -> SimConfig:
-    """The validated simulator configuration from flat parameter values (ValueError names the problem)."""
-    crane, plant = plant_from_params({k: v for k, v in values.items()
-                                      if k.startswith((CRANE_PREFIX, PLANT_PREFIX))})
-    sensors = sensors_from_params(values)
-    names = {f.name for f in fields(SimNodeSettings)}
-    settings = SimNodeSettings(**{n: values[_RENAME.get(n, n)] for n in names if _RENAME.get(n, n) in values})
-    return SimConfig(crane, plant, sensors, settings)
 
 
 def _stamp(ns: int) -> Time:
@@ -227,7 +68,7 @@ class SimNode(Node):
         super().__init__(NODE_NAME, **kwargs)
         self._log = self.get_logger()  # type: ignore[no-untyped-call]  # rclpy leaves it unannotated
         try:
-            values = declare_parameters(self, SIM_SPECS)
+            values = declare_parameters(self, SIM_SCHEMA)
             cfg = build_sim(values)
         except ValueError:
             self.destroy_node()  # type: ignore[no-untyped-call]

@@ -18,6 +18,8 @@ from ftsm_crane_control.estimation import VelocityEstimator, VelocitySource
 from ftsm_crane_control.law import ControllerConfig, Guard, SlidingModeController
 from ftsm_crane_control.model import CraneParams
 from ftsm_crane_control.reference import ReferenceKind, make_reference
+from ftsm_crane_sim.config import check_initial, check_period, check_substeps
+from ftsm_crane_sim.errors import SimError
 from ftsm_crane_sim.plant import Plant, PlantOptions, PlantState
 from ftsm_crane_sim.sensors import SensorOptions
 
@@ -48,13 +50,13 @@ class Scenario:
     trapezoid_t2: float = 3.5  # [s] (Table 3)
 
     def __post_init__(self) -> None:
-        for name in ("target", "x0", "theta0"):
-            if not math.isfinite(getattr(self, name)):
-                raise ValueError(f"{name} must be finite, got {getattr(self, name)!r}")
+        if not math.isfinite(self.target):
+            raise SimError(f"target must be finite, got {self.target!r}")
+        check_initial(self.x0, self.theta0)
         if not (math.isfinite(self.duration) and self.duration > 0.0):
-            raise ValueError(f"duration must be > 0 s, got {self.duration!r}")
-        if not (math.isfinite(self.dt) and 0.0 < self.dt <= 0.1):
-            raise ValueError(f"control period dt must be in (0, 0.1] s, got {self.dt!r}")
+            raise SimError(f"duration must be > 0 s, got {self.duration!r}")
+        check_period(self.dt)
+        check_substeps(self.substeps)
         if not isinstance(self.reference, ReferenceKind):
             object.__setattr__(self, "reference", ReferenceKind(self.reference))
         if not isinstance(self.velocity, VelocitySource):

@@ -30,6 +30,7 @@ import numpy.typing as npt
 
 from ftsm_crane_control.interface import CART_JOINT, CONTROLLER_STATE_LAYOUT, GUARD_DISABLED, SWING_JOINT
 from ftsm_crane_control.metrics import Metrics, compute_metrics
+from ftsm_crane_sim.errors import SimError
 from ftsm_crane_sim.simulator import CSV_COLUMNS
 
 __all__ = ["MOVE_TOLERANCE", "Trace", "TraceBuilder", "stamp_seconds"]
@@ -121,7 +122,7 @@ class Trace:
     def metrics(self) -> Metrics:
         """`compute_metrics` of this trace: start = x at its first sample, target = final reference."""
         if len(self) == 0:
-            raise ValueError("no joint_states samples: nothing to analyse")
+            raise SimError("no joint_states samples: nothing to analyse")
         return compute_metrics(self.t, self.x, self.theta, self.x_dot, self.u, self.x_ref,
                                target=float(self.x_ref[-1]), start=float(self.x[0]))
 
@@ -135,7 +136,7 @@ class TraceBuilder:
 
     def __init__(self, *, cart_joint: str = CART_JOINT, swing_joint: str = SWING_JOINT) -> None:
         if not cart_joint or not swing_joint or cart_joint == swing_joint:
-            raise ValueError(f"need two different joint names, got cart={cart_joint!r}, swing={swing_joint!r}")
+            raise SimError(f"need two different joint names, got cart={cart_joint!r}, swing={swing_joint!r}")
         self.cart_joint = cart_joint
         self.swing_joint = swing_joint
         self._states: list[tuple[int, float, float, float, float, float]] = []
@@ -158,7 +159,7 @@ class TraceBuilder:
             try:
                 self._index = (names.index(self.cart_joint), names.index(self.swing_joint))
             except ValueError:
-                raise ValueError(
+                raise SimError(
                     f"joint_states has joints {list(names)}, not {self.cart_joint!r} and {self.swing_joint!r}; "
                     f"name the joints with --cart-joint/--swing-joint"
                 ) from None
@@ -166,7 +167,7 @@ class TraceBuilder:
         assert self._index is not None
         ic, isw = self._index
         if len(position) <= max(ic, isw):
-            raise ValueError(f"joint_states at t={stamp} has {len(position)} positions for joints {list(names)}")
+            raise SimError(f"joint_states at t={stamp} has {len(position)} positions for joints {list(names)}")
         if len(velocity) > max(ic, isw):
             xd, thd = float(velocity[ic]), float(velocity[isw])
         else:
@@ -178,7 +179,7 @@ class TraceBuilder:
 
     def add_controller_state(self, data: Sequence[float]) -> None:
         if len(data) < len(CONTROLLER_STATE_LAYOUT):
-            raise ValueError(
+            raise SimError(
                 f"controller_state has {len(data)} values, expected {len(CONTROLLER_STATE_LAYOUT)} "
                 f"({', '.join(CONTROLLER_STATE_LAYOUT)})"
             )
@@ -186,9 +187,9 @@ class TraceBuilder:
 
     def build(self) -> Trace:
         if not self._states:
-            raise ValueError("no joint_states samples received or recorded")
+            raise SimError("no joint_states samples received or recorded")
         if not self._ctrl:
-            raise ValueError("no controller_state messages: record the controller's controller_state topic too")
+            raise SimError("no controller_state messages: record the controller's controller_state topic too")
         st = np.array(self._states, dtype=float)
         log = np.array([s[0] for s in self._states], dtype=np.int64)
         t = st[:, 1]
@@ -228,7 +229,7 @@ class TraceBuilder:
         nearest = np.where(np.abs(stamps[hi] - t) < np.abs(stamps[lo] - t), hi, lo)
         matched = np.abs(stamps[nearest] - t) <= tol
         if not matched.any():
-            raise ValueError(
+            raise SimError(
                 "no controller_state stamp matches a joint_states sample time; were they recorded from the same "
                 "crane (namespace) and run?"
             )

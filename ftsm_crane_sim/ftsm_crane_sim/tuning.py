@@ -36,6 +36,7 @@ import numpy.typing as npt
 from ftsm_crane_control.law import ControllerConfig, Guard, Law
 from ftsm_crane_control.model import CraneParams
 from ftsm_crane_sim.batch import simulate_batch
+from ftsm_crane_sim.errors import SimError
 from ftsm_crane_sim.plant import PlantOptions
 from ftsm_crane_sim.simulator import Scenario
 
@@ -113,7 +114,7 @@ def plant_variants(
             c = crane.replace(l=l, mp=mp)
             o = options.replace(deadband=db)
         except ValueError as exc:
-            raise ValueError(f"plant variant l={l} m, mp={mp} kg, deadband={db} V: {exc}") from None
+            raise SimError(f"plant variant l={l} m, mp={mp} kg, deadband={db} V: {exc}") from None
         out.append(PlantVariant(f"l={l:g} m, mp={mp:g} kg, deadband={db:g} V", c, o))
     return tuple(out)
 
@@ -134,27 +135,27 @@ class TuningProblem:
             try:
                 object.__setattr__(self, "robust", Robust(str(self.robust).lower()))
             except ValueError:
-                raise ValueError(
+                raise SimError(
                     f"robust must be one of {', '.join(r.value for r in Robust)}, got {self.robust!r}"
                 ) from None
         object.__setattr__(self, "variants", tuple(self.variants))
         if self.robust is Robust.NOMINAL and self.variants:
-            raise ValueError("plant variants are only used by robust tuning: choose robust 'worst' or 'mean'")
+            raise SimError("plant variants are only used by robust tuning: choose robust 'worst' or 'mean'")
         if self.robust is not Robust.NOMINAL and not self.variants:
-            raise ValueError(f"robust tuning ({self.robust.value}) needs at least one plant variant")
+            raise SimError(f"robust tuning ({self.robust.value}) needs at least one plant variant")
         vl = self.voltage_limit
         if vl is not None and not (math.isfinite(vl) and vl > 0.0):
-            raise ValueError(f"voltage limit must be a positive number of volts, got {vl!r}")
+            raise SimError(f"voltage limit must be a positive number of volts, got {vl!r}")
         cw = self.chattering_weight
         if isinstance(cw, bool) or not isinstance(cw, (int, float)) or not (math.isfinite(cw) and cw >= 0.0):
-            raise ValueError(f"chattering weight must be a number >= 0 (per volt of total variation), got {cw!r}")
+            raise SimError(f"chattering weight must be a number >= 0 (per volt of total variation), got {cw!r}")
         merged = {**DEFAULT_BOUNDS, **dict(self.bounds)}
         unknown = set(merged) - set(DEFAULT_BOUNDS)
         if unknown:
-            raise ValueError(f"no bounds for unknown gain(s) {sorted(unknown)}; tunable: {list(DEFAULT_BOUNDS)}")
+            raise SimError(f"no bounds for unknown gain(s) {sorted(unknown)}; tunable: {list(DEFAULT_BOUNDS)}")
         for name, (lo, hi) in merged.items():
             if not (math.isfinite(lo) and math.isfinite(hi) and 0.0 < lo < hi):
-                raise ValueError(f"bounds of {name} must satisfy 0 < low < high, got {lo!r}..{hi!r}")
+                raise SimError(f"bounds of {name} must satisfy 0 < low < high, got {lo!r}..{hi!r}")
         object.__setattr__(self, "bounds", merged)
 
     @property
@@ -195,7 +196,7 @@ def evaluate(problem: TuningProblem, candidates: npt.ArrayLike) -> Evaluation:
     """Score candidate gain vectors (P, D) in `problem.names` order: one batch for all of them."""
     X = np.atleast_2d(np.asarray(candidates, dtype=float))
     if X.shape[1] != len(problem.names):
-        raise ValueError(f"candidates need {len(problem.names)} values ({', '.join(problem.names)}), got {X.shape[1]}")
+        raise SimError(f"candidates need {len(problem.names)} values ({', '.join(problem.names)}), got {X.shape[1]}")
     P = X.shape[0]
     V = max(1, len(problem.variants))
     rejected: list[str | None] = []
@@ -274,11 +275,11 @@ def tune(
     from scipy.stats import qmc
 
     if isinstance(population, bool) or not isinstance(population, int) or population < MIN_POPULATION:
-        raise ValueError(f"population must be an integer >= {MIN_POPULATION}, got {population!r}")
+        raise SimError(f"population must be an integer >= {MIN_POPULATION}, got {population!r}")
     if isinstance(generations, bool) or not isinstance(generations, int) or generations < 1:
-        raise ValueError(f"generations must be an integer >= 1, got {generations!r}")
+        raise SimError(f"generations must be an integer >= 1, got {generations!r}")
     if fitness_threshold is not None and not math.isfinite(fitness_threshold):
-        raise ValueError(f"fitness threshold must be a finite number, got {fitness_threshold!r}")
+        raise SimError(f"fitness threshold must be a finite number, got {fitness_threshold!r}")
     names = problem.names
     lo = np.log10([problem.bounds[n][0] for n in names])
     hi = np.log10([problem.bounds[n][1] for n in names])
@@ -286,7 +287,7 @@ def tune(
     for n, v in zip(names, start, strict=True):
         b = problem.bounds[n]
         if not b[0] <= v <= b[1]:
-            raise ValueError(f"start gain {n}={v:g} lies outside its bounds {b[0]:g}..{b[1]:g}; widen the bounds")
+            raise SimError(f"start gain {n}={v:g} lies outside its bounds {b[0]:g}..{b[1]:g}; widen the bounds")
     init_rng, de_rng = (np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(2))
     init = qmc.scale(qmc.LatinHypercube(d=len(names), rng=init_rng).random(population), lo, hi)
     init[0] = np.log10(start)
