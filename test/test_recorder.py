@@ -123,6 +123,7 @@ def test_records_what_was_published_in_its_namespace(start_node: Any, probe: Any
 
 
 def test_stops_after_duration_into_sqlite3(start_node: Any, probe: Any, tmp_path: Path) -> None:
+    """`duration` runs from the first recorded message: however long discovery takes, nothing is lost."""
     bag = tmp_path / "bag"
     rec = start_node("crane_recorder", params={"bag": str(bag), "storage": "sqlite3", "duration": 1.5},
                      ros_args=["-p", "topics:=[joint_states, 'extra:std_msgs/msg/Float64']"])
@@ -130,6 +131,10 @@ def test_stops_after_duration_into_sqlite3(start_node: Any, probe: Any, tmp_path
     extra = probe.node.create_publisher(Float64, "/extra", 100)
     probe.spin_until(lambda: js.get_subscription_count() > 0 and extra.get_subscription_count() > 0, 15.0,
                      "the recorder", rec.describe)
+    # Longer than `duration` before the first message: a clock started at the recorder's own start
+    # would have closed the bag already.
+    probe.spin_for(2.0)
+    assert rec.running(), rec.describe()
     for k in range(50):
         js.publish(_joint_state(k))
         extra.publish(Float64(data=float(k)))
@@ -145,8 +150,10 @@ def test_stops_after_duration_into_sqlite3(start_node: Any, probe: Any, tmp_path
 
 
 @pytest.mark.parametrize(("params", "reason"), [
-    ({"storage": "zip"}, "storage must be mcap or sqlite3"),
-    ({"qos_reliability": "sometimes"}, "qos_reliability must be reliable or best_effort"),
+    ({"storage": "zip"}, "parameter storage must be one of mcap, sqlite3, got 'zip'"),
+    ({"qos_reliability": "sometimes"}, "parameter qos_reliability must be one of reliable, best_effort"),
+    ({"durration": "1.0"}, "'durration' (did you mean 'duration'?)"),
+    ({"duration": "-1.0"}, "parameter duration = -1.0 is outside its range"),
     ({"topics": "[camera]"}, "unknown message type for topic 'camera'"),
     ({"topics": "['x:nonexistent_msgs/msg/Foo']"}, "is not a ROS 2 Jazzy message type"),
 ])

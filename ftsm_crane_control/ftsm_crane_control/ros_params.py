@@ -198,8 +198,9 @@ def side_sub_events() -> SubscriptionEventCallbacks:
     return SubscriptionEventCallbacks(use_default_callbacks=False)
 
 
-def init_rclpy(args: list[str] | None, program: str) -> bool:
-    """rclpy.init, turning a bad command line (e.g. a missing --params-file) into one line on stderr."""
+def init_rclpy(args: list[str] | None, program: str, **init_options: Any) -> bool:
+    """rclpy.init after checking the command line's --ros-args with the project's parser, so a bad
+    one (unknown option, missing or invalid --params-file) is one line on stderr, not a traceback."""
     argv = list(sys.argv if args is None else args)
     try:
         parse_ros_args(argv)  # what rcl would refuse with a traceback, refused here in one line
@@ -207,7 +208,7 @@ def init_rclpy(args: list[str] | None, program: str) -> bool:
         print(f"{program}: error: {exc}", file=sys.stderr)
         return False
     _ARGS[:] = argv
-    rclpy.init(args=args)
+    rclpy.init(args=args, **init_options)
     return True
 
 

@@ -7,14 +7,15 @@ receive time (system clock, ns) as log time and its source time as publish time,
 record`; each wake-up takes the whole
 backlog of a topic (ros_drain), so a lockstep run at several kHz is recorded without loss. A topic enters the bag at its
 first message, with the QoS its publishers offer (so `ros2 bag play` offers the same). The bag is
-closed (index and metadata.yaml written) on SIGINT, SIGTERM or after `duration`.
+closed (index and metadata.yaml written) on SIGINT, SIGTERM or `duration` after the first message.
 
-Parameters:
+Parameters (RECORDER_SCHEMA, from RecorderSettings; unknown names are refused):
   bag       (string) bag directory to create; '' = crane_<YYYYmmdd-HHMMSS> in the working directory
   storage   (string) mcap | sqlite3
   topics    (string[]) topic names, relative to the node's namespace or absolute; crane topics by
             name, any other as 'name:pkg/msg/Type'
-  duration  (double, s) stop by itself after this wall-clock time; 0 = until a signal
+  duration  (double, s) stop by itself this wall-clock time after the first recorded message (so
+            discovery, however slow, costs no message); 0 = until a signal
   qos_depth (int) history depth of each subscription: 10 s of a 1 kHz topic, so a stalled
             recorder (a loaded machine) catches up instead of losing samples
   qos_reliability (string) reliable (default, as the crane nodes publish; lost samples are resent) |
@@ -24,19 +25,24 @@ Parameters:
 from __future__ import annotations
 
 import importlib
+import math
 import signal
 import sys
 import time
 from collections.abc import Callable
+from dataclasses import dataclass
 from typing import Any
 
 import rclpy
-from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.signals import SignalHandlerOptions
 
+from ftsm_crane_control.choices import as_enum
+from ftsm_crane_control.errors import ControlError
+from ftsm_crane_control.ros_params import declare_parameters, init_rclpy
+from ftsm_crane_control.schema import Range, Reliability, Schema, specs_from_dataclass
 from ftsm_crane_sim.bag import (
     DEFAULT_TOPICS,
     BagWriter,
@@ -49,7 +55,9 @@ from ftsm_crane_sim.bag import (
 from ftsm_crane_sim.errors import SimError
 from ftsm_crane_sim.ros_drain import receive_time, subscribe_draining
 
-__all__ = ["RecorderNode", "main"]
+__all__ = ["RecorderSettings", "RECORDER_SCHEMA", "RecorderNode", "main"]
+
+NODE_NAME = "crane_recorder"
 
 
 def _message_class(msgtype: str) -> Any:
@@ -70,53 +78,78 @@ def _qos_of(profile: Any) -> Any:
     )
 
 
-class RecorderNode(Node):
-    def __init__(self, **kwargs: Any) -> None:
-        super().__init__("crane_recorder", **kwargs)
-        bag = self.declare_parameter("bag", "", ParameterDescriptor(
-            description="bag directory to create ('' = crane_<timestamp> in the working directory)",
-            read_only=True)).value
-        storage = self.declare_parameter("storage", Storage.MCAP.value, ParameterDescriptor(
-            description="mcap | sqlite3", read_only=True)).value
-        topics = self.declare_parameter("topics", list(DEFAULT_TOPICS), ParameterDescriptor(
-            description="topics to record: crane topic names, or name:pkg/msg/Type", read_only=True)).value
-        self.duration = float(self.declare_parameter("duration", 0.0, ParameterDescriptor(
-            description="stop after this wall-clock time [s]; 0 = until SIGINT/SIGTERM", read_only=True,
-            floating_point_range=[FloatingPointRange(from_value=0.0, to_value=1e9)])).value)
-        depth = int(self.declare_parameter("qos_depth", 10000, ParameterDescriptor(
-            description="history depth of each subscription", read_only=True,
-            integer_range=[IntegerRange(from_value=1, to_value=100000)])).value)
-        reliability = self.declare_parameter("qos_reliability", "reliable", ParameterDescriptor(
-            description="reliable (matches reliable publishers) | best_effort (matches every publisher)",
-            read_only=True)).value
+@dataclass(frozen=True)
+class RecorderSettings:
+    """What the recorder records, where and how (units in the comments)."""
 
-        try:
-            kind = Storage(str(storage).lower())
-        except ValueError:
-            raise SimError(f"storage must be mcap or sqlite3, got {storage!r}") from None
-        if not topics:
+    bag: str = ""  # bag directory to create; '' = crane_<YYYYmmdd-HHMMSS> in the working directory
+    storage: Storage = Storage.MCAP
+    topics: tuple[str, ...] = DEFAULT_TOPICS
+    duration: float = 0.0  # [s] from the first recorded message; 0 = until SIGINT/SIGTERM
+    qos_depth: int = 10000  # history depth of each subscription
+    qos_reliability: Reliability = Reliability.RELIABLE
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "storage", as_enum(Storage, self.storage, "storage"))
+        object.__setattr__(self, "qos_reliability", as_enum(Reliability, self.qos_reliability, "qos_reliability"))
+        object.__setattr__(self, "topics", tuple(self.topics))
+        if not (math.isfinite(self.duration) and self.duration >= 0.0):
+            raise SimError(f"duration must be >= 0 s (0 = until a signal), got {self.duration!r}")
+        if not 1 <= self.qos_depth <= 100000:
+            raise SimError(f"qos_depth must be in 1..100000, got {self.qos_depth}")
+        if not self.topics:
             raise SimError("topics is empty: name at least one topic to record")
-        policies = {"reliable": ReliabilityPolicy.RELIABLE, "best_effort": ReliabilityPolicy.BEST_EFFORT}
-        if reliability not in policies:
-            raise SimError(f"qos_reliability must be reliable or best_effort, got {reliability!r}")
-        specs = [parse_topic_spec(t) for t in topics]
-        for spec in specs:
+        for spec in self.topic_specs:
             if spec.msgtype not in typestore().fielddefs:
                 raise SimError(f"{spec.name}: {spec.msgtype} is not a ROS 2 Jazzy message type known to rosbags")
+
+    @property
+    def topic_specs(self) -> list[TopicSpec]:
+        return [parse_topic_spec(t) for t in self.topics]
+
+
+_TABLE: dict[str, Range | str] = {
+    "bag": "bag directory to create ('' = crane_<timestamp> in the working directory)",
+    "storage": "storage plugin: mcap or sqlite3",
+    "topics": "topics to record: crane topic names, or name:pkg/msg/Type",
+    "duration": (0.0, 1e9, "stop this long after the first recorded message [s]; 0 = until SIGINT/SIGTERM"),
+    "qos_depth": (1, 100000, "history depth of each subscription"),
+    "qos_reliability": "reliable (matches reliable publishers) or best_effort (matches every publisher)",
+}
+RECORDER_SCHEMA: Schema[RecorderSettings] = Schema(
+    NODE_NAME, specs_from_dataclass(RecorderSettings, _TABLE, read_only=tuple(_TABLE)),
+    lambda values: RecorderSettings(**values))
+
+
+class RecorderNode(Node):
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__(NODE_NAME, **kwargs)
+        try:
+            settings = RECORDER_SCHEMA.build(declare_parameters(self, RECORDER_SCHEMA))
+        except ControlError:
+            self.destroy_node()  # type: ignore[no-untyped-call]
+            raise
+        self.settings = settings
+        self.duration = settings.duration
+        specs = settings.topic_specs
+        policies = {Reliability.RELIABLE: ReliabilityPolicy.RELIABLE,
+                    Reliability.BEST_EFFORT: ReliabilityPolicy.BEST_EFFORT}
         classes = {spec.msgtype: _message_class(spec.msgtype) for spec in specs}
-        path = bag or time.strftime("crane_%Y%m%d-%H%M%S")
-        self.writer = BagWriter(path, storage=kind)
+        path = settings.bag or time.strftime("crane_%Y%m%d-%H%M%S")
+        self.writer = BagWriter(path, storage=settings.storage)
         self.messages = 0
-        self._t0 = time.monotonic()
+        self._t_first: float | None = None  # time.monotonic() of the first recorded message
         # Fixed, not best-available: a best-available subscription made before its publishers exist
         # turns transient-local and then refuses the crane's volatile publishers.
-        qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=depth, reliability=policies[reliability],
+        qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=settings.qos_depth,
+                         reliability=policies[settings.qos_reliability],
                          durability=DurabilityPolicy.VOLATILE)
         self._subs = [subscribe_draining(self, classes[spec.msgtype], spec.name, self._make_writer(spec), qos, raw=True)
                       for spec in specs]
         names = ", ".join(f"{s.topic_name} [{spec.msgtype}]" for s, spec in zip(self._subs, specs, strict=True))
         self._log = self.get_logger()  # type: ignore[no-untyped-call]  # rclpy leaves it unannotated
-        self._log.info(f"recording {names} to {self.writer.path} ({kind.value})")
+        self._log.info(f"recording {names} to {self.writer.path} ({settings.storage.value})"
+                       + (f" for {self.duration:g} s from the first message" if self.duration else ""))
 
     def _make_writer(self, spec: TopicSpec) -> Callable[[bytes, dict[str, Any]], None]:
         topic: str | None = None
@@ -128,13 +161,17 @@ class RecorderNode(Node):
                 offered = [_qos_of(p.qos_profile) for p in self.get_publishers_info_by_topic(topic)]
                 self.writer.add_topic(topic, spec.msgtype, qos=offered)
             self.writer.write(topic, receive_time(info), data, publish_ns=info.get("source_timestamp") or None)
+            if self._t_first is None:
+                self._t_first = time.monotonic()
             self.messages += 1
 
         return write
 
     @property
     def expired(self) -> bool:
-        return self.duration > 0.0 and time.monotonic() - self._t0 >= self.duration
+        """`duration` has passed since the first recorded message."""
+        return (self.duration > 0.0 and self._t_first is not None
+                and time.monotonic() - self._t_first >= self.duration)
 
     def close(self) -> None:
         self.writer.close()
@@ -145,14 +182,15 @@ class RecorderNode(Node):
 def main(args: list[str] | None = None) -> None:
     # Own signal handling: a signal only sets a flag, so no exception can cut a bag write in half;
     # the loop then drains what has arrived and closes the bag.
-    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    if not init_rclpy(args, NODE_NAME, signal_handler_options=SignalHandlerOptions.NO):
+        sys.exit(2)
     stop = []
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda signum, frame: stop.append(signum))
     try:
         node = RecorderNode()
-    except ValueError as exc:
-        print(f"crane_recorder: error: {exc}", file=sys.stderr)
+    except ControlError as exc:
+        print(f"{NODE_NAME}: error: {exc}", file=sys.stderr)
         rclpy.try_shutdown()
         sys.exit(2)
     executor = SingleThreadedExecutor()
