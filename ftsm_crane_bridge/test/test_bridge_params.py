@@ -23,6 +23,7 @@ from ftsm_crane_bridge.bridge_node import BRIDGE_SPECS, BridgeNode
 from ftsm_crane_bridge.link import LinkState
 from ftsm_crane_control.config import load_ros_params
 from ftsm_crane_control.resources import config_path
+from ftsm_crane_control.ros_params import init_rclpy
 from ftsm_crane_sim import cmd_calibrate
 from ftsm_crane_sim.cli import main as cli_main
 from ftsm_crane_sim.sensors import SensorOptions
@@ -52,7 +53,7 @@ def make_node(tmp_path: Path) -> Iterator[MakeNode]:
     def make(*ros_args: str, port: str | None = str(tmp_path / "no_mcu")) -> tuple[BridgeNode, Context]:
         ctx = Context()
         args = ["serial_bridge", "--ros-args", *ros_args] + (["-p", f"port:={port}"] if port else [])
-        rclpy.init(args=args, context=ctx)
+        assert init_rclpy(args, "serial_bridge", context=ctx)
         made.append((None, ctx))
         node = BridgeNode(context=ctx)
         made[-1] = (node, ctx)
@@ -117,7 +118,9 @@ def test_node_starts_from_the_shipped_file_and_reports_the_missing_port(make_nod
     (["-p", "velocity_cutoff_hz:=600.0"], "Nyquist"),
     (["-p", "baud:=fast"], "baud must be an integer"),
     (["-p", "command_timeout:=1"], "write 1.0"),
-    (["-p", "cart_gian:=1800.0"], "unknown parameter"),
+    (["-p", "cart_gian:=1800.0"],
+     r"unknown parameter\(s\) for serial_bridge: 'cart_gian' \(did you mean 'cart_gain'\?\)"),
+    (["-p", "command_timeout:=0.05"], r"command_timeout=0.05 s must be below the MCU's command watchdog \(50 ms\)"),
     (["-p", "qos_reliability:=sometimes"], "qos_reliability must be one of"),
 ])
 def test_bad_parameters_are_refused_at_start_up(make_node: MakeNode, args: list[str], words: str) -> None:

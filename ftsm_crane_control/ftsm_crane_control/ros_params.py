@@ -12,17 +12,20 @@ by rebuilding the configuration and refuses it with the ControlError text, keepi
 from __future__ import annotations
 
 import sys
+import weakref
 from collections.abc import Callable, Mapping, Sequence
 from typing import Any, Generic, TypeVar
 
 import rclpy
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
+from rclpy.context import Context
 from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
 from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.utilities import get_default_context
 
 from ftsm_crane_control.config import (
     CONTROLLER_SCHEMA,
@@ -68,7 +71,8 @@ __all__ = [
     "run_node",
 ]
 
-_ARGS: list[str] = []  # the command line rclpy was started with (init_rclpy), for declare_parameters
+# The command line each context was started with (init_rclpy), for declare_parameters.
+_ARGS: weakref.WeakKeyDictionary[Context, list[str]] = weakref.WeakKeyDictionary()
 
 
 def descriptor(spec: ParamSpec) -> ParameterDescriptor:
@@ -88,7 +92,7 @@ def given_parameters(node: Node, args: Sequence[str] | None = None) -> dict[str,
     """The parameter values the node's command line gives it (`--params-file` sections matching
     its fully qualified name, then `-p`), read with the project's parser, not rclpy internals.
     `args` defaults to the command line init_rclpy saw (sys.argv when rclpy was started otherwise)."""
-    ros_args = parse_ros_args(_ARGS or sys.argv if args is None else args)
+    ros_args = parse_ros_args(_ARGS.get(node.context, sys.argv) if args is None else args)
     ns = node.get_namespace()
     fqn = (ns.rstrip("/") + "/" + node.get_name()) if ns else "/" + node.get_name()
     return ros_args.parameters(node.get_name(), fqn)
@@ -99,7 +103,7 @@ def declare_parameters(node: Node, schema: Schema[Any], given: Mapping[str, Any]
     types, ranges: one ControlError listing every problem), then declare every parameter."""
     if given is None:
         given = given_parameters(node)
-    schema.check(given, source=f"the parameters of node {node.get_fully_qualified_name()}")
+    schema.check(given)
     values: dict[str, Any] = {}
     problems: list[str] = []
     for spec in schema.specs:
@@ -207,8 +211,8 @@ def init_rclpy(args: list[str] | None, program: str, **init_options: Any) -> boo
     except ControlError as exc:
         print(f"{program}: error: {exc}", file=sys.stderr)
         return False
-    _ARGS[:] = argv
     rclpy.init(args=args, **init_options)
+    _ARGS[init_options.get("context") or get_default_context()] = argv
     return True
 
 

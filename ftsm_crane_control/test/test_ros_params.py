@@ -6,6 +6,7 @@ import math
 import os
 from collections.abc import Iterator
 from dataclasses import fields, replace
+from pathlib import Path
 from typing import Any
 
 import pytest
@@ -16,6 +17,7 @@ from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, ReliabilityPolicy
 
 from ftsm_crane_control.config import controller_config_from_params, load_ros_params
+from ftsm_crane_control.controller_node import ControllerNode
 from ftsm_crane_control.errors import ControlError
 from ftsm_crane_control.law import Gains, Law
 from ftsm_crane_control.model import CraneParams
@@ -30,6 +32,7 @@ from ftsm_crane_control.ros_params import (
     control_qos,
     declare_parameters,
     descriptor,
+    init_rclpy,
 )
 
 
@@ -141,3 +144,39 @@ def test_control_qos_keeps_only_the_newest_samples() -> None:
     assert (q.history, q.depth, q.reliability, q.durability) == (
         HistoryPolicy.KEEP_LAST, 1, ReliabilityPolicy.BEST_EFFORT, DurabilityPolicy.VOLATILE)
     assert control_qos(Reliability.RELIABLE, 5).reliability == ReliabilityPolicy.RELIABLE
+
+
+@pytest.mark.parametrize("key", ["/**", "/crane2/ftsm_controller", "/*/ftsm_controller"])
+def test_a_namespaced_node_takes_the_sections_that_match_it(tmp_path: Path, key: str) -> None:
+    f = tmp_path / "smc.yaml"
+    f.write_text(f"{key}:\n  ros__parameters:\n    law: smc\n    k1: 4.2\n    k2: 2.9\n    alpha1: 1.45\n"
+                 "    alpha2: 0.05\n")
+    ctx = Context()
+    assert init_rclpy(["ftsm_controller", "--ros-args", "-r", "__ns:=/crane2", "--params-file", str(f)],
+                      "ftsm_controller", context=ctx, domain_id=40 + os.getpid() % 20)
+    try:
+        node = ControllerNode(context=ctx, start_parameter_services=False)
+        try:
+            assert node.get_fully_qualified_name() == "/crane2/ftsm_controller"
+            assert node.get_parameter("law").value == "smc" and node.get_parameter("k1").value == 4.2
+        finally:
+            node.destroy_node()
+    finally:
+        rclpy.try_shutdown(context=ctx)
+
+
+def test_the_node_refuses_what_the_tool_refuses(tmp_path: Path) -> None:
+    ctx = Context()
+    assert init_rclpy(["ftsm_controller", "--ros-args", "-p", "u_max:=1000.0", "-p", "q1:=5.0", "-p", "etaa:=1.0"],
+                      "ftsm_controller", context=ctx, domain_id=40 + os.getpid() % 20)
+    try:
+        with pytest.raises(ControlError) as err:
+            ControllerNode(context=ctx, start_parameter_services=False)
+    finally:
+        rclpy.try_shutdown(context=ctx)
+    text = str(err.value)
+    with pytest.raises(ControlError) as tool:
+        CONTROLLER_SCHEMA.check({"u_max": 1000.0, "q1": 5.0, "etaa": 1.0})
+    assert text == str(tool.value)
+    assert "u_max = 1000.0 is outside its range" in text and "q1 must be an integer" in text
+    assert "did you mean 'eta'?" in text
