@@ -14,6 +14,7 @@ import pytest
 import yaml
 from numpy.testing import assert_allclose
 
+from ftsm_crane_control.paper import PAPER
 from ftsm_crane_sim.bag import read_trace
 from ftsm_crane_sim.simulator import Scenario, simulate
 
@@ -53,10 +54,8 @@ def test_demo_lockstep_records_and_meets_the_papers_bounds(ros_env: dict[str, st
     metrics = json.loads((out / "metrics.json").read_text())
     live, from_bag = metrics["live"], metrics["bag"]
     assert live == from_bag  # analysis of the bag equals what the demo measured live
-    assert 3.0 <= live["settling_time"] <= 4.0
-    assert 0.9 <= live["peak_speed"] <= 1.4
-    assert 0.2 <= live["peak_swing"] <= 0.35
-    assert 6.0 <= live["peak_voltage"] <= 10.0
+    for name in ("settling_time", "peak_speed", "peak_swing", "peak_voltage"):
+        assert PAPER[f"step.{name}"].agrees(live[name]), (name, live)
     assert "about 3.5 s" in proc.stdout and "its analysis gives the same metrics" in proc.stdout
     assert (out / "demo.png").read_bytes()[:4] == b"\x89PNG"
     for name in NODES:

@@ -31,6 +31,7 @@ from ftsm_crane_bridge.protocol import StatusFlags
 from ftsm_crane_bridge.watchdog import WatchdogMode
 from ftsm_crane_control.metrics import Metrics, compute_metrics
 from ftsm_crane_control.model import CraneParams
+from ftsm_crane_control.paper import PAPER
 from ftsm_crane_control.resources import config_path
 from ftsm_crane_sim.simulator import Scenario, simulate
 
@@ -44,11 +45,11 @@ RUN = 6.5  # [s] of MCU time after the first command: the move settles in about 
 LSB = 20.0 / 4096  # the virtual MCU's 12-bit DAC over +-10 V [V]
 TRIPPED = int(StatusFlags.WATCHDOG_TRIPPED)
 
-# The paper's simulation figures, as the task states them (sec. 4 of the paper notes).
-SETTLE = (3.0, 4.0)  # [s]
-PEAK_SPEED = (0.9, 1.4)  # [m/s]
-PEAK_SWING = (0.2, 0.35)  # [rad]
-PEAK_VOLTAGE = (6.0, 10.0)  # [V]
+# The paper's simulation figures (sec. 4 of the paper notes), from the project's one table of them.
+SETTLE = PAPER["step.settling_time"].band  # [s]
+PEAK_SPEED = PAPER["step.peak_speed"].band  # [m/s]
+PEAK_SWING = PAPER["step.peak_swing"].band  # [rad]
+PEAK_VOLTAGE = PAPER["step.peak_voltage"].band  # [V]
 
 
 @dataclass

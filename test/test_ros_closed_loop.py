@@ -19,6 +19,7 @@ from std_msgs.msg import Float64MultiArray
 from ftsm_crane_control import interface as itf
 from ftsm_crane_control.estimation import VelocitySource
 from ftsm_crane_control.metrics import compute_metrics
+from ftsm_crane_control.paper import PAPER
 from ftsm_crane_control.resources import config_path
 from ftsm_crane_sim.simulator import Scenario, simulate
 
@@ -121,10 +122,8 @@ def test_realtime_closed_loop_meets_the_papers_bounds(start_node: Any, tmp_path:
     m = compute_metrics(rows["t"], rows["x"], rows["theta"], rows["x_dot"], rows["u"], np.full(n + 1, 1.5),
                         target=1.5, start=0.0)
     print(f"realtime: {answered:.1%} of the samples answered before the next one; {m}")
-    assert 3.0 <= m.settling_time <= 4.0, m
-    assert 0.9 <= m.peak_speed <= 1.4, m
-    assert 0.2 <= m.peak_swing <= 0.35, m
-    assert 6.0 <= m.peak_voltage <= 10.0, m
+    for name in ("settling_time", "peak_speed", "peak_swing", "peak_voltage"):
+        assert PAPER[f"step.{name}"].agrees(getattr(m, name)), (name, m)
     assert abs(m.final_error) < 0.03 and m.residual_swing < 0.03, m
 
 

@@ -127,8 +127,18 @@ def test_swing_beyond_the_working_range_trips_the_singularity_guard() -> None:
 
 
 def test_sat_switching_is_linear_inside_the_boundary_layer() -> None:
-    sgn = SlidingModeController(ControllerConfig(gains=Gains(K=1e-9)))
-    sat = SlidingModeController(ControllerConfig(gains=Gains(K=1e-9, switching=Switching.SAT, phi=1.0)))
-    # A state with a small S: sat gives a smaller switching action than sgn.
-    a, b = sgn.compute(1.5 - 1e-4, 0.0, 0.0, 0.0, 1.5), sat.compute(1.5 - 1e-4, 0.0, 0.0, 0.0, 1.5)
-    assert abs(b.u) < abs(a.u)
+    g = Gains(switching=Switching.SAT, phi=1.0)
+    cfg = ControllerConfig(gains=g)
+    ctrl = SlidingModeController(cfg)
+    # At rest f1 = f2 = d1 = d2 = 0, so u = -(eta sat(S/phi) + K S) / (k1 b1 + k2 b2): inside the
+    # layer |S| < phi that is u = slope * S, the same slope for every S.
+    _, _, b1, b2 = crane_terms(cfg.model, 0.0, 0.0, 0.0)
+    slope = -(g.eta / g.phi + g.K) / (g.k1 * b1 + g.k2 * b2)
+    for e in (1e-4, 2e-4, 4e-3):
+        out = ctrl.compute(1.5 - e, 0.0, 0.0, 0.0, 1.5)
+        assert 0.0 < abs(out.S) < g.phi
+        assert out.u == pytest.approx(slope * out.S, rel=1e-9)
+    # Outside the layer sat(S/phi) = sgn(S): the paper's voltage.
+    sgn = SlidingModeController(ControllerConfig(gains=g.replace(switching=Switching.SGN)))
+    wide, paper = ctrl.compute(0.0, 0.0, 0.0, 0.0, 1.5), sgn.compute(0.0, 0.0, 0.0, 0.0, 1.5)
+    assert abs(wide.S) > g.phi and wide.u == pytest.approx(paper.u, rel=1e-12)

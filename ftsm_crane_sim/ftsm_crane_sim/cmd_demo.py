@@ -27,6 +27,7 @@ from typing import IO, Any
 from ftsm_crane_control.interface import CONTROLLER_STATE, JOINT_STATES, VOLTAGE_CMD
 from ftsm_crane_control.law import Law
 from ftsm_crane_control.metrics import Metrics
+from ftsm_crane_control.paper import PAPER as FIGURES
 from ftsm_crane_control.resources import config_path
 from ftsm_crane_sim.bag import read_trace
 from ftsm_crane_sim.errors import SimError
@@ -35,12 +36,12 @@ from ftsm_crane_sim.trace import Trace, TraceBuilder, stamp_seconds
 
 __all__ = ["register", "run", "PAPER", "NodeProcess", "find_executable", "NodeFailed"]
 
-# What the paper reports for the simulated 1.5 m step (paper-notes section 4): metric -> (figure, text).
+# What the paper reports for the simulated 1.5 m step (ftsm_crane_control.paper): metric -> (figure, text).
 PAPER: dict[str, dict[str, tuple[float, str]]] = {
-    "ftsm": {"settling_time": (3.5, "about 3.5 s"), "peak_speed": (1.0, "about 1 m/s"),
-             "peak_swing": (0.3, "about 0.3 rad"), "peak_voltage": (8.0, "about 8 V")},
-    "tsm": {"settling_time": (4.5, "about 4.5 s")},
-    "smc": {"settling_time": (5.0, "about 5 s")},
+    "ftsm": {m: (FIGURES[f"step.{m}"].value, FIGURES[f"step.{m}"].text)
+             for m in ("settling_time", "peak_speed", "peak_swing", "peak_voltage")},
+    **{law: {"settling_time": (FIGURES[f"{law}.settling_time"].value, FIGURES[f"{law}.settling_time"].text)}
+       for law in ("tsm", "smc")},
 }
 _ROWS = (  # metric, label, unit
     ("settling_time", "settling time (2 %)", "s"),

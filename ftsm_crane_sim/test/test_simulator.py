@@ -2,14 +2,13 @@
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 import pytest
 
 from ftsm_crane_control.law import ControllerConfig, Gains, Law
 from ftsm_crane_control.metrics import Metrics, compute_metrics
 from ftsm_crane_control.model import CraneParams
+from ftsm_crane_control.paper import PAPER
 from ftsm_crane_control.reference import ReferenceKind
 from ftsm_crane_sim.plant import PlantOptions
 from ftsm_crane_sim.sensors import SensorOptions
@@ -30,10 +29,8 @@ def headline() -> SimResult:
 
 def test_headline_step_matches_the_paper(headline: SimResult) -> None:
     m = metrics(headline)
-    assert 3.0 <= m.settling_time <= 4.0
-    assert 0.9 <= m.peak_speed <= 1.4
-    assert 0.2 <= m.peak_swing <= 0.35
-    assert 6.0 <= m.peak_voltage <= 10.0
+    for name in ("settling_time", "peak_speed", "peak_swing", "peak_voltage"):
+        assert PAPER[f"step.{name}"].agrees(getattr(m, name)), (name, m)
     assert abs(m.final_error) < 1e-3
 
 
@@ -66,7 +63,7 @@ def test_lighter_payload_hardly_changes_the_cart() -> None:
 
 def test_trapezoid_keeps_the_swing_under_3_degrees() -> None:
     r = simulate(Scenario(reference=ReferenceKind.TRAPEZOID))
-    assert np.max(np.abs(r.theta)) < math.radians(3.0)
+    assert PAPER["trapezoid.peak_swing"].agrees(float(np.max(np.abs(r.theta))))
     assert abs(r.x[-1] - 1.5) < 0.01
 
 
@@ -74,7 +71,7 @@ def test_deadband_leaves_a_small_residual_swing() -> None:
     r = simulate(Scenario(plant=PlantOptions(deadband=0.5)))
     late = r.t > 6.0
     residual = np.max(np.abs(r.theta[late]))
-    assert 1e-4 < residual < 0.02  # the paper: about 0.005 rad
+    assert PAPER["deadband.residual_swing"].agrees(residual)  # the paper: about 0.005 rad
 
 
 @pytest.mark.parametrize("target, x0", [(0.0, 0.0), (1.5, 1.5), (0.01, 0.0), (3.0, 0.0), (-1.0, 0.5)])
