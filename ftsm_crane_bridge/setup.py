@@ -18,7 +18,7 @@ setup(
         (os.path.join('share', package_name, 'firmware'), glob('firmware/*.[ch]') + ['firmware/README.md']),
         (os.path.join('share', package_name, 'firmware', 'test'), glob('firmware/test/*.c')),
     ],
-    install_requires=['setuptools'],
+    install_requires=['setuptools', 'pyserial'],
     zip_safe=True,
     maintainer='ftsm_crane maintainers',
     maintainer_email='maintainers@users.noreply.ftsmcrane.example',

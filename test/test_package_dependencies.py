@@ -1,0 +1,79 @@
+"""Each package declares exactly what it imports: ROS packages in package.xml, Python ones in setup.py.
+
+The imports are read with an ast walk of the package's modules and launch files (plus the packages
+its launch files start); the standard library and the package itself are left out.
+"""
+
+from __future__ import annotations
+
+import ast
+import sys
+import xml.etree.ElementTree as ET
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+PACKAGES = ("ftsm_crane_control", "ftsm_crane_sim", "ftsm_crane_bridge")
+# Python (PyPI) modules -> (setup.py requirement, rosdep key in package.xml or None when rosdep has none)
+PYTHON = {
+    "numpy": ("numpy", "python3-numpy"),
+    "yaml": ("PyYAML", "python3-yaml"),
+    "scipy": ("scipy", "python3-scipy"),
+    "matplotlib": ("matplotlib", "python3-matplotlib"),
+    "serial": ("pyserial", "python3-serial"),
+    "rosbags": ("rosbags", None),
+}
+
+
+def _imports(pkg: str) -> tuple[set[str], set[str]]:
+    """(top-level modules imported, packages started by the launch files)."""
+    files = list((ROOT / pkg / pkg).rglob("*.py")) + list((ROOT / pkg / "launch").glob("*.py"))
+    mods: set[str] = set()
+    launched: set[str] = set()
+    for f in files:
+        for node in ast.walk(ast.parse(f.read_text(), str(f))):
+            if isinstance(node, ast.Import):
+                mods |= {a.name.split(".")[0] for a in node.names}
+            elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
+                mods.add(node.module.split(".")[0])
+            elif isinstance(node, ast.keyword) and node.arg == "package" and isinstance(node.value, ast.Constant):
+                launched.add(str(node.value.value))
+    return {m for m in mods if m not in sys.stdlib_module_names and m not in ("__future__", pkg)}, launched - {pkg}
+
+
+def _exec_depends(pkg: str) -> set[str]:
+    root = ET.parse(ROOT / pkg / "package.xml").getroot()
+    return {e.text.strip() for e in root.iter() if e.tag in ("exec_depend", "depend") and e.text}
+
+
+def _install_requires(pkg: str) -> set[str]:
+    tree = ast.parse((ROOT / pkg / "setup.py").read_text())
+    for node in ast.walk(tree):
+        if isinstance(node, ast.keyword) and node.arg == "install_requires":
+            return {str(ast.literal_eval(e)) for e in node.value.elts} - {"setuptools"}  # type: ignore[attr-defined]
+    return set()
+
+
+@pytest.mark.parametrize("pkg", PACKAGES)
+def test_package_xml_declares_exactly_the_ros_packages_it_uses(pkg: str) -> None:
+    mods, launched = _imports(pkg)
+    ros = (mods - set(PYTHON)) | launched
+    declared = {d for d in _exec_depends(pkg) if not d.startswith("python3-")}
+    assert declared == ros, f"{pkg}/package.xml: missing {sorted(ros - declared)}, unused {sorted(declared - ros)}"
+
+
+@pytest.mark.parametrize("pkg", PACKAGES)
+def test_setup_py_and_package_xml_declare_exactly_the_python_packages_it_imports(pkg: str) -> None:
+    mods, _ = _imports(pkg)
+    used = mods & set(PYTHON)
+    assert _install_requires(pkg) == {PYTHON[m][0] for m in used}, f"{pkg}/setup.py install_requires"
+    keys = {d for d in _exec_depends(pkg) if d.startswith("python3-")}
+    assert keys == {PYTHON[m][1] for m in used if PYTHON[m][1]}, f"{pkg}/package.xml python3-* keys"
+
+
+def test_every_python_dependency_is_pinned_in_requirements() -> None:
+    pinned = {line.split("==")[0].strip().lower() for line in (ROOT / "requirements.txt").read_text().splitlines()
+              if "==" in line and not line.startswith("#")}
+    needed = {req.lower() for pkg in PACKAGES for req in _install_requires(pkg)}
+    assert needed <= pinned, sorted(needed - pinned)
