@@ -16,6 +16,7 @@ from typing import Any
 import numpy as np
 import pytest
 from numpy.testing import assert_allclose
+from rclpy.duration import Duration
 from rclpy.qos import QoSProfile
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64, Float64MultiArray, MultiArrayDimension, MultiArrayLayout
@@ -45,7 +46,8 @@ def _replay(probe: Any, res: SimResult, ns: str) -> None:
         st.publish(Float64MultiArray(layout=layout, data=[k * 1e-3, res.x_ref[k], 0.0, res.s1[k], res.s2[k],
                                                           res.S[k], res.u[k], 0.0]))
         time.sleep(0.0002)  # about the pace of the real loop
-    probe.spin_for(0.5)
+    for p in (js, cmd, st):  # every reliable reader (both recorders) holds every message before they stop
+        assert p.wait_for_all_acked(Duration(seconds=30)), p.topic_name
 
 
 def _metrics_of(res: SimResult) -> dict[str, Any]:

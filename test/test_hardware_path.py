@@ -282,9 +282,10 @@ def test_killed_bridge_lets_the_mcu_watchdog_zero_the_voltage(start_node: Any, p
     """The test drives the motor at 2 V through the bridge, then kills the bridge mid-stream."""
     mcu = mcu_factory(run=2.0)
     diag = Diagnostics(probe)
-    # A long command_timeout: a stalled test process must not make the bridge send 0 V itself.
+    # The firmware's 50 ms watchdog; the bridge's command_timeout must stay below it (0.045 s), so a test
+    # process stalled for 40 ms between the 5 ms commands would make the bridge send 0 V itself.
     bridge = start_node("serial_bridge", params_file=BRIDGE_YAML, params={"port": str(mcu.link),
-                                                                          "command_timeout": 1.0})
+                                                                          "command_timeout": 0.045})
     pub = probe.node.create_publisher(Float64, "voltage_cmd", QoSProfile(depth=1,
                                                                           reliability=ReliabilityPolicy.RELIABLE))
     probe.spin_until(lambda: pub.get_subscription_count() > 0 and any(
@@ -314,7 +315,8 @@ def test_nan_inf_and_too_large_commands_never_reach_the_motor(start_node: Any, p
     mcu = mcu_factory("--watchdog-ms", "500", run=3.0)
     diag = Diagnostics(probe)
     bridge = start_node("serial_bridge", params_file=BRIDGE_YAML,
-                        params={"port": str(mcu.link), "voltage_max": 5.0, "command_timeout": 0.2})
+                        params={"port": str(mcu.link), "voltage_max": 5.0, "command_timeout": 0.2,
+                                "mcu_watchdog_timeout": 0.5})
     pub = probe.node.create_publisher(Float64, "voltage_cmd", QoSProfile(depth=1,
                                                                           reliability=ReliabilityPolicy.RELIABLE))
     probe.spin_until(lambda: pub.get_subscription_count() > 0 and any(

@@ -11,6 +11,7 @@ import pytest
 import yaml
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from mcap.reader import make_reader
+from rclpy.duration import Duration
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rclpy.serialization import deserialize_message
 from rosbags.highlevel import AnyReader
@@ -76,7 +77,9 @@ def test_records_what_was_published_in_its_namespace(start_node: Any, probe: Any
             step.publish(Float64(data=float(k)))
         time.sleep(0.0005)
     probe.spin_until(lambda: len(raw) == n, 10.0, "the test's own raw subscriber")
-    probe.spin_for(0.3)
+    for p in pubs.values():  # the recorder's reliable readers hold every message before it stops
+        assert p.wait_for_all_acked(Duration(seconds=30)), p.topic_name
+    probe.spin_for(0.3)  # best effort has no acknowledgements: the target/step samples in flight
     announced = {name: str(node.get_publishers_info_by_topic(
         name if name.startswith("/") else f"/crane1/{name}")[0].topic_type_hash) for name in pubs}
     assert _stop(rec, signal.SIGTERM) == 0, rec.describe()

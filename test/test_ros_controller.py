@@ -107,7 +107,7 @@ def _bad_file(tmp_path: Path, **changes: object) -> Path:
     ({"k1": 7}, "write 7.0, not 7"),
     ({"law": "pid"}, "law must be one of ftsm, tsm, smc"),
     ({"u_max": 500.0}, "outside its range"),
-    ({"k_1": 1.0}, "unknown parameter(s) ['k_1']"),
+    ({"k_1": 1.0}, "unknown parameter(s) for ftsm_controller: 'k_1' (did you mean 'k1'?)"),
 ])
 def test_bad_parameter_file_is_refused_at_start(start_node: Any, tmp_path: Path, changes: dict[str, object],
                                                 reason: str) -> None:
@@ -246,12 +246,13 @@ def test_enable_disable_reset_and_targets(start_node: Any, probe: Any) -> None:
     probe.spin_until(lambda: pub_step.get_subscription_count() >= 1 and pub_trap.get_subscription_count() >= 1,
                      10.0, "the target topics to match", ctrl.describe)
     pub_step.publish(Float64(data=1.2))
-    probe.spin_for(0.3)
+    probe.spin_until(lambda: "target 1.2 m (step) accepted" in ctrl.output, 10.0, "the step target", ctrl.describe)
     row = loop.send(0.001, 0.7)
     assert row[COL["x_ref"]] == 1.2
 
     pub_trap.publish(Float64(data=0.2))
-    probe.spin_for(0.3)
+    probe.spin_until(lambda: "target 0.2 m (trapezoid) accepted" in ctrl.output, 10.0, "the trapezoid target",
+                     ctrl.describe)
     loop.send(0.002, 0.8)  # the move starts here, from 0.8 m
     trap = make_reference("trapezoid", 0.8, 0.2, 0.002, t1=1.5, t2=3.5)
     for t in (0.5, 2.0, 4.0, 6.0):
@@ -260,6 +261,5 @@ def test_enable_disable_reset_and_targets(start_node: Any, probe: Any) -> None:
         assert row[COL["x_ref"]] == pytest.approx(xr, abs=1e-12) and row[COL["x_ref_dot"]] == pytest.approx(vr)
 
     pub_step.publish(Float64(data=5.0))  # beyond the soft track limits: refused, the reference stays
-    probe.spin_for(0.3)
+    probe.spin_until(lambda: "target 5.0 m refused" in ctrl.output, 10.0, "the refusal", ctrl.describe)
     assert loop.send(6.001, 0.2)[COL["x_ref"]] == pytest.approx(0.2)
-    assert "refused" in ctrl.output

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import time
 from typing import Any
 
 import numpy as np
@@ -99,6 +100,18 @@ def test_lockstep_plays_the_configured_plant_and_sensors(start_node: Any, probe:
     assert_allclose([c.clock.sec + c.clock.nanosec * 1e-9 for c in clocks], exp[:, 0], atol=1e-12)
 
 
+def _quiet(probe: Any, drv: Driver, sim: Any, window: float = 0.3) -> int:
+    """Samples received once none has arrived for `window` s (those in flight when the sim paused)."""
+    n, since = len(drv.states), time.monotonic()
+    end = since + 15.0
+    while time.monotonic() - since < window:
+        assert time.monotonic() < end, "the samples never stopped after the pause\n" + sim.describe()
+        probe.spin_for(0.02)
+        if len(drv.states) != n:
+            n, since = len(drv.states), time.monotonic()
+    return n
+
+
 @pytest.mark.timeout(60)
 def test_pause_and_reset(start_node: Any, probe: Any) -> None:
     drv = Driver(probe)
@@ -110,8 +123,7 @@ def test_pause_and_reset(start_node: Any, probe: Any) -> None:
     assert probe.call(SetBool, f"{NODE}/pause", SetBool.Request(data=False)).success
     probe.spin_until(lambda: len(drv.states) >= 300, 15.0, "300 samples after resuming", sim.describe)
     assert probe.call(SetBool, f"{NODE}/pause", SetBool.Request(data=True)).success
-    probe.spin_for(0.2)
-    n_paused = len(drv.states)
+    n_paused = _quiet(probe, drv, sim)
     probe.spin_for(0.3)
     assert len(drv.states) == n_paused  # nothing while paused
     stamps = np.array([_stamp(m) for m in drv.states])
@@ -120,7 +132,7 @@ def test_pause_and_reset(start_node: Any, probe: Any) -> None:
 
     resp = probe.call(Trigger, f"{NODE}/reset", Trigger.Request())
     assert resp.success and "restarts at 0" in resp.message
-    probe.spin_for(0.3)
+    probe.spin_until(lambda: len(drv.states) > n_paused, 10.0, "the new sample 0", sim.describe)
     first = drv.states[n_paused]  # while paused, the reset publishes the new sample 0 at once
     assert _stamp(first) == 0.0 and list(first.position) == [0.2, 0.0] and list(first.velocity) == [0.0, 0.0]
     assert probe.call(SetBool, f"{NODE}/pause", SetBool.Request(data=False)).success
@@ -151,13 +163,12 @@ def test_realtime_runs_its_duration_and_pauses(start_node: Any, probe: Any) -> N
     sim = start_node("crane_sim", params_file=SIM_YAML, params={"duration": duration, "qos_depth": 100})
     probe.spin_until(lambda: len(drv.states) >= 300, 15.0, "samples", sim.describe)
     assert probe.call(SetBool, f"{NODE}/pause", SetBool.Request(data=True)).success
-    probe.spin_for(0.2)
-    n_paused = len(drv.states)
+    n_paused = _quiet(probe, drv, sim)
     probe.spin_for(0.3)
     assert len(drv.states) == n_paused
     assert probe.call(SetBool, f"{NODE}/pause", SetBool.Request(data=False)).success
     assert probe.wait_exit(sim, 20.0) == 0, sim.describe()
-    probe.spin_for(0.3)
+    probe.spin_until(lambda: _stamp(drv.states[-1]) >= duration - 1e-9, 10.0, "the last sample", sim.describe)
     stamps = np.array([_stamp(m) for m in drv.states])
     assert stamps[-1] == pytest.approx(duration)  # the pause froze sim time: it ran its full duration
     assert np.all(np.diff(stamps) > 0) and len(stamps) > 0.9 * (duration / 0.001)

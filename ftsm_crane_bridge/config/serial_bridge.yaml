@@ -16,7 +16,8 @@ serial_bridge:
     swing_joint: swing
     voltage_min: -10.0        # commands are clamped to [voltage_min, voltage_max] [V]; NaN/inf -> 0 V
     voltage_max: 10.0
-    command_timeout: 0.04     # no voltage_cmd for this long: COMMAND(0 V, enable=0) [s]; below the MCU watchdog (50 ms)
+    command_timeout: 0.04     # no voltage_cmd for this long: COMMAND(0 V, enable=0) [s]; below the MCU watchdog
+    mcu_watchdog_timeout: 0.05  # the MCU's command watchdog [s] (firmware: 50 ms); command_timeout must be below
     late_threshold: 0.001     # a sample read more than this after it was taken counts as late [s]
     hello_interval: 0.1       # HELLO repeat until the MCU answers [s]
     handshake_timeout: 2.0    # no MCU HELLO for this long: close and reopen the port [s]

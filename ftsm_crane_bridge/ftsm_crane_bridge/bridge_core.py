@@ -54,6 +54,7 @@ class BridgeSettings:
     sample_timeout: float = _LINK.sample_timeout  # [s]
     reconnect_min: float = _LINK.reconnect_min  # [s]
     reconnect_max: float = _LINK.reconnect_max  # [s]
+    mcu_watchdog_timeout: float = DEFAULT_TIMEOUT_US / 1e6  # the MCU's command watchdog [s] (firmware: 50 ms)
 
     def __post_init__(self) -> None:
         for name, unit in (("cart_gain", "counts per metre"), ("swing_gain", "counts per radian")):
@@ -66,11 +67,15 @@ class BridgeSettings:
             if not (isinstance(v, (int, float)) and math.isfinite(v)):
                 raise BridgeError(f"{name} must be a finite number of counts (zeta2 of eq. 41), got {v!r}")
         link = self.link_config  # validates the serial settings and timers
-        watchdog_s = DEFAULT_TIMEOUT_US * 1e-6
-        if self.command_timeout >= watchdog_s:
+        wd = self.mcu_watchdog_timeout
+        if not (isinstance(wd, (int, float)) and math.isfinite(wd) and wd > 0.0):
+            raise BridgeError(f"mcu_watchdog_timeout must be the MCU's watchdog timeout in s (firmware: "
+                              f"{DEFAULT_TIMEOUT_US * 1e-6:g}), got {wd!r}")
+        if self.command_timeout >= wd:
             raise BridgeError(
                 f"command_timeout={self.command_timeout} s must be below the MCU's command watchdog "
-                f"({watchdog_s * 1e3:g} ms), so the bridge sends 0 V before the MCU trips; e.g. 0.04")
+                f"({wd * 1e3:g} ms, mcu_watchdog_timeout), so the bridge sends 0 V before the MCU trips; "
+                f"e.g. {0.8 * wd:g}")
         fc = self.velocity_cutoff_hz
         nyquist = 0.5e6 / link.sample_period_us
         if not (isinstance(fc, (int, float)) and math.isfinite(fc) and 0.0 < fc < nyquist):

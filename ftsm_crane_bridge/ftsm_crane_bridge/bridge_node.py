@@ -92,8 +92,9 @@ _TABLE: dict[str, Range | str] = {
     "swing_joint": "JointState name of the swing [rad, rad/s]",
     "voltage_min": (-32.768, 32.767, "lowest voltage forwarded [V]; below is clamped"),
     "voltage_max": (-32.768, 32.767, "highest voltage forwarded [V]; above is clamped"),
-    "command_timeout": (0.0, 10.0, "no voltage_cmd for this long: 0 V is sent [s]; below the MCU's "
-                                   "50 ms command watchdog"),
+    "command_timeout": (0.0, 10.0, "no voltage_cmd for this long: 0 V is sent [s]; below mcu_watchdog_timeout"),
+    "mcu_watchdog_timeout": (0.0, 60.0, "the MCU's command watchdog [s] (the firmware's: 0.05); only a virtual "
+                                        "MCU started with another --watchdog-ms differs"),
     "late_threshold": (0.0, 10.0, "a sample received later than this after it was taken counts as late [s]"),
     "hello_interval": (0.0, 10.0, "HELLO repeat until the MCU answers [s]"),
     "handshake_timeout": (0.0, 600.0, "no MCU HELLO for this long: close and reopen the port [s]"),
@@ -103,8 +104,8 @@ _TABLE: dict[str, Range | str] = {
     "reconnect_max": (0.0, 600.0, "retry delays double up to this [s]"),
     **NODE_COMMON_TABLE,
 }
-_READ_ONLY = ("port", "baud", "sample_period_us", "cart_joint", "swing_joint", "qos_reliability", "qos_depth",
-              "diagnostics_period")
+_READ_ONLY = ("port", "baud", "mcu_watchdog_timeout", "sample_period_us", "cart_joint", "swing_joint",
+              "qos_reliability", "qos_depth", "diagnostics_period")
 
 BRIDGE_SPECS: tuple[ParamSpec, ...] = (
     specs_from_dataclass(BridgeSettings, _TABLE, read_only=_READ_ONLY)

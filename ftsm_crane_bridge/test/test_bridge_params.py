@@ -120,7 +120,7 @@ def test_node_starts_from_the_shipped_file_and_reports_the_missing_port(make_nod
     (["-p", "command_timeout:=1"], "write 1.0"),
     (["-p", "cart_gian:=1800.0"],
      r"unknown parameter\(s\) for serial_bridge: 'cart_gian' \(did you mean 'cart_gain'\?\)"),
-    (["-p", "command_timeout:=0.05"], r"command_timeout=0.05 s must be below the MCU's command watchdog \(50 ms\)"),
+    (["-p", "command_timeout:=0.05"], r"command_timeout=0.05 s must be below the MCU.s command watchdog \(50 ms"),
     (["-p", "qos_reliability:=sometimes"], "qos_reliability must be one of"),
 ])
 def test_bad_parameters_are_refused_at_start_up(make_node: MakeNode, args: list[str], words: str) -> None:

@@ -257,6 +257,7 @@ class ControllerNode(Node):
                 f"[{s.track_min}, {s.track_max}] m")
             return
         self._pending = (kind, target)
+        self._log.info(f"target {target} m ({kind.value}) accepted: the move starts at the next state")
 
     def _on_enable(self, req: SetBool.Request, resp: SetBool.Response) -> SetBool.Response:
         self._enabled = bool(req.data)
