@@ -18,6 +18,7 @@ from ftsm_crane_bridge.protocol import StatusFlags
 from ftsm_crane_bridge.watchdog import DEFAULT_TIMEOUT_US
 from ftsm_crane_control.estimation import VelocityEstimator
 from ftsm_crane_control.interface import CART_JOINT, SWING_JOINT
+from ftsm_crane_control.schema import check_joint_names
 from ftsm_crane_sim.sensors import Potentiometer, SensorOptions
 
 __all__ = ["BridgeSettings", "JointSample", "SampleConverter", "CALIBRATION_KEYS"]
@@ -81,11 +82,7 @@ class BridgeSettings:
         if not (isinstance(fc, (int, float)) and math.isfinite(fc) and 0.0 < fc < nyquist):
             raise BridgeError(f"velocity_cutoff_hz must be in (0, {nyquist:g}) Hz, below the Nyquist frequency "
                              f"of the {link.sample_period_us} µs sampling, got {fc!r}")
-        for name in ("cart_joint", "swing_joint"):
-            if not isinstance(getattr(self, name), str) or not getattr(self, name).strip():
-                raise BridgeError(f"{name} must be a non-empty joint name")
-        if self.cart_joint == self.swing_joint:
-            raise BridgeError(f"cart_joint and swing_joint must differ, both are {self.cart_joint!r}")
+        check_joint_names(self.cart_joint, self.swing_joint)
 
     @property
     def link_config(self) -> LinkConfig:
