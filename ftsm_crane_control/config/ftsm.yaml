@@ -1,5 +1,5 @@
 # FTSM controller with the paper's Table 1 gains (Singh & Ha). Units: SI, voltages in V.
-ftsm_controller:
+/**:  # every node this file is given to, in any namespace (written for ftsm_controller)
   ros__parameters:
     law: ftsm            # ftsm | tsm | smc
     switching: sgn       # sgn (paper) | sat (boundary layer of width phi)

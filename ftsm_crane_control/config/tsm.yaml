@@ -1,5 +1,5 @@
 # TSM controller with the paper's Table 2 gains (Singh & Ha). Units: SI, voltages in V.
-ftsm_controller:
+/**:  # every node this file is given to, in any namespace (written for ftsm_controller)
   ros__parameters:
     law: tsm             # ftsm | tsm | smc
     switching: sgn       # sgn (paper) | sat (boundary layer of width phi)

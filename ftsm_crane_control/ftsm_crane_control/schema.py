@@ -327,7 +327,7 @@ def section_for(path: str | Path, name: str, fqn: str | None = None) -> dict[str
         hint = f"; did you mean {best!r}?" if best is not None and best != name else ""
         raise ControlError(
             f"parameter file {path} has no section for node {fqn or name}: it holds {keys}{hint} "
-            f"(key the section '/**:', '{name}:' or the node's full name)"
+            f"(key the section '/**:' or '{fqn or name}:')"
         )
     return out
 

@@ -74,7 +74,7 @@ def test_a_file_for_another_node_is_refused_with_the_nearest_key(tmp_path: Path)
         section_for(p, "ftsm_controller", "/ftsm_controller")
     text = str(err.value)
     assert str(p) in text and "['/ftsm_controler']" in text and "node /ftsm_controller" in text
-    assert "did you mean 'ftsm_controler'?" in text and "'/**:'" in text
+    assert "did you mean 'ftsm_controler'?" in text and "'/**:' or '/ftsm_controller:'" in text
     with pytest.raises(ControlError, match="has no section for node /crane2/ftsm_controller"):
         section_for(_file(tmp_path, "/crane1/ftsm_controller:\n  ros__parameters: {k1: 7.5}\n"),
                     "ftsm_controller", "/crane2/ftsm_controller")

@@ -1,5 +1,5 @@
 # The simulated crane. Defaults reproduce the paper's simulation: ideal sensors, no friction.
-crane_sim:
+/**:  # every node this file is given to, in any namespace (written for crane_sim)
   ros__parameters:
     crane:                  # the plant; may differ from the controller's model (robustness cases)
       mp: 2.24              # payload [kg]
