@@ -88,7 +88,7 @@ def _start(start_node: Any, **params: object) -> Any:
 
 def _bad_file(tmp_path: Path, **changes: object) -> Path:
     doc = yaml.safe_load(FTSM_YAML.read_text())
-    section = doc["ftsm_controller"]["ros__parameters"]
+    (section,) = (v["ros__parameters"] for v in doc.values())  # the one node section, whatever its key
     for key, value in changes.items():
         if key.startswith("model."):
             section["model"][key[len("model."):]] = value
