@@ -23,6 +23,7 @@ PYTHON = {
     "matplotlib": ("matplotlib", "python3-matplotlib"),
     "serial": ("pyserial", "python3-serial"),
     "rosbags": ("rosbags", None),
+    "mcap": ("mcap", None),
 }
 
 

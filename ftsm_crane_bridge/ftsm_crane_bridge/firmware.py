@@ -28,6 +28,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Final, NamedTuple
 
+from ftsm_crane_bridge.errors import BridgeError
 from ftsm_crane_control.estimation import VelocitySource
 from ftsm_crane_control.law import ControllerConfig, ControlOutput, Guard, Law, Switching
 from ftsm_crane_control.reference import ReferenceKind
@@ -315,7 +316,7 @@ class FirmwareLaw:
         status = fn(self._law, ctypes.byref(_to_c(settings)))
         if status != 0:
             message = self._lib.ftsm_law_config_error(status).decode()
-            raise ValueError(f"firmware law configuration refused: {message}")
+            raise BridgeError(f"firmware law configuration refused: {message}")
         self.settings = settings
 
     def update(self, settings: FirmwareLawSettings) -> None:
@@ -330,7 +331,7 @@ class FirmwareLaw:
         """Move to target [m] from the next finite position; ValueError if outside the track limits."""
         if not self._lib.ftsm_law_set_target(self._law, _REF_CODES[kind], target):
             limits = "" if self.settings is None else f" [{self.settings.track_min}, {self.settings.track_max}] m"
-            raise ValueError(f"target {target} m refused: it must be finite and within the track limits{limits}")
+            raise BridgeError(f"target {target} m refused: it must be finite and within the track limits{limits}")
 
     def reset(self) -> None:
         """Hold the next position and forget the estimators' history."""

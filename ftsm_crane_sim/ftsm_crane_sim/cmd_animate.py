@@ -20,6 +20,7 @@ import numpy as np
 from ftsm_crane_control.config import load_ros_params
 from ftsm_crane_control.model import CraneParams
 from ftsm_crane_sim.config import CRANE_PREFIX
+from ftsm_crane_sim.errors import SimError
 from ftsm_crane_sim.plotting import pyplot
 from ftsm_crane_sim.runs import Run, load_run
 from ftsm_crane_sim.setup_run import default_sim_params
@@ -40,15 +41,15 @@ class AnimationOptions:
 
     def __post_init__(self) -> None:
         if isinstance(self.fps, bool) or not isinstance(self.fps, int) or not 1 <= self.fps <= 100:
-            raise ValueError(f"--fps must be a whole number from 1 to 100, got {self.fps!r}")
+            raise SimError(f"--fps must be a whole number from 1 to 100, got {self.fps!r}")
         for name in ("speed", "rope_length"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0.0):
-                raise ValueError(f"--{name.replace('_', '-')} must be a positive number, got {v!r}")
+                raise SimError(f"--{name.replace('_', '-')} must be a positive number, got {v!r}")
         if self.duration is not None and not (math.isfinite(self.duration) and self.duration > 0.0):
-            raise ValueError(f"--duration must be a positive number of seconds, got {self.duration!r}")
+            raise SimError(f"--duration must be a positive number of seconds, got {self.duration!r}")
         if not 10 <= self.dpi <= 600:
-            raise ValueError(f"--dpi must be between 10 and 600, got {self.dpi}")
+            raise SimError(f"--dpi must be between 10 and 600, got {self.dpi}")
 
 
 def frame_times(run: Run, opts: AnimationOptions) -> np.ndarray:
@@ -57,7 +58,7 @@ def frame_times(run: Run, opts: AnimationOptions) -> np.ndarray:
     step = opts.speed / opts.fps
     n = math.floor(end / step + 1e-9) + 1
     if n > MAX_FRAMES:
-        raise ValueError(f"{n} frames ({end:g} s at {opts.fps:g} fps, speed {opts.speed:g}) is more than "
+        raise SimError(f"{n} frames ({end:g} s at {opts.fps:g} fps, speed {opts.speed:g}) is more than "
                          f"{MAX_FRAMES}; shorten --duration, lower --fps or raise --speed")
     return np.arange(n) * step
 
@@ -69,9 +70,9 @@ def _writer(out: Path, fps: int) -> Any:
         return animation.PillowWriter(fps=fps)
     if out.suffix.lower() == ".mp4":
         if not animation.writers.is_available("ffmpeg"):
-            raise ValueError(f"{out}: writing MP4 needs ffmpeg on PATH, which is not there; write a .gif instead")
+            raise SimError(f"{out}: writing MP4 needs ffmpeg on PATH, which is not there; write a .gif instead")
         return animation.FFMpegWriter(fps=fps)
-    raise ValueError(f"--out must end in {' or '.join(FORMATS)}, got {out.name!r}")
+    raise SimError(f"--out must end in {' or '.join(FORMATS)}, got {out.name!r}")
 
 
 def animate(run: Run, out: str | Path, opts: AnimationOptions) -> int:
@@ -82,7 +83,7 @@ def animate(run: Run, out: str | Path, opts: AnimationOptions) -> int:
     out = Path(out)
     writer = _writer(out, opts.fps)
     if not out.parent.is_dir():
-        raise ValueError(f"cannot write {out}: directory {out.parent} does not exist")
+        raise SimError(f"cannot write {out}: directory {out.parent} does not exist")
     times = frame_times(run, opts)
     x, th, xr = (np.interp(times, run.t, v) for v in (run.x, run.theta, run.x_ref))
     u = np.interp(times, run.t, run.u)
@@ -134,7 +135,7 @@ def animate(run: Run, out: str | Path, opts: AnimationOptions) -> int:
     try:
         movie.save(out, writer=writer, dpi=opts.dpi)
     except OSError as exc:
-        raise ValueError(f"cannot write {out}: {exc.strerror or exc}") from None
+        raise SimError(f"cannot write {out}: {exc.strerror or exc}") from None
     finally:
         plt.close(fig)
     return len(times)

@@ -27,6 +27,7 @@ from ftsm_crane_control.config import MODEL_PREFIX, load_ros_params
 from ftsm_crane_control.interface import CART_JOINT, SWING_JOINT
 from ftsm_crane_control.model import CraneParams
 from ftsm_crane_sim.config import CRANE_PREFIX, plant_from_params
+from ftsm_crane_sim.errors import SimError
 
 __all__ = ["CraneGeometry", "crane_urdf", "urdf_from_files", "urdf_from_controller_file", "DEFAULT_URDF", "SWING_LIMIT"]
 
@@ -51,11 +52,11 @@ class CraneGeometry:
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.track_min) and math.isfinite(self.track_max) and self.track_min < self.track_max):
-            raise ValueError(f"need finite track_min < track_max, got {self.track_min} and {self.track_max} m")
+            raise SimError(f"need finite track_min < track_max, got {self.track_min} and {self.track_max} m")
         if not (math.isfinite(self.u_max) and self.u_max > 0.0):
-            raise ValueError(f"u_max must be a positive voltage, got {self.u_max}")
+            raise SimError(f"u_max must be a positive voltage, got {self.u_max}")
         if not self.cart_joint.strip() or not self.swing_joint.strip() or self.cart_joint == self.swing_joint:
-            raise ValueError(f"need two different joint names, got {self.cart_joint!r} and {self.swing_joint!r}")
+            raise SimError(f"need two different joint names, got {self.cart_joint!r} and {self.swing_joint!r}")
 
     @property
     def max_force(self) -> float:
