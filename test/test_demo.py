@@ -14,8 +14,10 @@ import pytest
 import yaml
 from numpy.testing import assert_allclose
 
+from ftsm_crane_control.paper import PAPER
 from ftsm_crane_control.resources import config_path
 from ftsm_crane_sim.bag import read_trace
+from ftsm_crane_sim.config import SIM_SCHEMA
 from ftsm_crane_sim.simulator import Scenario, simulate
 
 pytestmark = [pytest.mark.ros]
@@ -24,8 +26,7 @@ FTSM_CRANE = Path(sys.executable).parent / "ftsm-crane"
 NODES = ("crane_sim", "ftsm_controller", "crane_recorder")
 
 def _shipped_control_period() -> float:
-    data = yaml.safe_load(config_path("ftsm_crane_sim", "crane_sim.yaml").read_text())
-    return float(data["crane_sim"]["ros__parameters"]["control_period"])
+    return float(SIM_SCHEMA.read_file(config_path("ftsm_crane_sim", "crane_sim.yaml"))["control_period"])
 
 
 def _leftovers(domain: str) -> list[str]:
@@ -58,10 +59,8 @@ def test_demo_lockstep_records_and_meets_the_papers_bounds(ros_env: dict[str, st
     assert (meta["version"], meta["storage_identifier"]) == (9, "mcap")
     metrics = json.loads((out / "metrics.json").read_text())
     m, loop = metrics["bag"], metrics["loop"]
-    assert 3.0 <= m["settling_time"] <= 4.0
-    assert 0.9 <= m["peak_speed"] <= 1.4
-    assert 0.2 <= m["peak_swing"] <= 0.35
-    assert 6.0 <= m["peak_voltage"] <= 10.0
+    for name in ("settling_time", "peak_speed", "peak_swing", "peak_voltage"):
+        assert PAPER[f"step.{name}"].agrees(m[name]), (name, m)
     assert "about 3.5 s" in proc.stdout
     # Lockstep answers every sample before the next one, and the bag holds every sample published.
     period = _shipped_control_period()

@@ -11,7 +11,6 @@ from typing import Any
 
 import numpy as np
 import pytest
-import yaml
 from numpy.testing import assert_allclose
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
@@ -20,7 +19,9 @@ from std_msgs.msg import Float64MultiArray
 from ftsm_crane_control import interface as itf
 from ftsm_crane_control.estimation import VelocitySource
 from ftsm_crane_control.metrics import compute_metrics
+from ftsm_crane_control.paper import PAPER
 from ftsm_crane_control.resources import config_path
+from ftsm_crane_sim.config import SIM_SCHEMA
 from ftsm_crane_sim.sampled_plant import SampledPlant
 from ftsm_crane_sim.simulator import Scenario, simulate
 
@@ -30,7 +31,7 @@ CTRL_YAML = config_path("ftsm_crane_control", "ftsm.yaml")
 SIM_YAML = config_path("ftsm_crane_sim", "crane_sim.yaml")
 COL = {name: i for i, name in enumerate(itf.CONTROLLER_STATE_LAYOUT)}
 # The shipped sample period, integrated at the shipped dt: what simulate must be given to match.
-_SIM_PARAMS = yaml.safe_load(SIM_YAML.read_text())["crane_sim"]["ros__parameters"]
+_SIM_PARAMS = SIM_SCHEMA.read_file(SIM_YAML)
 PERIOD = float(_SIM_PARAMS["control_period"])
 SUBSTEPS = round(PERIOD / float(_SIM_PARAMS["dt"])) * int(_SIM_PARAMS["substeps"])
 DEEP = QoSProfile(depth=10000, reliability=ReliabilityPolicy.RELIABLE)
@@ -141,10 +142,8 @@ def test_realtime_closed_loop_holds_each_command_and_makes_the_move(start_node: 
     assert rows["x"][-1] > 1.3 and m.peak_voltage > 6.0, m  # the controller drove a real move
     if answered >= 0.999:  # answered in time (the real-time goal): the paper's transient
         assert abs(m.final_error) < 0.03 and m.residual_swing < 0.03, m
-        assert 3.0 <= m.settling_time <= 4.0, m
-        assert 0.9 <= m.peak_speed <= 1.4, m
-        assert 0.2 <= m.peak_swing <= 0.35, m
-        assert 6.0 <= m.peak_voltage <= 10.0, m
+        for name in ("settling_time", "peak_speed", "peak_swing", "peak_voltage"):
+            assert PAPER[f"step.{name}"].agrees(getattr(m, name)), (name, m)
 
 
 @pytest.mark.timeout(40)

@@ -7,7 +7,6 @@ from typing import Any
 
 import numpy as np
 import pytest
-import yaml
 from diagnostic_msgs.msg import DiagnosticArray
 from numpy.testing import assert_allclose, assert_array_equal
 from rclpy.qos import QoSProfile, ReliabilityPolicy
@@ -19,7 +18,7 @@ from std_srvs.srv import SetBool, Trigger
 from ftsm_crane_control import interface as itf
 from ftsm_crane_control.model import CraneParams
 from ftsm_crane_control.resources import config_path
-from ftsm_crane_sim.config import plant_from_params, sensors_from_params
+from ftsm_crane_sim.config import SIM_SCHEMA, plant_from_params, sensors_from_params
 from ftsm_crane_sim.sampled_plant import SampledPlant
 
 pytestmark = [pytest.mark.ros]
@@ -60,7 +59,7 @@ class Driver:
         return {kv.key: kv.value for kv in last[-1].values} if last else {}
 
 
-PERIOD = float(yaml.safe_load(SIM_YAML.read_text())["crane_sim"]["ros__parameters"]["control_period"])
+PERIOD = float(SIM_SCHEMA.read_file(SIM_YAML)["control_period"])
 PLANT = {"crane.l": 0.8, "crane.mp": 1.2, "plant.deadband": 0.5, "plant.dac_bits": 12, "plant.friction": True,
          "sensors.enabled": True, "sensors.noise_counts": 2.0, "seed": 7, "initial.x": 0.3, "initial.theta": 0.05,
          "substeps": 2, "control_period": 0.002}  # integrated at 0.5 ms (dt 1 ms, 2 RK4 steps), sampled at 2 ms
@@ -121,7 +120,7 @@ def test_pause_and_reset(start_node: Any, probe: Any) -> None:
 
     resp = probe.call(Trigger, f"{NODE}/reset", Trigger.Request())
     assert resp.success and "restarts at 0" in resp.message
-    probe.spin_for(0.3)
+    probe.spin_until(lambda: len(drv.states) > n_paused, 10.0, "the new sample 0", sim.describe)
     first = drv.states[n_paused]  # while paused, the reset publishes the new sample 0 at once
     assert _stamp(first) == 0.0 and list(first.position) == [0.2, 0.0] and list(first.velocity) == [0.0, 0.0]
     assert probe.call(SetBool, f"{NODE}/pause", SetBool.Request(data=False)).success
@@ -167,7 +166,7 @@ def test_realtime_runs_its_duration_and_pauses(start_node: Any, probe: Any) -> N
     assert len(drv.states) == n_paused and _stamp(drv.states[-1]) == pytest.approx(t_paused)
     assert probe.call(SetBool, f"{NODE}/pause", SetBool.Request(data=False)).success
     assert probe.wait_exit(sim, 20.0) == 0, sim.describe()
-    probe.spin_for(0.3)
+    probe.spin_until(lambda: _stamp(drv.states[-1]) >= duration - 1e-9, 10.0, "the last sample", sim.describe)
     stamps = np.array([_stamp(m) for m in drv.states])
     assert stamps[-1] == pytest.approx(duration)  # the pause froze sim time: it ran its full duration
     assert np.all(np.diff(stamps) > 0) and len(stamps) > 0.9 * (duration / PERIOD)

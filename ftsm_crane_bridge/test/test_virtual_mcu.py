@@ -170,7 +170,7 @@ def test_on_time_share_counts_ticks_with_a_fresh_command() -> None:
 
 
 def test_setup_takes_the_simulator_parameters_and_overrides() -> None:
-    params = {"crane.l": 1.0, "plant.dac_bits": 0, "sensors.cart_gain": 1800.0, "dt": 0.002, "seed": 4,
+    params = {"crane.l": 1.0, "plant.dac_bits": 0, "sensors.cart_gain": 1800.0, "dt": 0.002, "control_period": 0.0, "seed": 4,
               "mode": "lockstep"}  # node-only keys of crane_sim are ignored
     s = load_setup(params, [("l", 0.8), ("plant.friction", True), ("sensors.noise_counts", 2.0),
                             ("initial.x", 0.3), ("crane.mp", 1.2)])
@@ -185,9 +185,9 @@ def test_setup_takes_the_simulator_parameters_and_overrides() -> None:
 
 @pytest.mark.parametrize(("over", "kwargs", "words"), [
     ([("lenght", 1.0)], {}, "unknown parameter 'lenght'"),
-    ([("crane.l", -1.0)], {}, "crane parameter l must be a positive"),
+    ([("crane.l", -1.0)], {}, r"crane.l = -1.0 is outside its range \[0, 100\]"),
     ([("initial.theta", 2.0)], {}, "initial.theta"),
-    ([("dt", 0.0012345)], {}, "whole number of microseconds"),
+    ([("dt", 0.0012345), ("control_period", 0.0)], {}, "whole number of microseconds"),
     ([], {"watchdog_ms": 0.0}, "--watchdog-ms"),
     ([], {"dac_bits": 30}, "dac_bits"),
     ([], {"corrupt": 1.0}, "--corrupt"),

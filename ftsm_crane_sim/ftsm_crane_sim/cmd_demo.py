@@ -32,19 +32,21 @@ import numpy as np
 from ftsm_crane_control.interface import CONTROLLER_STATE, DIAGNOSTICS, JOINT_STATES, VOLTAGE_CMD
 from ftsm_crane_control.law import Law
 from ftsm_crane_control.metrics import Metrics
+from ftsm_crane_control.paper import PAPER as FIGURES
 from ftsm_crane_control.resources import config_path
 from ftsm_crane_sim.bag import read_trace
+from ftsm_crane_sim.errors import SimError
 from ftsm_crane_sim.plotting import plot_runs
 
 __all__ = ["register", "run", "PAPER", "NodeProcess", "find_executable", "NodeFailed", "LoopFigures",
            "CpuMeter", "final_diagnostics", "format_table"]
 
-# What the paper reports for the simulated 1.5 m step (paper-notes section 4): metric -> (figure, text).
+# What the paper reports for the simulated 1.5 m step (ftsm_crane_control.paper): metric -> (figure, text).
 PAPER: dict[str, dict[str, tuple[float, str]]] = {
-    "ftsm": {"settling_time": (3.5, "about 3.5 s"), "peak_speed": (1.0, "about 1 m/s"),
-             "peak_swing": (0.3, "about 0.3 rad"), "peak_voltage": (8.0, "about 8 V")},
-    "tsm": {"settling_time": (4.5, "about 4.5 s")},
-    "smc": {"settling_time": (5.0, "about 5 s")},
+    "ftsm": {m: (FIGURES[f"step.{m}"].value, FIGURES[f"step.{m}"].text)
+             for m in ("settling_time", "peak_speed", "peak_swing", "peak_voltage")},
+    **{law: {"settling_time": (FIGURES[f"{law}.settling_time"].value, FIGURES[f"{law}.settling_time"].text)}
+       for law in ("tsm", "smc")},
 }
 _ROWS = (  # metric, label, unit
     ("settling_time", "settling time (2 %)", "s"),
@@ -85,7 +87,7 @@ def find_executable(package: str, executable: str) -> Path:
     for candidate in (Path(sys.executable).parent / executable, Path(shutil.which(executable) or "")):
         if candidate.name == executable and candidate.is_file():
             return candidate
-    raise ValueError(f"cannot find the executable {executable} of {package}: run ./dev.sh setup, "
+    raise SimError(f"cannot find the executable {executable} of {package}: run ./dev.sh setup, "
                      f"or source install/setup.bash of a colcon build")
 
 
@@ -181,14 +183,14 @@ def _interrupt(signum: int, frame: object) -> None:
 
 def _check_finite(name: str, value: float, lo: float, hi: float) -> float:
     if not (math.isfinite(value) and lo <= value <= hi):
-        raise ValueError(f"--{name} must be in [{lo:g}, {hi:g}], got {value!r}")
+        raise SimError(f"--{name} must be in [{lo:g}, {hi:g}], got {value!r}")
     return value
 
 
 def _out_dir(out: Path | None) -> Path:
     path = out if out is not None else Path("out") / time.strftime("demo_%Y%m%d-%H%M%S")
     if (path / "bag").exists():
-        raise ValueError(f"{path / 'bag'} exists already; choose another --out")
+        raise SimError(f"{path / 'bag'} exists already; choose another --out")
     path.mkdir(parents=True, exist_ok=True)
     return path
 
@@ -266,10 +268,9 @@ def _wait(cond: Callable[[], bool], procs: Sequence[NodeProcess], timeout: float
 
 
 def _shipped_control_period() -> float:
-    import yaml
+    from ftsm_crane_sim.config import SIM_SCHEMA
 
-    data = yaml.safe_load(config_path("ftsm_crane_sim", "crane_sim.yaml").read_text())
-    return float(data["crane_sim"]["ros__parameters"]["control_period"])
+    return float(SIM_SCHEMA.read_file(config_path("ftsm_crane_sim", "crane_sim.yaml"))["control_period"])
 
 
 def run(args: argparse.Namespace) -> int:

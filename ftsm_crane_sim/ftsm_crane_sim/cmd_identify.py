@@ -17,8 +17,8 @@ from typing import Any
 
 import yaml
 
-from ftsm_crane_control.config import load_ros_params
-from ftsm_crane_sim.config import plant_from_params
+from ftsm_crane_sim.config import SIM_SCHEMA, plant_from_params
+from ftsm_crane_sim.errors import SimError
 from ftsm_crane_sim.identify import FITTABLE, Identification, identify, load_recording, sim_params_tree
 from ftsm_crane_sim.setup_run import default_sim_params, parse_assignment
 
@@ -70,13 +70,13 @@ def report_lines(ident: Identification) -> list[str]:
 
 
 def run(args: argparse.Namespace) -> int:
-    base = load_ros_params(args.sim_params, "crane_sim") if args.sim_params else default_sim_params()
+    base = SIM_SCHEMA.read_file(args.sim_params) if args.sim_params else default_sim_params()
     crane, options = plant_from_params(base)
     start: dict[str, float] = {}
     for item in args.start:
         name, value = parse_assignment(item)
         if not isinstance(value, (int, float)) or isinstance(value, bool):
-            raise ValueError(f"--start {item}: the value must be a number")
+            raise SimError(f"--start {item}: the value must be a number")
         start[name] = float(value)
     rec = load_recording(args.recording, namespace=args.namespace)
     if args.start_time is not None:

@@ -24,6 +24,7 @@ from typing import Any, TextIO
 
 from ftsm_crane_control.config import controller_params_to_yaml
 from ftsm_crane_sim.cmd_simulate import add_scenario_arguments, scenario_from_args
+from ftsm_crane_sim.errors import SimError
 from ftsm_crane_sim.plotting import pyplot, save_figure
 from ftsm_crane_sim.tuning import (
     DEFAULT_BOUNDS,
@@ -64,7 +65,7 @@ def parse_bounds(items: Sequence[str]) -> dict[str, tuple[float, float]]:
                 raise ValueError
             out[name.strip()] = (float(lo), float(hi))
         except ValueError:
-            raise ValueError(f"--bounds takes NAME=LOW:HIGH, e.g. k1=0.5:20; got {item!r}") from None
+            raise SimError(f"--bounds takes NAME=LOW:HIGH, e.g. k1=0.5:20; got {item!r}") from None
     return out
 
 
@@ -127,22 +128,22 @@ def register(sub: Any) -> None:
 
 def load_identified(path: Path) -> tuple[dict[str, Any], dict[str, tuple[float, float]]]:
     """(flat crane_sim parameters, {name: (value, stderr)}) from an identify --out YAML or --json file."""
-    from ftsm_crane_control.config import load_ros_params
-    from ftsm_crane_sim.setup_run import default_sim_params
+    from ftsm_crane_control.resources import config_path
+    from ftsm_crane_sim.config import SIM_SCHEMA
 
     if path.suffix != ".json":
-        return load_ros_params(path, "crane_sim"), {}
+        return SIM_SCHEMA.read_file(path), {}
     try:
         doc = json.loads(path.read_text())
     except (OSError, json.JSONDecodeError) as exc:
-        raise ValueError(f"cannot read identify output {path}: {exc}") from None
-    sim = default_sim_params()
+        raise SimError(f"cannot read identify output {path}: {exc}") from None
+    sim = SIM_SCHEMA.read_file(config_path("ftsm_crane_sim", "crane_sim.yaml"))
     box: dict[str, tuple[float, float]] = {}
     for name, e in doc.items():
         if name.startswith("_") or name in ("x0", "theta0", "x_offset", "theta_offset"):
             continue  # the fit's own figures; the initial state and reading offsets are not the plant
         if not isinstance(e, dict) or "value" not in e:
-            raise ValueError(f"{path}: entry {name!r} is not {{'value': ..., 'stderr': ...}} (identify --json)")
+            raise SimError(f"{path}: entry {name!r} is not {{'value': ..., 'stderr': ...}} (identify --json)")
         key = ("crane." if name in ("l", "mp", "mc", "g", "kT", "kb", "Ra", "r") else "plant.") + name
         sim[key] = float(e["value"])
         if name.startswith("friction_"):
@@ -164,7 +165,7 @@ def problem_from_args(args: argparse.Namespace) -> TuningProblem:
     box: dict[str, tuple[float, float]] = {}
     if getattr(args, "plant_from", None) is not None:
         if args.sim_params is not None:
-            raise ValueError("--plant-from already gives the simulator parameters: drop --sim-params")
+            raise SimError("--plant-from already gives the simulator parameters: drop --sim-params")
         sim, box = load_identified(args.plant_from)
         sc = scenario_from_args(args, sim_params=sim)
     else:
@@ -176,7 +177,7 @@ def problem_from_args(args: argparse.Namespace) -> TuningProblem:
     variants: tuple[Any, ...] = ()
     if robust is Robust.NOMINAL:
         if any(v is not None for v in lists):
-            raise ValueError("--rope-lengths, --payload-masses and --deadbands need --robust worst or mean")
+            raise SimError("--rope-lengths, --payload-masses and --deadbands need --robust worst or mean")
     elif box and all(v is None for v in lists):
         variants = confidence_variants(sc.plant_crane, sc.plant, box)
     elif all(v is None for v in lists):
@@ -300,7 +301,7 @@ def plot_pareto(result: TuningResult, path: str | Path, *, marks: Sequence[tuple
 def run(args: argparse.Namespace) -> int:
     problem = problem_from_args(args)
     if args.pick is not None and not args.pareto:
-        raise ValueError("--pick chooses a row of the Pareto front: add --pareto")
+        raise SimError("--pick chooses a row of the Pareto front: add --pareto")
     law = problem.base.gains.law.value
     progress = Progress(f"tune {law}", args.generations, enabled=not args.quiet)
     t0 = time.perf_counter()
@@ -314,16 +315,16 @@ def run(args: argparse.Namespace) -> int:
     plot = args.plot if args.plot is not None else out.with_name(out.stem + "_convergence.png")
     if args.pareto:
         if not problem.needs_signals:
-            raise ValueError("--pareto needs the residual swing: give it a weight or a limit (the paper "
+            raise SimError("--pareto needs the residual swing: give it a weight or a limit (the paper "
                              "objective has neither)")
         table, front = pareto_table(result)
         if not front:
-            raise ValueError("no candidate met every limit: no Pareto front; loosen the limits")
+            raise SimError("no candidate met every limit: no Pareto front; loosen the limits")
         pick = 0 if args.pick is None else args.pick
         if args.pick is None:
             pick = min(range(len(front)), key=lambda k: result.archive.fitness[front[k]])
         if not 0 <= pick < len(front):
-            raise ValueError(f"--pick {pick}: the front has rows 0..{len(front) - 1}")
+            raise SimError(f"--pick {pick}: the front has rows 0..{len(front) - 1}")
         print("Pareto front (worst case over the plant set):")
         print(table)
         print(f"chosen: row {pick}" + (" (least objective)" if args.pick is None else ""))

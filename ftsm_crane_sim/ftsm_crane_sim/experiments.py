@@ -37,6 +37,7 @@ from ftsm_crane_control.reference import ReferenceKind
 from ftsm_crane_control.resources import config_path
 from ftsm_crane_sim.batch import simulate_batch
 from ftsm_crane_sim.config import plant_from_params, sensors_from_params
+from ftsm_crane_sim.errors import SimError
 from ftsm_crane_sim.runs import Run, run_from_columns
 from ftsm_crane_sim.setup_run import controller_file
 
@@ -274,7 +275,7 @@ def _wait_for(cond: Any, timeout: float, what: str, logs: Sequence[Path]) -> Non
     while not cond():
         if time.monotonic() > deadline:
             tail = "\n".join(f"--- {p.name}:\n{p.read_text(errors='replace')[-1500:]}" for p in logs if p.exists())
-            raise ValueError(f"timed out after {timeout:g} s waiting for {what}\n{tail}")
+            raise SimError(f"timed out after {timeout:g} s waiting for {what}\n{tail}")
         time.sleep(0.05)
 
 
@@ -323,7 +324,7 @@ def run_on_hardware_path(params_file: Path, law: str, reference: ReferenceKind, 
             if time.monotonic() > deadline:
                 tail = "\n".join(f"--- {p.name}:\n{p.read_text(errors='replace')[-1500:]}" for p in logs.values()
                                  if p.exists())
-                raise ValueError(f"timed out after {limit:g} s waiting for {what}\n{tail}")
+                raise SimError(f"timed out after {limit:g} s waiting for {what}\n{tail}")
             ex.spin_once(timeout_sec=0.05)
 
     def subs(name: str) -> int:
@@ -349,7 +350,7 @@ def run_on_hardware_path(params_file: Path, law: str, reference: ReferenceKind, 
         end = time.monotonic() + duration
         spin_until(lambda: time.monotonic() >= end, duration + timeout, "the end of the run")
         if procs["virtual_mcu"].poll() is not None:
-            raise ValueError(f"virtual_mcu stopped early: {logs['virtual_mcu'].read_text()[-1500:]}")
+            raise SimError(f"virtual_mcu stopped early: {logs['virtual_mcu'].read_text()[-1500:]}")
     finally:
         for name in ("ftsm_controller", "serial_bridge", "virtual_mcu", "recorder"):
             if name in procs:

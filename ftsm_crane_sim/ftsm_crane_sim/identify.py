@@ -33,6 +33,7 @@ import numpy as np
 import numpy.typing as npt
 
 from ftsm_crane_control.model import CraneParams
+from ftsm_crane_sim.errors import SimError
 from ftsm_crane_sim.plant import Plant, PlantOptions, PlantState
 
 __all__ = [
@@ -132,20 +133,20 @@ def recording_from_columns(columns: Mapping[str, npt.ArrayLike], *, source: str 
     need = ("t", "x", "theta", "x_dot", "theta_dot", "u")
     missing = [c for c in need if c not in columns]
     if missing:
-        raise ValueError(f"recording {source or ''} lacks column(s) {missing}; identification needs {list(need)}")
+        raise SimError(f"recording {source or ''} lacks column(s) {missing}; identification needs {list(need)}")
     c = {k: np.asarray(columns[k], dtype=float) for k in need}
     n = len(c["t"])
     if n < 10:
-        raise ValueError(f"recording {source} has {n} samples; identification needs at least 10")
+        raise SimError(f"recording {source} has {n} samples; identification needs at least 10")
     if not all(np.all(np.isfinite(v)) for v in c.values()):
-        raise ValueError(f"recording {source} holds non-finite values; cut the run to its finite part")
+        raise SimError(f"recording {source} holds non-finite values; cut the run to its finite part")
     steps = np.diff(c["t"])
     # The period: the median step to the microsecond (stamps of epoch seconds carry 0.2 us of float
     # rounding). Each sample goes to its nearest slot of that grid, one sample a slot: a bridge maps
     # the MCU's clock onto the host's, its stamps jitter and a re-synchronisation may bunch them.
     dt = round(float(np.median(steps)) * 1e6) / 1e6
     if not dt > 0.0 or np.any(steps <= 0.0):
-        raise ValueError(f"recording {source}: its times must increase (median step {dt:g} s); replay needs "
+        raise SimError(f"recording {source}: its times must increase (median step {dt:g} s); replay needs "
                          "one sample per control period, gaps allowed")
     k = np.arange(n)
     slot = np.rint((c["t"] - c["t"][0]) / dt)
@@ -175,7 +176,7 @@ def load_recording(path: str | Path, *, namespace: str | None = None) -> Recordi
 
         return recording_from_columns(read_trace(p, namespace=namespace).columns(), source=str(p))
     if p.is_dir():
-        raise ValueError(f"{p} is a directory but not a rosbag2 bag (no metadata.yaml)")
+        raise SimError(f"{p} is a directory but not a rosbag2 bag (no metadata.yaml)")
     return recording_from_columns(read_csv(p), source=str(p))
 
 
@@ -297,10 +298,10 @@ def identify(
     start = dict(start or {})
     all_names = list(dict.fromkeys(names))
     if not all_names:
-        raise ValueError("nothing to fit: name parameters with --fit, e.g. --fit l --fit mp")
+        raise SimError("nothing to fit: name parameters with --fit, e.g. --fit l --fit mp")
     unknown = [n for n in [*all_names, *start] if n not in FITTABLE]
     if unknown:
-        raise ValueError(f"cannot fit {unknown}; fittable: {', '.join(FITTABLE)}")
+        raise SimError(f"cannot fit {unknown}; fittable: {', '.join(FITTABLE)}")
     # The first reading is noisy like any other: the true initial position is fitted too (unless a
     # cart offset is, which only the known initial position separates from the cart's position).
     for n_, k in (("x0", "x_offset"), ("theta0", None)):
@@ -312,7 +313,7 @@ def identify(
     try:
         _apply(crane, options, dict(zip(all_names, p0_all.tolist(), strict=True)))
     except ValueError as exc:
-        raise ValueError(f"the starting values are not a valid plant: {exc}; give others with --start") from None
+        raise SimError(f"the starting values are not a valid plant: {exc}; give others with --start") from None
     # The deadband only decides which recorded voltages reach the motor: the output is piecewise
     # constant in it, with no slope for least squares. It is scanned over the recorded |u| levels.
     scanned = "deadband" in all_names

@@ -13,6 +13,8 @@ from __future__ import annotations
 from collections.abc import Callable
 from dataclasses import dataclass
 
+from ftsm_crane_sim.errors import SimError
+
 __all__ = ["DeadlineSchedule", "RealtimeStats", "run_realtime"]
 
 
@@ -21,7 +23,7 @@ class DeadlineSchedule:
 
     def __init__(self, period_ns: int, start_ns: int) -> None:
         if period_ns <= 0:
-            raise ValueError(f"period must be > 0 ns, got {period_ns}")
+            raise SimError(f"period must be > 0 ns, got {period_ns}")
         self.period_ns = period_ns
         self.start_ns = start_ns
         self.k = 0  # deadlines consumed since the start

@@ -44,6 +44,7 @@ from ftsm_crane_control.law import ControllerConfig, Guard, Law
 from ftsm_crane_control.metrics import SETTLING_BAND
 from ftsm_crane_control.model import CraneParams
 from ftsm_crane_sim.batch import simulate_batch
+from ftsm_crane_sim.errors import SimError
 from ftsm_crane_sim.plant import PlantOptions
 from ftsm_crane_sim.simulator import Scenario
 
@@ -100,9 +101,9 @@ class Objective:
         for f in fields(self):
             v = getattr(self, f.name)
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not (math.isfinite(v) and v >= 0.0):
-                raise ValueError(f"objective weight {f.name} must be a number >= 0, got {v!r}")
+                raise SimError(f"objective weight {f.name} must be a number >= 0, got {v!r}")
         if not any(getattr(self, f.name) for f in fields(self)):
-            raise ValueError("objective weights are all 0: give at least one term a weight")
+            raise SimError("objective weights are all 0: give at least one term a weight")
 
     @classmethod
     def paper(cls) -> Objective:
@@ -154,7 +155,7 @@ def plant_variants(
             c = crane.replace(l=l, mp=mp)
             o = options.replace(deadband=db)
         except ValueError as exc:
-            raise ValueError(f"plant variant l={l} m, mp={mp} kg, deadband={db} V: {exc}") from None
+            raise SimError(f"plant variant l={l} m, mp={mp} kg, deadband={db} V: {exc}") from None
         out.append(PlantVariant(f"l={l:g} m, mp={mp:g} kg, deadband={db:g} V", c, o))
     return tuple(out)
 
@@ -177,30 +178,30 @@ class TuningProblem:
             try:
                 object.__setattr__(self, "robust", Robust(str(self.robust).lower()))
             except ValueError:
-                raise ValueError(
+                raise SimError(
                     f"robust must be one of {', '.join(r.value for r in Robust)}, got {self.robust!r}"
                 ) from None
         object.__setattr__(self, "variants", tuple(self.variants))
         if self.robust is Robust.NOMINAL and self.variants:
-            raise ValueError("plant variants are only used by robust tuning: choose robust 'worst' or 'mean'")
+            raise SimError("plant variants are only used by robust tuning: choose robust 'worst' or 'mean'")
         if self.robust is not Robust.NOMINAL and not self.variants:
-            raise ValueError(f"robust tuning ({self.robust.value}) needs at least one plant variant")
+            raise SimError(f"robust tuning ({self.robust.value}) needs at least one plant variant")
         vl = self.voltage_limit
         if vl is not None and not (math.isfinite(vl) and vl > 0.0):
-            raise ValueError(f"voltage limit must be a positive number of volts, got {vl!r}")
+            raise SimError(f"voltage limit must be a positive number of volts, got {vl!r}")
         if not isinstance(self.objective, Objective):
-            raise ValueError(f"objective must be an Objective, got {self.objective!r}")
+            raise SimError(f"objective must be an Objective, got {self.objective!r}")
         for name, unit in (("residual_swing_limit", "rad"), ("chattering_limit", "V")):
             lim = getattr(self, name)
             if lim is not None and not (math.isfinite(lim) and lim > 0.0):
-                raise ValueError(f"{name.replace('_', ' ')} must be a positive number of {unit}, got {lim!r}")
+                raise SimError(f"{name.replace('_', ' ')} must be a positive number of {unit}, got {lim!r}")
         merged = {**DEFAULT_BOUNDS, **dict(self.bounds)}
         unknown = set(merged) - set(DEFAULT_BOUNDS)
         if unknown:
-            raise ValueError(f"no bounds for unknown gain(s) {sorted(unknown)}; tunable: {list(DEFAULT_BOUNDS)}")
+            raise SimError(f"no bounds for unknown gain(s) {sorted(unknown)}; tunable: {list(DEFAULT_BOUNDS)}")
         for name, (lo, hi) in merged.items():
             if not (math.isfinite(lo) and math.isfinite(hi) and 0.0 < lo < hi):
-                raise ValueError(f"bounds of {name} must satisfy 0 < low < high, got {lo!r}..{hi!r}")
+                raise SimError(f"bounds of {name} must satisfy 0 < low < high, got {lo!r}..{hi!r}")
         object.__setattr__(self, "bounds", merged)
 
     @property
@@ -249,7 +250,7 @@ def evaluate(problem: TuningProblem, candidates: npt.ArrayLike) -> Evaluation:
     """Score candidate gain vectors (P, D) in `problem.names` order: one batch for all of them."""
     X = np.atleast_2d(np.asarray(candidates, dtype=float))
     if X.shape[1] != len(problem.names):
-        raise ValueError(f"candidates need {len(problem.names)} values ({', '.join(problem.names)}), got {X.shape[1]}")
+        raise SimError(f"candidates need {len(problem.names)} values ({', '.join(problem.names)}), got {X.shape[1]}")
     P = X.shape[0]
     V = max(1, len(problem.variants))
     rejected: list[str | None] = []
@@ -336,7 +337,7 @@ def confidence_variants(crane: CraneParams, options: PlantOptions, estimates: Ma
     plant_names = {f.name for f in fields(PlantOptions)}
     unknown = [n for n in names if n not in crane_names | plant_names]
     if unknown:
-        raise ValueError(f"the confidence box names {unknown}, which are neither crane constants nor plant options")
+        raise SimError(f"the confidence box names {unknown}, which are neither crane constants nor plant options")
     sides = {n: (estimates[n][0] - z * estimates[n][1], estimates[n][0] + z * estimates[n][1]) for n in names}
     centre = {n: estimates[n][0] for n in names}
     if 2 ** len(names) <= max_corners:
@@ -349,7 +350,7 @@ def confidence_variants(crane: CraneParams, options: PlantOptions, estimates: Ma
         try:
             out.append(PlantVariant(label, *_place(crane, options, pt)))
         except ValueError as exc:
-            raise ValueError(f"confidence box corner {label}: {exc}; the interval reaches an invalid value") from None
+            raise SimError(f"confidence box corner {label}: {exc}; the interval reaches an invalid value") from None
     return tuple(out)
 
 
@@ -443,11 +444,11 @@ def tune(
     from scipy.stats import qmc
 
     if isinstance(population, bool) or not isinstance(population, int) or population < MIN_POPULATION:
-        raise ValueError(f"population must be an integer >= {MIN_POPULATION}, got {population!r}")
+        raise SimError(f"population must be an integer >= {MIN_POPULATION}, got {population!r}")
     if isinstance(generations, bool) or not isinstance(generations, int) or generations < 1:
-        raise ValueError(f"generations must be an integer >= 1, got {generations!r}")
+        raise SimError(f"generations must be an integer >= 1, got {generations!r}")
     if fitness_threshold is not None and not math.isfinite(fitness_threshold):
-        raise ValueError(f"fitness threshold must be a finite number, got {fitness_threshold!r}")
+        raise SimError(f"fitness threshold must be a finite number, got {fitness_threshold!r}")
     names = problem.names
     lo = np.log10([problem.bounds[n][0] for n in names])
     hi = np.log10([problem.bounds[n][1] for n in names])
@@ -455,10 +456,10 @@ def tune(
     for n, v in zip(names, start, strict=True):
         b = problem.bounds[n]
         if not b[0] <= v <= b[1]:
-            raise ValueError(f"start gain {n}={v:g} lies outside its bounds {b[0]:g}..{b[1]:g}; widen the bounds")
+            raise SimError(f"start gain {n}={v:g} lies outside its bounds {b[0]:g}..{b[1]:g}; widen the bounds")
     init_rng, de_rng = (np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(2))
     if spread is not None and not (math.isfinite(spread) and spread > 0.0):
-        raise ValueError(f"spread must be a positive number of decades, got {spread!r}")
+        raise SimError(f"spread must be a positive number of decades, got {spread!r}")
     ilo, ihi = lo, hi
     if spread is not None:
         ilo = np.maximum(lo, np.log10(start) - spread)
