@@ -1,52 +1,64 @@
 /*
- * ftsm_proto: host <-> MCU serial protocol, version 1. See ftsm_proto.h and
+ * ftsm_proto: host <-> MCU serial protocol, version 2. See ftsm_proto.h and
  * docs/protocol.md. C99, no malloc, no mutable globals.
  */
 #include "ftsm_proto.h"
 
-/* CRC-16/CCITT-FALSE, poly 0x1021, MSB first: table[i] = CRC of the byte i << 8. */
-static const uint16_t crc_table[256] = {
-    0x0000u, 0x1021u, 0x2042u, 0x3063u, 0x4084u, 0x50A5u, 0x60C6u, 0x70E7u,
-    0x8108u, 0x9129u, 0xA14Au, 0xB16Bu, 0xC18Cu, 0xD1ADu, 0xE1CEu, 0xF1EFu,
-    0x1231u, 0x0210u, 0x3273u, 0x2252u, 0x52B5u, 0x4294u, 0x72F7u, 0x62D6u,
-    0x9339u, 0x8318u, 0xB37Bu, 0xA35Au, 0xD3BDu, 0xC39Cu, 0xF3FFu, 0xE3DEu,
-    0x2462u, 0x3443u, 0x0420u, 0x1401u, 0x64E6u, 0x74C7u, 0x44A4u, 0x5485u,
-    0xA56Au, 0xB54Bu, 0x8528u, 0x9509u, 0xE5EEu, 0xF5CFu, 0xC5ACu, 0xD58Du,
-    0x3653u, 0x2672u, 0x1611u, 0x0630u, 0x76D7u, 0x66F6u, 0x5695u, 0x46B4u,
-    0xB75Bu, 0xA77Au, 0x9719u, 0x8738u, 0xF7DFu, 0xE7FEu, 0xD79Du, 0xC7BCu,
-    0x48C4u, 0x58E5u, 0x6886u, 0x78A7u, 0x0840u, 0x1861u, 0x2802u, 0x3823u,
-    0xC9CCu, 0xD9EDu, 0xE98Eu, 0xF9AFu, 0x8948u, 0x9969u, 0xA90Au, 0xB92Bu,
-    0x5AF5u, 0x4AD4u, 0x7AB7u, 0x6A96u, 0x1A71u, 0x0A50u, 0x3A33u, 0x2A12u,
-    0xDBFDu, 0xCBDCu, 0xFBBFu, 0xEB9Eu, 0x9B79u, 0x8B58u, 0xBB3Bu, 0xAB1Au,
-    0x6CA6u, 0x7C87u, 0x4CE4u, 0x5CC5u, 0x2C22u, 0x3C03u, 0x0C60u, 0x1C41u,
-    0xEDAEu, 0xFD8Fu, 0xCDECu, 0xDDCDu, 0xAD2Au, 0xBD0Bu, 0x8D68u, 0x9D49u,
-    0x7E97u, 0x6EB6u, 0x5ED5u, 0x4EF4u, 0x3E13u, 0x2E32u, 0x1E51u, 0x0E70u,
-    0xFF9Fu, 0xEFBEu, 0xDFDDu, 0xCFFCu, 0xBF1Bu, 0xAF3Au, 0x9F59u, 0x8F78u,
-    0x9188u, 0x81A9u, 0xB1CAu, 0xA1EBu, 0xD10Cu, 0xC12Du, 0xF14Eu, 0xE16Fu,
-    0x1080u, 0x00A1u, 0x30C2u, 0x20E3u, 0x5004u, 0x4025u, 0x7046u, 0x6067u,
-    0x83B9u, 0x9398u, 0xA3FBu, 0xB3DAu, 0xC33Du, 0xD31Cu, 0xE37Fu, 0xF35Eu,
-    0x02B1u, 0x1290u, 0x22F3u, 0x32D2u, 0x4235u, 0x5214u, 0x6277u, 0x7256u,
-    0xB5EAu, 0xA5CBu, 0x95A8u, 0x8589u, 0xF56Eu, 0xE54Fu, 0xD52Cu, 0xC50Du,
-    0x34E2u, 0x24C3u, 0x14A0u, 0x0481u, 0x7466u, 0x6447u, 0x5424u, 0x4405u,
-    0xA7DBu, 0xB7FAu, 0x8799u, 0x97B8u, 0xE75Fu, 0xF77Eu, 0xC71Du, 0xD73Cu,
-    0x26D3u, 0x36F2u, 0x0691u, 0x16B0u, 0x6657u, 0x7676u, 0x4615u, 0x5634u,
-    0xD94Cu, 0xC96Du, 0xF90Eu, 0xE92Fu, 0x99C8u, 0x89E9u, 0xB98Au, 0xA9ABu,
-    0x5844u, 0x4865u, 0x7806u, 0x6827u, 0x18C0u, 0x08E1u, 0x3882u, 0x28A3u,
-    0xCB7Du, 0xDB5Cu, 0xEB3Fu, 0xFB1Eu, 0x8BF9u, 0x9BD8u, 0xABBBu, 0xBB9Au,
-    0x4A75u, 0x5A54u, 0x6A37u, 0x7A16u, 0x0AF1u, 0x1AD0u, 0x2AB3u, 0x3A92u,
-    0xFD2Eu, 0xED0Fu, 0xDD6Cu, 0xCD4Du, 0xBDAAu, 0xAD8Bu, 0x9DE8u, 0x8DC9u,
-    0x7C26u, 0x6C07u, 0x5C64u, 0x4C45u, 0x3CA2u, 0x2C83u, 0x1CE0u, 0x0CC1u,
-    0xEF1Fu, 0xFF3Eu, 0xCF5Du, 0xDF7Cu, 0xAF9Bu, 0xBFBAu, 0x8FD9u, 0x9FF8u,
-    0x6E17u, 0x7E36u, 0x4E55u, 0x5E74u, 0x2E93u, 0x3EB2u, 0x0ED1u, 0x1EF0u,
+/* CRC-32/ISO-HDLC (zlib), reflected poly 0xEDB88320: table[i] = CRC step of the byte i. */
+static const uint32_t crc_table[256] = {
+    0x00000000u, 0x77073096u, 0xEE0E612Cu, 0x990951BAu, 0x076DC419u, 0x706AF48Fu,
+    0xE963A535u, 0x9E6495A3u, 0x0EDB8832u, 0x79DCB8A4u, 0xE0D5E91Eu, 0x97D2D988u,
+    0x09B64C2Bu, 0x7EB17CBDu, 0xE7B82D07u, 0x90BF1D91u, 0x1DB71064u, 0x6AB020F2u,
+    0xF3B97148u, 0x84BE41DEu, 0x1ADAD47Du, 0x6DDDE4EBu, 0xF4D4B551u, 0x83D385C7u,
+    0x136C9856u, 0x646BA8C0u, 0xFD62F97Au, 0x8A65C9ECu, 0x14015C4Fu, 0x63066CD9u,
+    0xFA0F3D63u, 0x8D080DF5u, 0x3B6E20C8u, 0x4C69105Eu, 0xD56041E4u, 0xA2677172u,
+    0x3C03E4D1u, 0x4B04D447u, 0xD20D85FDu, 0xA50AB56Bu, 0x35B5A8FAu, 0x42B2986Cu,
+    0xDBBBC9D6u, 0xACBCF940u, 0x32D86CE3u, 0x45DF5C75u, 0xDCD60DCFu, 0xABD13D59u,
+    0x26D930ACu, 0x51DE003Au, 0xC8D75180u, 0xBFD06116u, 0x21B4F4B5u, 0x56B3C423u,
+    0xCFBA9599u, 0xB8BDA50Fu, 0x2802B89Eu, 0x5F058808u, 0xC60CD9B2u, 0xB10BE924u,
+    0x2F6F7C87u, 0x58684C11u, 0xC1611DABu, 0xB6662D3Du, 0x76DC4190u, 0x01DB7106u,
+    0x98D220BCu, 0xEFD5102Au, 0x71B18589u, 0x06B6B51Fu, 0x9FBFE4A5u, 0xE8B8D433u,
+    0x7807C9A2u, 0x0F00F934u, 0x9609A88Eu, 0xE10E9818u, 0x7F6A0DBBu, 0x086D3D2Du,
+    0x91646C97u, 0xE6635C01u, 0x6B6B51F4u, 0x1C6C6162u, 0x856530D8u, 0xF262004Eu,
+    0x6C0695EDu, 0x1B01A57Bu, 0x8208F4C1u, 0xF50FC457u, 0x65B0D9C6u, 0x12B7E950u,
+    0x8BBEB8EAu, 0xFCB9887Cu, 0x62DD1DDFu, 0x15DA2D49u, 0x8CD37CF3u, 0xFBD44C65u,
+    0x4DB26158u, 0x3AB551CEu, 0xA3BC0074u, 0xD4BB30E2u, 0x4ADFA541u, 0x3DD895D7u,
+    0xA4D1C46Du, 0xD3D6F4FBu, 0x4369E96Au, 0x346ED9FCu, 0xAD678846u, 0xDA60B8D0u,
+    0x44042D73u, 0x33031DE5u, 0xAA0A4C5Fu, 0xDD0D7CC9u, 0x5005713Cu, 0x270241AAu,
+    0xBE0B1010u, 0xC90C2086u, 0x5768B525u, 0x206F85B3u, 0xB966D409u, 0xCE61E49Fu,
+    0x5EDEF90Eu, 0x29D9C998u, 0xB0D09822u, 0xC7D7A8B4u, 0x59B33D17u, 0x2EB40D81u,
+    0xB7BD5C3Bu, 0xC0BA6CADu, 0xEDB88320u, 0x9ABFB3B6u, 0x03B6E20Cu, 0x74B1D29Au,
+    0xEAD54739u, 0x9DD277AFu, 0x04DB2615u, 0x73DC1683u, 0xE3630B12u, 0x94643B84u,
+    0x0D6D6A3Eu, 0x7A6A5AA8u, 0xE40ECF0Bu, 0x9309FF9Du, 0x0A00AE27u, 0x7D079EB1u,
+    0xF00F9344u, 0x8708A3D2u, 0x1E01F268u, 0x6906C2FEu, 0xF762575Du, 0x806567CBu,
+    0x196C3671u, 0x6E6B06E7u, 0xFED41B76u, 0x89D32BE0u, 0x10DA7A5Au, 0x67DD4ACCu,
+    0xF9B9DF6Fu, 0x8EBEEFF9u, 0x17B7BE43u, 0x60B08ED5u, 0xD6D6A3E8u, 0xA1D1937Eu,
+    0x38D8C2C4u, 0x4FDFF252u, 0xD1BB67F1u, 0xA6BC5767u, 0x3FB506DDu, 0x48B2364Bu,
+    0xD80D2BDAu, 0xAF0A1B4Cu, 0x36034AF6u, 0x41047A60u, 0xDF60EFC3u, 0xA867DF55u,
+    0x316E8EEFu, 0x4669BE79u, 0xCB61B38Cu, 0xBC66831Au, 0x256FD2A0u, 0x5268E236u,
+    0xCC0C7795u, 0xBB0B4703u, 0x220216B9u, 0x5505262Fu, 0xC5BA3BBEu, 0xB2BD0B28u,
+    0x2BB45A92u, 0x5CB36A04u, 0xC2D7FFA7u, 0xB5D0CF31u, 0x2CD99E8Bu, 0x5BDEAE1Du,
+    0x9B64C2B0u, 0xEC63F226u, 0x756AA39Cu, 0x026D930Au, 0x9C0906A9u, 0xEB0E363Fu,
+    0x72076785u, 0x05005713u, 0x95BF4A82u, 0xE2B87A14u, 0x7BB12BAEu, 0x0CB61B38u,
+    0x92D28E9Bu, 0xE5D5BE0Du, 0x7CDCEFB7u, 0x0BDBDF21u, 0x86D3D2D4u, 0xF1D4E242u,
+    0x68DDB3F8u, 0x1FDA836Eu, 0x81BE16CDu, 0xF6B9265Bu, 0x6FB077E1u, 0x18B74777u,
+    0x88085AE6u, 0xFF0F6A70u, 0x66063BCAu, 0x11010B5Cu, 0x8F659EFFu, 0xF862AE69u,
+    0x616BFFD3u, 0x166CCF45u, 0xA00AE278u, 0xD70DD2EEu, 0x4E048354u, 0x3903B3C2u,
+    0xA7672661u, 0xD06016F7u, 0x4969474Du, 0x3E6E77DBu, 0xAED16A4Au, 0xD9D65ADCu,
+    0x40DF0B66u, 0x37D83BF0u, 0xA9BCAE53u, 0xDEBB9EC5u, 0x47B2CF7Fu, 0x30B5FFE9u,
+    0xBDBDF21Cu, 0xCABAC28Au, 0x53B39330u, 0x24B4A3A6u, 0xBAD03605u, 0xCDD70693u,
+    0x54DE5729u, 0x23D967BFu, 0xB3667A2Eu, 0xC4614AB8u, 0x5D681B02u, 0x2A6F2B94u,
+    0xB40BBE37u, 0xC30C8EA1u, 0x5A05DF1Bu, 0x2D02EF8Du,
 };
 
-uint16_t ftsm_crc16(uint16_t crc, const uint8_t *data, size_t len)
+uint32_t ftsm_crc32(const uint8_t *data, size_t len)
 {
+    uint32_t crc = 0xFFFFFFFFu;
     size_t i;
     for (i = 0u; i < len; ++i) {
-        crc = (uint16_t)((uint16_t)(crc << 8) ^ crc_table[((crc >> 8) ^ data[i]) & 0xFFu]);
+        crc = (crc >> 8) ^ crc_table[(crc ^ data[i]) & 0xFFu];
     }
-    return crc;
+    return crc ^ 0xFFFFFFFFu;
 }
 
 static void put_u16(uint8_t *p, uint16_t v)
@@ -154,6 +166,7 @@ size_t ftsm_encode(const ftsm_msg_t *msg, uint8_t *frame, size_t frame_cap)
     uint8_t raw[FTSM_MAX_RAW_LEN];
     size_t n = FTSM_HEADER_LEN;
     size_t encoded;
+    size_t i;
 
     raw[0] = (uint8_t)FTSM_PROTOCOL_VERSION;
     raw[1] = (uint8_t)msg->type;
@@ -162,14 +175,19 @@ size_t ftsm_encode(const ftsm_msg_t *msg, uint8_t *frame, size_t frame_cap)
     case FTSM_MSG_HELLO:
         raw[4] = msg->body.hello.protocol_version;
         put_u32(&raw[5], msg->body.hello.sample_period_us);
-        n += 5u;
+        put_u32(&raw[9], msg->body.hello.session_id);
+        if (msg->body.hello.voltage_limit_mv > 0x7FFFu) {
+            return 0u;
+        }
+        put_u16(&raw[13], msg->body.hello.voltage_limit_mv);
+        n += FTSM_HELLO_LEN;
         break;
     case FTSM_MSG_HEARTBEAT:
         break;
     case FTSM_MSG_COMMAND:
         put_i16(&raw[4], msg->body.command.voltage_mv);
         raw[6] = msg->body.command.enable ? 1u : 0u;
-        n += 3u;
+        n += FTSM_COMMAND_LEN;
         break;
     case FTSM_MSG_SAMPLE:
         put_u32(&raw[4], msg->body.sample.t_us);
@@ -177,30 +195,39 @@ size_t ftsm_encode(const ftsm_msg_t *msg, uint8_t *frame, size_t frame_cap)
         put_u16(&raw[10], msg->body.sample.swing_adc);
         put_i16(&raw[12], msg->body.sample.applied_mv);
         put_u16(&raw[14], msg->body.sample.flags);
-        n += 12u;
+        n += FTSM_SAMPLE_LEN;
+        break;
+    case FTSM_MSG_STATUS:
+        for (i = 0u; i < FTSM_STATUS_COUNTERS; ++i) {
+            put_u32(&raw[4u + 4u * i], msg->body.status.counter[i]);
+        }
+        n += FTSM_STATUS_LEN;
         break;
     default:
         return 0u;
     }
-    put_u16(&raw[n], ftsm_crc16(FTSM_CRC_INIT, raw, n));
+    put_u32(&raw[n], ftsm_crc32(raw, n));
     n += FTSM_CRC_LEN;
-    if (frame == NULL || frame_cap < 1u) {
+    if (frame == NULL || frame_cap < 2u) {
         return 0u;
     }
-    encoded = ftsm_cobs_encode(raw, n, frame, frame_cap - 1u);
+    frame[0] = (uint8_t)FTSM_DELIMITER; /* ends any garbage the receiver holds */
+    encoded = ftsm_cobs_encode(raw, n, &frame[1], frame_cap - 2u);
     if (encoded == 0u) {
         return 0u;
     }
-    frame[encoded] = (uint8_t)FTSM_DELIMITER;
-    return encoded + 1u;
+    frame[encoded + 1u] = (uint8_t)FTSM_DELIMITER;
+    return encoded + 2u;
 }
 
-/* Body of a frame whose CRC and version are good; false if type or length is wrong. */
+/* Body of a frame whose CRC and version are good; false if length or a value is wrong. */
 static bool parse_body(uint8_t type, const uint8_t *p, size_t len, ftsm_msg_t *m)
 {
+    size_t i;
+
     switch (type) {
     case FTSM_MSG_SAMPLE:
-        if (len != 12u) {
+        if (len != FTSM_SAMPLE_LEN) {
             return false;
         }
         m->type = FTSM_MSG_SAMPLE;
@@ -211,7 +238,7 @@ static bool parse_body(uint8_t type, const uint8_t *p, size_t len, ftsm_msg_t *m
         m->body.sample.flags = get_u16(&p[10]);
         return true;
     case FTSM_MSG_COMMAND:
-        if (len != 3u || p[2] > 1u) {
+        if (len != FTSM_COMMAND_LEN || p[2] > 1u) {
             return false;
         }
         m->type = FTSM_MSG_COMMAND;
@@ -225,21 +252,38 @@ static bool parse_body(uint8_t type, const uint8_t *p, size_t len, ftsm_msg_t *m
         m->type = FTSM_MSG_HEARTBEAT;
         return true;
     case FTSM_MSG_HELLO:
-        if (len != 5u) {
+        if (len != FTSM_HELLO_LEN || get_u16(&p[9]) > 0x7FFFu) {
             return false;
         }
         m->type = FTSM_MSG_HELLO;
         m->body.hello.protocol_version = p[0];
         m->body.hello.sample_period_us = get_u32(&p[1]);
+        m->body.hello.session_id = get_u32(&p[5]);
+        m->body.hello.voltage_limit_mv = get_u16(&p[9]);
+        return true;
+    case FTSM_MSG_STATUS:
+        if (len != FTSM_STATUS_LEN) {
+            return false;
+        }
+        m->type = FTSM_MSG_STATUS;
+        for (i = 0u; i < FTSM_STATUS_COUNTERS; ++i) {
+            m->body.status.counter[i] = get_u32(&p[4u * i]);
+        }
         return true;
     default:
         return false;
     }
 }
 
+static bool known_type(uint8_t type)
+{
+    return type == FTSM_MSG_HELLO || type == FTSM_MSG_HEARTBEAT || type == FTSM_MSG_COMMAND ||
+           type == FTSM_MSG_SAMPLE || type == FTSM_MSG_STATUS;
+}
+
 void ftsm_decoder_init(ftsm_decoder_t *dec)
 {
-    ftsm_counters_t zero = {0u, 0u, 0u, 0u, 0u, 0u};
+    ftsm_counters_t zero = {0u, 0u, 0u, 0u, 0u, 0u, 0u};
     dec->len = 0u;
     dec->discarding = false;
     dec->counters = zero;
@@ -252,15 +296,19 @@ static bool finish_run(ftsm_decoder_t *dec, size_t n, ftsm_msg_t *msg)
     size_t raw_len = 0u;
     ftsm_msg_t m;
 
-    if (!ftsm_cobs_decode(dec->buf, n, raw, sizeof raw, &raw_len) ||
+    if (n < FTSM_MIN_ENCODED_LEN ||
+        !ftsm_cobs_decode(dec->buf, n, raw, sizeof raw, &raw_len) ||
         raw_len < FTSM_HEADER_LEN + FTSM_CRC_LEN) {
         dec->counters.framing_errors++;
     } else {
         const size_t body_len = raw_len - FTSM_CRC_LEN;
-        if (ftsm_crc16(FTSM_CRC_INIT, raw, body_len) != get_u16(&raw[body_len])) {
+        if (ftsm_crc32(raw, body_len) != get_u32(&raw[body_len])) {
             dec->counters.crc_errors++;
         } else if (raw[0] != FTSM_PROTOCOL_VERSION) {
             dec->counters.version_errors++;
+            dec->counters.framing_errors++;
+        } else if (!known_type(raw[1])) {
+            dec->counters.unknown_types++;
             dec->counters.framing_errors++;
         } else if (!parse_body(raw[1], &raw[FTSM_HEADER_LEN], body_len - FTSM_HEADER_LEN,
                                &m)) {
@@ -301,9 +349,59 @@ bool ftsm_decoder_push(ftsm_decoder_t *dec, uint8_t byte, ftsm_msg_t *msg)
         return false;
     }
     if (n == 0u) {
-        return false; /* back-to-back delimiters are legal padding */
+        return false; /* back-to-back delimiters: the start of a frame, or padding */
     }
     return finish_run(dec, n, msg);
+}
+
+void ftsm_seq_init(ftsm_seq_window_t *w)
+{
+    size_t i;
+    w->have_last = false;
+    w->last = 0u;
+    w->seen = 0u;
+    w->lost = 0u;
+    for (i = 0u; i < 4u; ++i) {
+        w->counts[i] = 0u;
+    }
+}
+
+void ftsm_seq_reset(ftsm_seq_window_t *w)
+{
+    w->have_last = false;
+    w->seen = 0u;
+}
+
+ftsm_seq_verdict_t ftsm_seq_check(ftsm_seq_window_t *w, uint16_t seq)
+{
+    ftsm_seq_verdict_t v;
+
+    if (!w->have_last) {
+        v = FTSM_SEQ_NEW;
+        w->have_last = true;
+        w->last = seq;
+        w->seen = 1u;
+    } else {
+        const uint16_t step = (uint16_t)(seq - w->last);
+        if (step != 0u && step < 0x8000u) {
+            v = FTSM_SEQ_NEW;
+            w->lost += (uint32_t)step - 1u;
+            w->seen = step < FTSM_SEQ_WINDOW ? ((w->seen << step) | 1u) : 1u;
+            w->last = seq;
+        } else {
+            const uint16_t back = (uint16_t)(w->last - seq);
+            if (back >= FTSM_SEQ_WINDOW) {
+                v = FTSM_SEQ_REPLAYED;
+            } else if ((w->seen >> back) & 1u) {
+                v = FTSM_SEQ_DUPLICATE;
+            } else {
+                v = FTSM_SEQ_REORDERED;
+                w->seen |= (uint64_t)1u << back;
+            }
+        }
+    }
+    w->counts[v]++;
+    return v;
 }
 
 bool ftsm_wd_init(ftsm_watchdog_t *wd, uint32_t timeout_us)
@@ -312,16 +410,36 @@ bool ftsm_wd_init(ftsm_watchdog_t *wd, uint32_t timeout_us)
     wd->timeout_us = ok ? timeout_us : FTSM_WD_DEFAULT_TIMEOUT_US;
     wd->last_command_us = 0u;
     wd->voltage_mv = 0;
+    wd->limit_mv = FTSM_HW_VOLTAGE_LIMIT_MV;
+    wd->clamped = 0u;
+    wd->trips = 0u;
     wd->mode = FTSM_WD_IDLE;
     return ok;
+}
+
+uint16_t ftsm_wd_set_limit(ftsm_watchdog_t *wd, uint16_t limit_mv)
+{
+    wd->limit_mv = (int16_t)(limit_mv < FTSM_HW_VOLTAGE_LIMIT_MV ? limit_mv
+                                                                 : FTSM_HW_VOLTAGE_LIMIT_MV);
+    if (wd->voltage_mv > wd->limit_mv) {
+        wd->voltage_mv = wd->limit_mv;
+    } else if (wd->voltage_mv < -wd->limit_mv) {
+        wd->voltage_mv = (int16_t)-wd->limit_mv;
+    }
+    return (uint16_t)wd->limit_mv;
 }
 
 void ftsm_wd_command(ftsm_watchdog_t *wd, uint32_t now_us, const ftsm_command_t *cmd)
 {
     wd->last_command_us = now_us;
     if (cmd->enable) {
+        int16_t mv = cmd->voltage_mv;
+        if (mv > wd->limit_mv || mv < -wd->limit_mv) {
+            mv = mv > 0 ? wd->limit_mv : (int16_t)-wd->limit_mv;
+            wd->clamped++;
+        }
         wd->mode = FTSM_WD_ENABLED; /* the only way out of TRIPPED */
-        wd->voltage_mv = cmd->voltage_mv;
+        wd->voltage_mv = mv;
     } else {
         wd->voltage_mv = 0;
         if (wd->mode != FTSM_WD_TRIPPED) {
@@ -340,6 +458,7 @@ ftsm_wd_output_t ftsm_wd_update(ftsm_watchdog_t *wd, uint32_t now_us)
         if (elapsed >= wd->timeout_us) {
             wd->mode = FTSM_WD_TRIPPED;
             wd->voltage_mv = 0;
+            wd->trips++;
         }
     }
     if (wd->mode == FTSM_WD_ENABLED) {

@@ -1,13 +1,17 @@
 /*
- * ftsm_proto: host <-> MCU serial protocol, version 1 (see docs/protocol.md).
+ * ftsm_proto: host <-> MCU serial protocol, version 2 (see docs/protocol.md).
  *
  * Portable C99: no malloc, no mutable globals, no HAL. Every buffer belongs to the caller
  * or lives in a struct the caller owns. Mirrors ftsm_crane_bridge/protocol.py and
  * watchdog.py byte for byte; test/test_ftsm_proto.c checks it against vectors made by the
  * Python codec.
  *
- * Frame on the wire: COBS(version u8 | type u8 | seq u16 | payload | crc16 u16) | 0x00,
- * little-endian, CRC-16/CCITT-FALSE (poly 0x1021, init 0xFFFF) over header and payload.
+ * Frame on the wire: 0x00 | COBS(version u8 | type u8 | seq u16 | payload | crc32 u32) | 0x00,
+ * little-endian, CRC-32/ISO-HDLC (zlib's crc32) over header and payload.
+ *
+ * Message types: 0x01-0x0F link messages below; 0x10-0x3F host -> MCU application messages,
+ * 0x40-0x6F MCU -> host application messages (new firmware files add them: a case in
+ * ftsm_encode, parse_body and known_type, and the Python twin); 0x70-0xFF reserved.
  */
 #ifndef FTSM_PROTO_H
 #define FTSM_PROTO_H
@@ -20,16 +24,28 @@
 extern "C" {
 #endif
 
-#define FTSM_PROTOCOL_VERSION 1u
+#define FTSM_PROTOCOL_VERSION 2u
 #define FTSM_DELIMITER 0x00u
 #define FTSM_HEADER_LEN 4u /* version u8, type u8, seq u16 */
-#define FTSM_CRC_LEN 2u
-#define FTSM_CRC_INIT 0xFFFFu
-#define FTSM_MAX_PAYLOAD_LEN 12u /* SAMPLE */
+#define FTSM_CRC_LEN 4u
+#define FTSM_HELLO_LEN 11u
+#define FTSM_COMMAND_LEN 3u
+#define FTSM_SAMPLE_LEN 12u
+#define FTSM_STATUS_COUNTERS 8u
+#define FTSM_STATUS_LEN (4u * FTSM_STATUS_COUNTERS)
+#define FTSM_MAX_PAYLOAD_LEN FTSM_STATUS_LEN
 #define FTSM_MAX_RAW_LEN (FTSM_HEADER_LEN + FTSM_MAX_PAYLOAD_LEN + FTSM_CRC_LEN)
 #define FTSM_MAX_ENCODED_LEN (FTSM_MAX_RAW_LEN + 1u) /* COBS adds 1 byte per 254 */
-#define FTSM_MAX_FRAME_LEN (FTSM_MAX_ENCODED_LEN + 1u) /* delimiter included: 20 */
+#define FTSM_MIN_ENCODED_LEN (FTSM_HEADER_LEN + FTSM_CRC_LEN + 1u) /* a HEARTBEAT */
+#define FTSM_MAX_FRAME_LEN (FTSM_MAX_ENCODED_LEN + 2u) /* both delimiters: 43 */
 #define FTSM_DEFAULT_SAMPLE_PERIOD_US 1000u
+#define FTSM_SEQ_WINDOW 64u /* frames a late one may lag the newest and still be told apart */
+
+/* The output stage's own limit [mV]; a board with another amplifier defines it before
+ * including this header. The host's HELLO can lower the limit in force, never raise it. */
+#ifndef FTSM_HW_VOLTAGE_LIMIT_MV
+#define FTSM_HW_VOLTAGE_LIMIT_MV 10000
+#endif
 
 /* Status flags of a SAMPLE (u16). */
 #define FTSM_FLAG_ENABLED 0x0001u          /* output applies the commanded voltage */
@@ -37,17 +53,23 @@ extern "C" {
 #define FTSM_FLAG_LIMIT_SWITCH 0x0004u     /* a cart end-of-travel switch is pressed */
 #define FTSM_FLAG_FAULT 0x0008u            /* motor driver fault */
 #define FTSM_FLAG_RX_ERROR 0x0010u         /* a host frame was dropped since last SAMPLE */
+#define FTSM_FLAG_UNSYNCED 0x0020u         /* no host HELLO answered since boot */
+#define FTSM_FLAG_CMD_REJECTED 0x0040u     /* a COMMAND not newer was dropped since last SAMPLE */
+#define FTSM_FLAG_CLAMPED 0x0080u          /* the applied voltage was cut to the limit */
 
 typedef enum {
     FTSM_MSG_HELLO = 0x01,     /* both ways: handshake */
     FTSM_MSG_HEARTBEAT = 0x02, /* host -> MCU: link alive, no COMMAND flowing */
     FTSM_MSG_COMMAND = 0x03,   /* host -> MCU: voltage set point */
-    FTSM_MSG_SAMPLE = 0x04     /* MCU -> host: one sampling period */
+    FTSM_MSG_SAMPLE = 0x04,    /* MCU -> host: one sampling period */
+    FTSM_MSG_STATUS = 0x05     /* MCU -> host: receive and command counters */
 } ftsm_msg_type_t;
 
 typedef struct {
     uint8_t protocol_version;
     uint32_t sample_period_us; /* [us] host: expected; MCU: actual */
+    uint32_t session_id;       /* host: new per port open; MCU: new per boot */
+    uint16_t voltage_limit_mv; /* [mV] 0..32767; host: asked; MCU: in force */
 } ftsm_hello_t;
 
 typedef struct {
@@ -63,18 +85,25 @@ typedef struct {
     uint16_t flags;     /* FTSM_FLAG_* */
 } ftsm_sample_t;
 
+/* STATUS counters, in wire order: rx_frames_ok, rx_crc_errors, rx_framing_errors,
+ * cmd_duplicates, cmd_reordered, cmd_replayed, cmd_clamped, watchdog_trips. */
+typedef struct {
+    uint32_t counter[FTSM_STATUS_COUNTERS];
+} ftsm_status_t;
+
 typedef struct {
     ftsm_msg_type_t type;
     uint16_t seq;
     union {
         ftsm_hello_t hello;
         ftsm_command_t command;
-        ftsm_sample_t sample; /* HEARTBEAT has no body */
+        ftsm_sample_t sample;
+        ftsm_status_t status; /* HEARTBEAT has no body */
     } body;
 } ftsm_msg_t;
 
-/* CRC-16/CCITT-FALSE; pass FTSM_CRC_INIT as crc to start. */
-uint16_t ftsm_crc16(uint16_t crc, const uint8_t *data, size_t len);
+/* CRC-32/ISO-HDLC of len bytes (check value of "123456789": 0xCBF43926). */
+uint32_t ftsm_crc32(const uint8_t *data, size_t len);
 
 /* COBS-encode len bytes of src into dst. Returns the encoded length (no delimiter), or 0
  * if dst_cap is too small (need len + len / 254 + 1). */
@@ -85,15 +114,17 @@ size_t ftsm_cobs_encode(const uint8_t *src, size_t len, uint8_t *dst, size_t dst
 bool ftsm_cobs_decode(const uint8_t *src, size_t len, uint8_t *dst, size_t dst_cap,
                       size_t *out_len);
 
-/* Encode msg as one complete frame, delimiter included. Returns the frame length
- * (at most FTSM_MAX_FRAME_LEN), or 0 for an unknown type or frame_cap too small. */
+/* Encode msg as one complete frame, both delimiters included. Returns the frame length
+ * (at most FTSM_MAX_FRAME_LEN), or 0 for an unknown type, a value out of range or
+ * frame_cap too small. */
 size_t ftsm_encode(const ftsm_msg_t *msg, uint8_t *frame, size_t frame_cap);
 
 typedef struct {
     uint32_t frames_ok;
     uint32_t crc_errors;
-    uint32_t framing_errors;  /* bad COBS, short, bad version, unknown type, bad length */
+    uint32_t framing_errors;  /* short, bad COBS, bad version, unknown type, bad length/value */
     uint32_t version_errors;  /* of framing_errors: good CRC, other protocol version */
+    uint32_t unknown_types;   /* of framing_errors: good CRC, this version, unknown type */
     uint32_t bytes_discarded; /* bytes of dropped runs, delimiters not included */
     uint32_t oversize;        /* runs longer than FTSM_MAX_ENCODED_LEN */
 } ftsm_counters_t;
@@ -109,10 +140,33 @@ typedef struct {
 void ftsm_decoder_init(ftsm_decoder_t *dec);
 
 /* Push one received byte. Returns true when it completed a valid frame, stored in *msg.
- * Constant time except on a delimiter (decode of at most 19 bytes). */
+ * Constant time except on a delimiter ending a run of frame length (decode of at most
+ * FTSM_MAX_ENCODED_LEN bytes). */
 bool ftsm_decoder_push(ftsm_decoder_t *dec, uint8_t byte, ftsm_msg_t *msg);
 
-/* Command watchdog (same rules as watchdog.py). Times are MCU microseconds, u32, wrap. */
+/* Anti-replay window over u16 sequence numbers (same rules as protocol.SequenceWindow). */
+typedef enum {
+    FTSM_SEQ_NEW = 0,       /* newer than any seen: act on it */
+    FTSM_SEQ_DUPLICATE = 1, /* seen already */
+    FTSM_SEQ_REORDERED = 2, /* older than the newest by < FTSM_SEQ_WINDOW, not seen: late */
+    FTSM_SEQ_REPLAYED = 3   /* older by FTSM_SEQ_WINDOW or more: stale */
+} ftsm_seq_verdict_t;
+
+typedef struct {
+    bool have_last;
+    uint16_t last;
+    uint64_t seen; /* bit k: last - k was seen */
+    uint32_t lost; /* numbers skipped by NEW steps */
+    uint32_t counts[4]; /* per verdict */
+} ftsm_seq_window_t;
+
+void ftsm_seq_init(ftsm_seq_window_t *w);
+/* Forget the numbers seen, keep the counts: call on a host HELLO with a new session id. */
+void ftsm_seq_reset(ftsm_seq_window_t *w);
+ftsm_seq_verdict_t ftsm_seq_check(ftsm_seq_window_t *w, uint16_t seq);
+
+/* Command watchdog and voltage limit (same rules as watchdog.py). Times are MCU
+ * microseconds, u32, wrap. */
 #define FTSM_WD_DEFAULT_TIMEOUT_US 50000u
 
 typedef enum {
@@ -126,17 +180,24 @@ typedef struct {
     uint32_t timeout_us;
     uint32_t last_command_us;
     int16_t voltage_mv;
+    int16_t limit_mv; /* [mV] |applied| never exceeds it */
+    uint32_t clamped; /* COMMANDs cut to the limit */
+    uint32_t trips;   /* times the watchdog tripped */
     ftsm_wd_mode_t mode;
 } ftsm_watchdog_t;
 
 typedef struct {
-    int16_t voltage_mv; /* [mV] to apply now */
+    int16_t voltage_mv; /* [mV] to apply now, within +-limit_mv */
     uint16_t flags;     /* FTSM_FLAG_ENABLED and/or FTSM_FLAG_WATCHDOG_TRIPPED */
 } ftsm_wd_output_t;
 
-/* timeout_us must be 1..2^31-1; returns false (and uses the default) otherwise. */
+/* timeout_us must be 1..2^31-1; returns false (and uses the default) otherwise. The limit
+ * starts at FTSM_HW_VOLTAGE_LIMIT_MV. */
 bool ftsm_wd_init(ftsm_watchdog_t *wd, uint32_t timeout_us);
-/* Call for every valid COMMAND. */
+/* The limit the host's HELLO asks for, capped at FTSM_HW_VOLTAGE_LIMIT_MV; returns the
+ * limit in force (send it back in the MCU's HELLO). */
+uint16_t ftsm_wd_set_limit(ftsm_watchdog_t *wd, uint16_t limit_mv);
+/* Call for every valid COMMAND whose sequence number ftsm_seq_check judged NEW. */
 void ftsm_wd_command(ftsm_watchdog_t *wd, uint32_t now_us, const ftsm_command_t *cmd);
 /* Call every control period, at least once per 2^31 us. */
 ftsm_wd_output_t ftsm_wd_update(ftsm_watchdog_t *wd, uint32_t now_us);

@@ -50,6 +50,9 @@ from ftsm_crane_bridge.protocol import (
     Heartbeat,
     Hello,
     Sample,
+    SequenceWindow,
+    SeqVerdict,
+    Status,
     StatusFlags,
     encode,
     next_seq,
@@ -84,6 +87,7 @@ class McuOptions:
     corrupt: float = 0.0  # fraction of outgoing bytes replaced by another value
     drop: float = 0.0  # fraction of outgoing bytes dropped
     seed: int = 0  # noise and fault-injection seed
+    status_period: int = 100  # [ticks] a STATUS frame every this many SAMPLEs (10 Hz at 1 kHz)
 
     def __post_init__(self) -> None:
         if isinstance(self.period_us, bool) or not isinstance(self.period_us, int) or not 1 <= self.period_us < 2**31:
@@ -119,7 +123,11 @@ class TickRecord:
 @dataclass
 class McuCounters:
     ticks: int = 0
-    commands: int = 0
+    commands: int = 0  # COMMANDs applied (sequence number newer than any before)
+    cmd_duplicates: int = 0  # dropped: sequence number seen already
+    cmd_reordered: int = 0  # dropped: older than the newest, arrived late
+    cmd_replayed: int = 0  # dropped: far older than the newest
+    host_sessions: int = 0  # host HELLOs with a new session id
     hellos: int = 0
     heartbeats: int = 0
     restarts: int = 0
@@ -161,12 +169,31 @@ class VirtualMcu:
         self._rx = bytearray()
         self._decoder = FrameDecoder()
         self._rx_errors_seen = 0
-        self._wd = Watchdog(WatchdogConfig(options.watchdog_timeout_us))
+        self._clamped_seen = 0
+        self._wd = Watchdog(WatchdogConfig(options.watchdog_timeout_us, self._hw_limit_mv(plant.u_sat)))
+        self._window = SequenceWindow()  # COMMANDs and HEARTBEATs of the host session
+        self._host_session: int | None = None
+        self._synced = False  # a host HELLO was answered since boot
+        self._rejected = False  # a COMMAND was dropped as not newer since the last SAMPLE
+        self._boot_rng = random.Random(options.seed + 2)
+        self._boot_id = self._new_boot_id()
         self._tx_seq = 0
         self._hello_due = True  # announce ourselves after boot
         self._tripped = False
         self.first_command_k: int | None = None
         self.last: TickRecord | None = None
+
+    @staticmethod
+    def _hw_limit_mv(u_sat: float) -> int:
+        return max(0, min(0x7FFF, round(u_sat * 1000.0)))
+
+    def _new_boot_id(self) -> int:
+        return self._boot_rng.getrandbits(32) or 1
+
+    @property
+    def voltage_limit(self) -> float:
+        """[V] the limit in force (the smaller of u_sat and what the host's HELLO asked for)."""
+        return self._wd.limit
 
     @property
     def decoder(self) -> FrameDecoder:
@@ -198,6 +225,11 @@ class VirtualMcu:
         self._decoder = FrameDecoder()
         self._rx_errors_seen = 0
         self._wd = Watchdog(self._wd.config)
+        self._window = SequenceWindow()
+        self._host_session = None
+        self._synced = False
+        self._rejected = False
+        self._boot_id = self._new_boot_id()
         self._hello_due = True
         self._tripped = False
         self.counters.restarts += 1
@@ -211,15 +243,34 @@ class VirtualMcu:
         self._rx.clear()
         for frame in self._decoder.feed(data):
             msg = frame.msg
+            if isinstance(msg, Hello):
+                c.hellos += 1
+                if msg.session_id != self._host_session:  # a new host session numbers from 0
+                    self._host_session = msg.session_id
+                    self._window.reset()
+                    c.host_sessions += 1
+                self._window.check(frame.seq)
+                self._wd.set_limit(msg.voltage_limit)
+                self._synced = True
+                self._hello_due = True
+                continue
+            verdict, _ = self._window.check(frame.seq)
+            if verdict is not SeqVerdict.NEW:
+                if isinstance(msg, Command):
+                    self._rejected = True
+                    if verdict is SeqVerdict.DUPLICATE:
+                        c.cmd_duplicates += 1
+                    elif verdict is SeqVerdict.REORDERED:
+                        c.cmd_reordered += 1
+                    else:
+                        c.cmd_replayed += 1
+                continue
             if isinstance(msg, Command):
                 self._wd.command(now_us, msg)
                 c.commands += 1
                 fresh = True
                 if self.first_command_k is None:
                     self.first_command_k = self.k
-            elif isinstance(msg, Hello):
-                c.hellos += 1
-                self._hello_due = True
             elif isinstance(msg, Heartbeat):
                 c.heartbeats += 1
         if self.first_command_k is not None:
@@ -231,6 +282,14 @@ class VirtualMcu:
         self._tripped = out.mode is WatchdogMode.TRIPPED
         volts = self.dac(out.voltage)
         flags = out.flags
+        if not self._synced:
+            flags |= StatusFlags.UNSYNCED
+        if self._rejected:
+            flags |= StatusFlags.CMD_REJECTED
+            self._rejected = False
+        if self._wd.clamped != self._clamped_seen:
+            flags |= StatusFlags.CLAMPED
+            self._clamped_seen = self._wd.clamped
         d = self._decoder.counters
         dropped = d.crc_errors + d.framing_errors + d.oversize
         if dropped != self._rx_errors_seen:
@@ -245,9 +304,14 @@ class VirtualMcu:
         self._tx_seq = next_seq(self._tx_seq)
         c.tx_frames += 1
         if self._hello_due:
-            out_bytes += encode(Hello(PROTOCOL_VERSION, self.options.period_us), self._tx_seq)
+            hello = Hello(PROTOCOL_VERSION, self.options.period_us, self._boot_id, self._wd.limit)
+            out_bytes += encode(hello, self._tx_seq)
             self._tx_seq = next_seq(self._tx_seq)
             self._hello_due = False
+            c.tx_frames += 1
+        if (self.k - self._boot_k) % self.options.status_period == self.options.status_period - 1:
+            out_bytes += encode(self.status(), self._tx_seq)
+            self._tx_seq = next_seq(self._tx_seq)
             c.tx_frames += 1
         self.last = TickRecord(self.t, now_us, st.x, st.theta, st.x_dot, st.theta_dot, cart, swing, volts,
                                int(flags), int(out.mode), c.commands)
@@ -255,6 +319,12 @@ class VirtualMcu:
         self.k += 1
         c.ticks += 1
         return self._impair(out_bytes)
+
+    def status(self) -> Status:
+        """The STATUS frame's counters (since boot, u32)."""
+        d, c, m = self._decoder.counters, self.counters, 0xFFFF_FFFF
+        return Status(d.frames_ok & m, d.crc_errors & m, (d.framing_errors + d.oversize) & m, c.cmd_duplicates & m,
+                      c.cmd_reordered & m, c.cmd_replayed & m, self._wd.clamped & m, self._wd.trips & m)
 
     def _impair(self, data: bytes) -> bytes:
         o = self.options

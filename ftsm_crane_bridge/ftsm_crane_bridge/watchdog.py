@@ -1,4 +1,4 @@
-"""MCU-side command watchdog: decides the voltage to apply from the COMMAND stream.
+"""MCU-side command watchdog and voltage limit: decides the voltage to apply from the COMMAND stream.
 
 Pure and clocked by the caller, with times in MCU microseconds (u32, wrapping), so it
 matches ftsm_wd_* in firmware/ftsm_proto.c step for step. Rules (docs/protocol.md):
@@ -10,6 +10,9 @@ matches ftsm_wd_* in firmware/ftsm_proto.c step for step. Rules (docs/protocol.m
   timeout_us or longer: 0 V and WATCHDOG_TRIPPED, latched.
 - HEARTBEAT and HELLO do not feed the watchdog: a live link with a dead controller must
   still stop the motor.
+- The MCU's own voltage limit: an enabled voltage beyond +-limit is cut to it (and counted).
+  The limit starts at the hardware limit and the host's HELLO may lower it, never raise it.
+  Voltages are handled in integer millivolts, as on the wire and in the firmware.
 """
 
 from __future__ import annotations
@@ -23,6 +26,7 @@ from ftsm_crane_bridge.protocol import Command, StatusFlags
 
 __all__ = [
     "DEFAULT_TIMEOUT_US",
+    "HW_VOLTAGE_LIMIT_MV",
     "WatchdogMode",
     "WatchdogConfig",
     "WatchdogOutput",
@@ -30,6 +34,7 @@ __all__ = [
 ]
 
 DEFAULT_TIMEOUT_US: Final = 50_000  # [µs] 50 missed COMMANDs at 1 kHz
+HW_VOLTAGE_LIMIT_MV: Final = 10_000  # [mV] FTSM_HW_VOLTAGE_LIMIT_MV: the output stage's own limit
 _CLOCK_MODULUS: Final = 1 << 32  # the MCU clock is u32 microseconds
 
 
@@ -45,6 +50,7 @@ class WatchdogMode(IntEnum):
 @dataclass(frozen=True, slots=True)
 class WatchdogConfig:
     timeout_us: int = DEFAULT_TIMEOUT_US  # [µs] longest gap between COMMANDs
+    hw_limit_mv: int = HW_VOLTAGE_LIMIT_MV  # [mV] the output stage's limit; HELLO can only lower it
 
     def __post_init__(self) -> None:
         if not 0 < self.timeout_us < _CLOCK_MODULUS // 2:
@@ -52,6 +58,10 @@ class WatchdogConfig:
                 f"watchdog timeout_us={self.timeout_us!r} must be in 1..2147483647 µs "
                 f"(default {DEFAULT_TIMEOUT_US} µs = 50 ms)"
             )
+        if isinstance(self.hw_limit_mv, bool) or not isinstance(self.hw_limit_mv, int) \
+                or not 0 <= self.hw_limit_mv <= 0x7FFF:
+            raise ValueError(f"hw_limit_mv={self.hw_limit_mv!r} must be an integer in 0..32767 mV "
+                             f"(default {HW_VOLTAGE_LIMIT_MV} mV)")
 
 
 @dataclass(frozen=True, slots=True)
@@ -64,13 +74,30 @@ class WatchdogOutput:
 class Watchdog:
     """Call command() for every valid COMMAND and update() every control period."""
 
-    __slots__ = ("_config", "_mode", "_voltage", "_last_us")
+    __slots__ = ("_config", "_mode", "_mv", "_last_us", "_limit_mv", "clamped", "trips")
 
     def __init__(self, config: WatchdogConfig | None = None) -> None:
         self._config = config if config is not None else WatchdogConfig()
         self._mode = WatchdogMode.IDLE
-        self._voltage = 0.0  # [V] last enabled set point
+        self._mv = 0  # [mV] last enabled set point, within the limit
         self._last_us = 0  # [µs] MCU time of the last COMMAND
+        self._limit_mv = self._config.hw_limit_mv
+        self.clamped = 0  # COMMANDs cut to the limit
+        self.trips = 0
+
+    @property
+    def limit(self) -> float:
+        """The voltage limit in force [V]."""
+        return self._limit_mv / 1000.0
+
+    def set_limit(self, volts: float) -> float:
+        """The limit a host HELLO asks for [V], capped at the hardware's; returns the limit in force."""
+        mv = round(volts * 1000.0)
+        if not 0 <= mv <= 0x7FFF:
+            raise ValueError(f"voltage limit {volts!r} V must be in 0..32.767 V")
+        self._limit_mv = min(mv, self._config.hw_limit_mv)
+        self._mv = max(-self._limit_mv, min(self._limit_mv, self._mv))
+        return self.limit
 
     @property
     def config(self) -> WatchdogConfig:
@@ -89,10 +116,14 @@ class Watchdog:
             )
         self._last_us = now_us % _CLOCK_MODULUS
         if command.enable:
+            mv = round(command.voltage * 1000.0)
+            if abs(mv) > self._limit_mv:
+                mv = self._limit_mv if mv > 0 else -self._limit_mv
+                self.clamped += 1
             self._mode = WatchdogMode.ENABLED
-            self._voltage = command.voltage
+            self._mv = mv
         else:
-            self._voltage = 0.0
+            self._mv = 0
             if self._mode is not WatchdogMode.TRIPPED:
                 self._mode = WatchdogMode.DISABLED
 
@@ -102,9 +133,10 @@ class Watchdog:
             elapsed = (now_us - self._last_us) % _CLOCK_MODULUS
             if elapsed >= self._config.timeout_us:
                 self._mode = WatchdogMode.TRIPPED
-                self._voltage = 0.0
+                self._mv = 0
+                self.trips += 1
         if self._mode is WatchdogMode.ENABLED:
-            return WatchdogOutput(self._voltage, StatusFlags.ENABLED, self._mode)
+            return WatchdogOutput(self._mv / 1000.0, StatusFlags.ENABLED, self._mode)
         if self._mode is WatchdogMode.TRIPPED:
             return WatchdogOutput(0.0, StatusFlags.WATCHDOG_TRIPPED, self._mode)
         return WatchdogOutput(0.0, StatusFlags.NONE, self._mode)

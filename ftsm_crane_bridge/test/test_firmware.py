@@ -30,11 +30,15 @@ from ftsm_crane_bridge.protocol import (
     Message,
     MsgType,
     Sample,
+    SequenceWindow,
+    SeqVerdict,
+    Status,
     StatusFlags,
     encode,
 )
 from ftsm_crane_bridge.watchdog import (
     DEFAULT_TIMEOUT_US,
+    HW_VOLTAGE_LIMIT_MV,
     Watchdog,
     WatchdogConfig,
     WatchdogMode,
@@ -48,7 +52,8 @@ BUILTIN_CHECKS = 4  # builtin_checks() in test_ftsm_proto.c
 
 # Field order on a vector line, per message type, in wire units.
 FIELD_ORDER = {
-    MsgType.HELLO: ("protocol_version", "sample_period_us"),
+    MsgType.HELLO: ("protocol_version", "sample_period_us", "session_id", "voltage_limit_mv"),
+    MsgType.STATUS: tuple(f"c{i}" for i in range(8)),
     MsgType.HEARTBEAT: (),
     MsgType.COMMAND: ("voltage_mv", "enable"),
     MsgType.SAMPLE: ("t_us", "cart_adc", "swing_adc", "applied_mv", "flags"),
@@ -92,7 +97,7 @@ def dec_record(name: str, stream: bytes) -> Iterator[str]:
         yield f"MSG {decoded_tokens(d)}"
     yield (
         f"CNT {c.frames_ok} {c.crc_errors} {c.framing_errors} {c.version_errors} "
-        f"{c.bytes_discarded} {c.oversize}"
+        f"{c.unknown_types} {c.bytes_discarded} {c.oversize}"
     )
 
 
@@ -101,7 +106,9 @@ def constant_records() -> Iterator[str]:
         "PROTOCOL_VERSION": protocol.PROTOCOL_VERSION,
         "HEADER_LEN": protocol.HEADER_LEN,
         "CRC_LEN": protocol.CRC_LEN,
-        "CRC_INIT": protocol.CRC_INIT,
+        "MIN_ENCODED_LEN": protocol.MIN_ENCODED_LEN,
+        "SEQ_WINDOW": protocol.SEQ_WINDOW,
+        "HW_VOLTAGE_LIMIT_MV": HW_VOLTAGE_LIMIT_MV,
         "MAX_PAYLOAD_LEN": protocol.MAX_PAYLOAD_LEN,
         "MAX_FRAME_LEN": protocol.MAX_FRAME_LEN,
         "DEFAULT_SAMPLE_PERIOD_US": protocol.DEFAULT_SAMPLE_PERIOD_US,
@@ -110,13 +117,14 @@ def constant_records() -> Iterator[str]:
     values.update({f"MSG_{t.name}": int(t) for t in MsgType})
     values.update({f"FLAG_{f.name}": int(f) for f in StatusFlags if f.name and f.value})
     values.update({f"WD_{m.name}": int(m) for m in WatchdogMode})
+    values.update({f"SEQ_{v.name}": int(v) for v in SeqVerdict})
     for name, value in values.items():
         yield f"CONST {name} {value}"
 
 
 def committed_records() -> Iterator[str]:
     doc = json.loads((VECTORS_DIR / "protocol_vectors.json").read_text())
-    for v in doc["crc16"]:
+    for v in doc["crc32"]:
         yield f"CRC {hexa(bytes.fromhex(v['data']))} {v['crc']}"
     for v in doc["cobs"]:
         yield f"COBS {hexa(bytes.fromhex(v['raw']))} {hexa(bytes.fromhex(v['encoded']))}"
@@ -130,16 +138,27 @@ def committed_records() -> Iterator[str]:
     for s in wd["steps"]:
         if s["op"] == "command":
             yield f"WDC {s['now_us']} {s['voltage_mv']} {s['enable']}"
+        elif s["op"] == "limit":
+            yield f"WDL {s['limit_mv']} {s['in_force_mv']}"
         else:
             mode = int(WatchdogMode[s["mode"]])
-            yield f"WDU {s['now_us']} {s['voltage_mv']} {s['flags']} {mode}"
+            yield f"WDU {s['now_us']} {s['voltage_mv']} {s['flags']} {mode} {s['clamped']} {s['trips']}"
+    yield "SEQI"
+    for s in doc["sequence"]:
+        if s["op"] == "reset":
+            yield "SEQR"
+        else:
+            yield f"SEQ {s['seq']} {int(SeqVerdict[s['verdict']])} {s['lost']}"
 
 
 def random_message(rng: random.Random) -> Message:
     mv = rng.choice([0, 1, -1, 0x7FFF, -0x8000, rng.randint(-0x8000, 0x7FFF)])
-    kind = rng.randrange(4)
+    kind = rng.randrange(5)
     if kind == 0:
-        return Hello(rng.randrange(256), rng.choice([0, 1000, rng.getrandbits(32)]))
+        return Hello(rng.randrange(256), rng.choice([0, 1000, rng.getrandbits(32)]), rng.getrandbits(32),
+                     rng.randint(0, 0x7FFF) / 1000)
+    if kind == 4:
+        return Status(*(rng.getrandbits(rng.choice([1, 16, 32])) for _ in range(8)))
     if kind == 1:
         return Heartbeat()
     if kind == 2:
@@ -166,7 +185,9 @@ def random_stream(rng: random.Random) -> bytes:
         elif action == 4:
             frame = bytearray(rng.randbytes(rng.randint(0, 40))) + frame
         elif action == 5:
-            frame += bytes(rng.randint(1, 255) for _ in range(rng.randint(15, 50)))
+            frame += bytes(rng.randint(1, 255) for _ in range(rng.randint(15, 80)))
+        elif action == 6:
+            frame = frame[1:]  # no leading delimiter: merges with what came before
         out += frame
     return bytes(out)
 
@@ -179,14 +200,31 @@ def random_watchdog(rng: random.Random) -> Iterator[str]:
     for _ in range(200):
         gap = rng.choice([0, 1, timeout - 1, timeout, timeout + 1, rng.randrange(3 * timeout)])
         now = (now + gap) % 2**32  # starts anywhere on the u32 clock, so it wraps
-        if rng.random() < 0.4:
+        if rng.random() < 0.05:
+            mv = rng.choice([0, 1, 5000, 0x7FFF, rng.randint(0, 0x7FFF)])
+            yield f"WDL {mv} {round(wd.set_limit(mv / 1000) * 1000)}"
+        elif rng.random() < 0.4:
             mv = rng.randint(-0x8000, 0x7FFF)
             enable = rng.random() < 0.6
             wd.command(now, Command(mv / 1000, enable))
             yield f"WDC {now} {mv} {int(enable)}"
         else:
             out = wd.update(now)
-            yield f"WDU {now} {round(out.voltage * 1000)} {int(out.flags)} {int(out.mode)}"
+            yield (f"WDU {now} {round(out.voltage * 1000)} {int(out.flags)} {int(out.mode)} {wd.clamped} "
+                   f"{wd.trips}")
+
+
+def random_sequence(rng: random.Random) -> Iterator[str]:
+    w = SequenceWindow()
+    seq = rng.getrandbits(16)
+    yield "SEQI"
+    for _ in range(300):
+        if rng.random() < 0.02:
+            w.reset()
+            yield "SEQR"
+        seq = (seq + rng.choice([1, 1, 1, 2, 0, -1, -5, -63, -64, -65, 100, 32767, 32768, -2000])) % 65536
+        verdict, _ = w.check(seq)
+        yield f"SEQ {seq} {int(verdict)} {w.lost}"
 
 
 def all_records(seed: int = 20240613) -> list[str]:
@@ -202,6 +240,8 @@ def all_records(seed: int = 20240613) -> list[str]:
     lines += dec_record("garbage", rng.randbytes(5000))
     for _ in range(20):
         lines += random_watchdog(rng)
+    for _ in range(10):
+        lines += random_sequence(rng)
     return lines
 
 
@@ -237,7 +277,7 @@ def test_c_agrees_with_python(firmware_test: Path, tmp_path: Path) -> None:
     assert match, result.stdout
     # every record with an expectation was checked, plus the program's built-in checks
     per_record = {"CRC": 1, "COBS": 3, "ENC": 3, "MSG": 1, "CNT": 2, "WDI": 1, "WDU": 1,
-                  "CONST": 1}
+                  "WDL": 1, "SEQ": 1, "CONST": 1}
     expected = sum(per_record.get(line.split(" ", 1)[0], 0) for line in lines)
     assert int(match.group(1)) == expected + BUILTIN_CHECKS
 
@@ -251,10 +291,12 @@ def test_c_agrees_with_python(firmware_test: Path, tmp_path: Path) -> None:
          "decoder counters differ"),
         (lambda s: re.sub(r"^WDU (\d+) (-?\d+)", lambda m: f"WDU {m[1]} {int(m[2]) + 1}", s),
          "watchdog differs"),
+        (lambda s: re.sub(r"^SEQ (\d+) (\d+)", lambda m: f"SEQ {m[1]} {(int(m[2]) + 1) % 4}", s),
+         "sequence window differs"),
         (lambda s: re.sub(r"^MSG (\d+) (\d+)", lambda m: f"MSG {m[1]} {int(m[2]) ^ 1}", s),
          "decoded message differs"),
     ],
-    ids=["encode", "counters", "watchdog", "message"],
+    ids=["encode", "counters", "watchdog", "sequence", "message"],
 )
 def test_c_test_detects_a_mismatch(
     firmware_test: Path, tmp_path: Path, mutate: Callable[[str], str], complaint: str

@@ -64,6 +64,7 @@ class FakeMcu:
         self.decoder = FrameDecoder()
         self.raw = bytearray()  # every byte received, for checks on the raw stream
         self.seq = 0
+        self.boot_id = 0xB007  # the MCU's HELLO carries it; a new one means the MCU rebooted
         self.master = self.slave = -1
         self._backlog: list[Decoded] = []
         self.open()
@@ -116,8 +117,10 @@ class FakeMcu:
             self._pump(0.05)
 
     def handshake(self, period_us: int = 1000) -> None:
-        self.next_frame(Hello)
-        self.send(Hello(PROTOCOL_VERSION, period_us))
+        """Answer the host's HELLO as the firmware does: its boot id, the limit asked for (at most 10 V)."""
+        asked = self.next_frame(Hello).msg
+        assert isinstance(asked, Hello)
+        self.send(Hello(PROTOCOL_VERSION, period_us, self.boot_id, min(asked.voltage_limit, 10.0)))
 
 
 class Events:
@@ -189,7 +192,10 @@ def test_open_sends_a_delimiter_then_repeats_hello_until_answered(make_link: Any
     link, ev = make_link()
     first = mcu.next_frame(Hello)
     assert mcu.raw.startswith(DELIMITER), "the first byte on a fresh port ends any partial frame at the MCU"
-    assert first.msg == Hello(PROTOCOL_VERSION, 1000) and first.seq == 0
+    assert isinstance(first.msg, Hello) and first.seq == 0
+    assert (first.msg.protocol_version, first.msg.sample_period_us, first.msg.voltage_limit) == (
+        PROTOCOL_VERSION, 1000, 10.0)
+    assert first.msg.session_id != 0, "a session id the MCU tells replayed HELLOs apart by"
     again = mcu.next_frame(Hello)  # not answered: asked again
     assert again.seq == 1
     assert link.state is LinkState.HANDSHAKE
@@ -225,9 +231,9 @@ def test_gaps_corruption_and_garbage_are_counted_and_never_delivered(make_link: 
     mcu.send(Sample(0, 1, 1, 0.0), seq=1)
     mcu.send(Sample(1000, 2, 2, 0.0), seq=2)
     mcu.send(Sample(4000, 5, 5, 0.0), seq=5)  # frames 3 and 4 lost
-    raw = bytearray(cobs_decode(encode(Sample(5000, 6, 6, 0.0), 6)[:-1]))
+    raw = bytearray(cobs_decode(encode(Sample(5000, 6, 6, 0.0), 6)[1:-1]))
     raw[6] ^= 0x10  # a bit flip in the payload, framing intact: only the CRC can tell
-    bad = cobs_encode(bytes(raw)) + DELIMITER
+    bad = DELIMITER + cobs_encode(bytes(raw)) + DELIMITER
     mcu.write(bad)
     mcu.write(b"\x01\x02\x03\x00")  # not COBS of a frame: framing
     mcu.send(Sample(6000, 7, 7, 0.0), seq=7)
@@ -235,7 +241,7 @@ def test_gaps_corruption_and_garbage_are_counted_and_never_delivered(make_link: 
     assert got == [1, 2, 5, 7]
     c = link.counters
     assert (c.sequence_gaps, c.frames_lost) == (2, 3), "3 and 4 were lost, then 6 (corrupted)"
-    assert c.crc_errors == 1 and c.framing_errors == 1 and c.bytes_discarded == len(bad) - 1 + 3
+    assert c.crc_errors == 1 and c.framing_errors == 1 and c.bytes_discarded == len(bad) - 2 + 3
     with pytest.raises(queue.Empty):
         ev.samples.get(timeout=0.05)
 
@@ -256,15 +262,22 @@ def test_mcu_restart_restarts_time_and_sequence_tracking(make_link: Any, mcu: Fa
     for k in range(3):
         mcu.send(Sample(50_000 + 1000 * k, k, k, 0.0))
     [ev.sample() for _ in range(3)]
-    mcu.send(Sample(0, 9, 9, 0.0), seq=0)  # rebooted MCU: clock and numbering from 0
-    mcu.send(Hello(PROTOCOL_VERSION, 1000), seq=1)
+    mcu.send(Sample(0, 9, 9, 0.0), seq=0)  # rebooted MCU: clock and numbering from 0, before its HELLO
+    mcu.send(Hello(PROTOCOL_VERSION, 1000, mcu.boot_id + 1), seq=1)  # a new boot id
     mcu.send(Sample(1000, 10, 10, 0.0), seq=2)
+    mcu.send(Sample(2000, 11, 11, 0.0), seq=3)
     a, b = ev.sample(), ev.sample()
+    assert a.sample.cart_adc == 10, "the sample before the HELLO was not newer: dropped, not taken as a restart"
     assert a.new_session and a.mcu_ns == 0 and not b.new_session and b.mcu_ns == 1_000_000
     assert a.host_ns <= a.rx_ns and b.host_ns <= b.rx_ns, "a new time base, mapped from the new samples alone"
     c = link.counters
-    assert (c.mcu_restarts, c.out_of_order, c.sequence_gaps) == (1, 0, 0)
+    dropped = c.samples_duplicate + c.samples_reordered + c.samples_replayed
+    assert (c.mcu_restarts, dropped, c.sequence_gaps) == (1, 1, 0)
     assert link.state is LinkState.CONNECTED and c.handshakes == 1
+    assert link.latched and link.send_command(2.0) is CommandResult.LATCHED, "a restart latches the link"
+    assert mcu.next_frame(Command).msg == Command(0.0, False)
+    assert link.rearm() is None and link.send_command(2.0) is CommandResult.SENT
+    assert mcu.next_frame(Command).msg == Command(2.0, True)
 
 
 def test_mcu_with_another_period_is_refused(make_link: Any, mcu: FakeMcu) -> None:
@@ -380,18 +393,26 @@ def test_lost_port_is_reopened_at_the_same_path(make_link: Any, mcu: FakeMcu) ->
     ev.wait_state(link, LinkState.CONNECTED)
     mcu.send(Sample(0, 3, 3, 0.0))
     assert ev.sample().new_session
+    assert link.send_command(1.5) is CommandResult.LATCHED, "after a link loss the motor waits for a re-arm"
+    assert mcu.next_frame(Command).msg == Command(0.0, False)
+    assert link.rearm() is None
     assert link.send_command(1.5) is CommandResult.SENT
     assert mcu.next_frame(Command).msg == Command(1.5, True)
     c = link.counters
-    assert (c.handshakes, c.reconnects, c.link_losses) == (2, 1, 1) and c.io_errors >= 1
+    assert (c.handshakes, c.reconnects, c.link_losses, c.trips, c.rearms) == (2, 1, 1, 1, 1) and c.io_errors >= 1
 
 
 def test_silent_mcu_makes_the_link_reopen_the_port(make_link: Any, mcu: FakeMcu) -> None:
     link, ev = make_link()
     mcu.next_frame(Hello)
     wait_until(lambda: any("no HELLO from the MCU within" in r for _, r in ev.states), "the handshake timeout")
-    opening = DELIMITER + encode(Hello(PROTOCOL_VERSION, 1000), 0)  # how a session starts
-    wait_until(lambda: mcu.frames(0.01) is not None and mcu.raw.count(opening) >= 2, "the port to be reopened")
+
+    def openings() -> list[int]:  # session ids of the first HELLO of each port session
+        frames = FrameDecoder().feed(bytes(mcu.raw))
+        return [f.msg.session_id for f in frames if isinstance(f.msg, Hello) and f.seq == 0]
+
+    wait_until(lambda: mcu.frames(0.01) is not None and len(openings()) >= 2, "the port to be reopened")
+    assert len(set(openings())) == len(openings()), "a new session id at every port open"
     assert link.counters.link_losses == 0, "it was never connected"
     assert link.counters.hellos_sent > 2
 

@@ -29,19 +29,21 @@ from ftsm_crane_bridge.protocol import (
     Message,
     MsgType,
     Sample,
-    SequenceTracker,
+    SequenceWindow,
+    SeqVerdict,
+    Status,
     StatusFlags,
     cobs_decode,
     cobs_encode,
-    crc16,
+    crc32,
     encode,
     next_seq,
 )
 
 VECTORS_DIR = Path(__file__).parent / "vectors"
 
-# Derandomized: the corruption properties hold up to CRC-16's residual error rate
-# (about 2**-16 per structurally corrupted frame), so a fixed set of examples keeps CI
+# Derandomized: the corruption properties hold up to CRC-32's residual error rate
+# (about 2**-32 per structurally corrupted frame), so a fixed set of examples keeps CI
 # reproducible instead of failing once in a few hundred runs on a true CRC collision.
 PROPERTY = settings(
     max_examples=200,
@@ -70,7 +72,8 @@ u32 = st.integers(0, 0xFFFF_FFFF)
 # Voltages on the millivolt grid survive the round trip exactly.
 grid_volts = st.integers(-0x8000, 0x7FFF).map(lambda mv: mv / 1000)
 messages: st.SearchStrategy[Message] = st.one_of(
-    st.builds(Hello, st.integers(0, 0xFF), u32),
+    st.builds(Hello, st.integers(0, 0xFF), u32, u32, st.integers(0, 0x7FFF).map(lambda mv: mv / 1000)),
+    st.builds(Status, u32, u32, u32, u32, u32, u32, u32, u32),
     st.just(Heartbeat()),
     st.builds(Command, grid_volts, st.booleans()),
     st.builds(Sample, u32, u16, u16, grid_volts, u16.map(StatusFlags)),
@@ -93,15 +96,15 @@ def assert_accounting(stream: bytes, got: list[Decoded], c: DecoderCounters) -> 
     """Every run between delimiters is accounted for, every dropped byte counted."""
     *complete, tail = stream.split(DELIMITER)
     runs = [r for r in complete if r]
-    oversized_tail = len(tail) > MAX_FRAME_LEN - 1
+    oversized_tail = len(tail) > MAX_FRAME_LEN - 2
     assert c.frames_ok == len(got)
     assert c.frames_ok + c.crc_errors + c.framing_errors + c.oversize == len(runs) + (
         1 if oversized_tail else 0
     )
-    ok_bytes = sum(len(encode(d.msg, d.seq)) - 1 for d in got)
+    ok_bytes = sum(len(encode(d.msg, d.seq)) - 2 for d in got)
     dropped = sum(map(len, runs)) - ok_bytes + (len(tail) if oversized_tail else 0)
     assert c.bytes_discarded == dropped
-    assert 0 <= c.version_errors <= c.framing_errors
+    assert 0 <= c.version_errors + c.unknown_types <= c.framing_errors
 
 
 def in_order_subset(got: list[Decoded], sent: list[Decoded]) -> list[int]:
@@ -121,7 +124,8 @@ def in_order_subset(got: list[Decoded], sent: list[Decoded]) -> list[int]:
 
 ROUND_TRIP = [
     pytest.param(Hello(), 0, id="hello"),
-    pytest.param(Hello(PROTOCOL_VERSION, 250), 1, id="hello-4kHz"),
+    pytest.param(Hello(PROTOCOL_VERSION, 250, 0xDEADBEEF, 5.5), 1, id="hello-4kHz"),
+    pytest.param(Status(1, 2, 3, 4, 5, 6, 7, 0xFFFF_FFFF), 9, id="status"),
     pytest.param(Heartbeat(), 7, id="heartbeat"),
     pytest.param(Command(0.0, False), 0xFFFF, id="command-disabled"),
     pytest.param(Command(-12.345, True), 2, id="command-negative"),
@@ -140,7 +144,7 @@ ROUND_TRIP = [
 @pytest.mark.parametrize(("msg", "seq"), ROUND_TRIP)
 def test_round_trip(msg: Message, seq: int) -> None:
     frame = encode(msg, seq)
-    assert frame.endswith(DELIMITER) and DELIMITER not in frame[:-1]
+    assert frame.startswith(DELIMITER) and frame.endswith(DELIMITER) and DELIMITER not in frame[1:-1]
     assert len(frame) == FRAME_LEN[MsgType[type(msg).__name__.upper()]]
     dec = FrameDecoder()
     assert dec.feed(frame) == [Decoded(seq, msg)]
@@ -148,34 +152,44 @@ def test_round_trip(msg: Message, seq: int) -> None:
 
 
 def test_frame_sizes_match_the_spec() -> None:
-    # docs/protocol.md, "Frame sizes": header 4 + payload + CRC 2, +1 COBS, +1 delimiter.
+    # docs/protocol.md, "Frame sizes": header 4 + payload + CRC 4, +1 COBS, +2 delimiters.
     assert dict(FRAME_LEN) == {
-        MsgType.HELLO: 13,
-        MsgType.HEARTBEAT: 8,
-        MsgType.COMMAND: 11,
-        MsgType.SAMPLE: 20,
+        MsgType.HELLO: 22,
+        MsgType.HEARTBEAT: 11,
+        MsgType.COMMAND: 14,
+        MsgType.SAMPLE: 23,
+        MsgType.STATUS: 43,
     }
-    assert MAX_PAYLOAD_LEN == 12
-    assert MAX_FRAME_LEN == 20
+    assert MAX_PAYLOAD_LEN == 32
+    assert MAX_FRAME_LEN == 43
+    for msg, seq in ((Hello(), 1), (Heartbeat(), 2), (Command(1.0, True), 3), (Sample(1, 2, 3, 4.0), 4),
+                     (Status(), 5)):
+        frame = encode(msg, seq)
+        assert frame[0] == 0 and frame[-1] == 0 and 0 not in frame[1:-1]
 
 
 def test_sample_layout_matches_the_table() -> None:
     sample = Sample(0x01020304, 0x0506, 0x0708, -2.0, StatusFlags.WATCHDOG_TRIPPED)
-    raw = cobs_decode(encode(sample, 0xA1B2)[:-1])
-    header, payload, crc = raw[:4], raw[4:-2], raw[-2:]
+    raw = cobs_decode(encode(sample, 0xA1B2)[1:-1])
+    header, payload, crc = raw[:4], raw[4:-4], raw[-4:]
     assert header == bytes([PROTOCOL_VERSION, MsgType.SAMPLE, 0xB2, 0xA1])
     assert payload == bytes.fromhex("04030201 0605 0807 30f8 0200")
-    assert crc == crc16(header + payload).to_bytes(2, "little")
+    assert crc == crc32(header + payload).to_bytes(4, "little")
+
+
+def test_hello_layout_matches_the_table() -> None:
+    raw = cobs_decode(encode(Hello(2, 1000, 0x0A0B0C0D, 7.5), 0)[1:-1])
+    assert raw[4:-4] == bytes.fromhex("02 e8030000 0d0c0b0a 4c1d")
 
 
 def test_command_layout_matches_the_table() -> None:
-    raw = cobs_decode(encode(Command(-1.0, True), 1)[:-1])
-    assert raw[4:-2] == struct.pack("<hB", -1000, 1)
+    raw = cobs_decode(encode(Command(-1.0, True), 1)[1:-1])
+    assert raw[4:-4] == struct.pack("<hB", -1000, 1)
 
 
-def test_crc_is_ccitt_false() -> None:
-    assert crc16(b"123456789") == 0x29B1
-    assert crc16(b"") == 0xFFFF
+def test_crc_is_crc32_iso_hdlc() -> None:
+    assert crc32(b"123456789") == 0xCBF43926
+    assert crc32(b"") == 0
 
 
 def test_sequence_wraps() -> None:
@@ -241,7 +255,7 @@ def test_integer_out_of_range_names_the_field(msg: Message, field: str) -> None:
 
 
 def test_non_message_is_a_type_error() -> None:
-    with pytest.raises(TypeError, match="expected Hello, Heartbeat, Command or Sample"):
+    with pytest.raises(TypeError, match="expected one of Hello, Heartbeat, Command, Sample, Status"):
         encode("COMMAND 1.0", 0)  # type: ignore[arg-type]
 
 
@@ -328,14 +342,14 @@ def test_vectors_file_is_up_to_date() -> None:
 
 def test_cobs_and_crc_vectors() -> None:
     doc = load_vectors()
-    cobs, crcs = doc["cobs"], doc["crc16"]
+    cobs, crcs = doc["cobs"], doc["crc32"]
     assert isinstance(cobs, list) and isinstance(crcs, list)
     for v in cobs:
         raw, encoded = bytes.fromhex(v["raw"]), bytes.fromhex(v["encoded"])
         assert cobs_encode(raw) == encoded
         assert cobs_decode(encoded) == raw
     for v in crcs:
-        assert crc16(bytes.fromhex(v["data"])) == v["crc"]
+        assert crc32(bytes.fromhex(v["data"])) == v["crc"]
 
 
 def test_vectors_decode_to_their_messages() -> None:
@@ -376,14 +390,21 @@ def test_decoder_accepts_bytearray_and_memoryview() -> None:
 
 def test_oversize_run_is_dropped_before_its_delimiter() -> None:
     dec = FrameDecoder()
-    assert dec.feed(b"\x55" * 19) == []
+    assert dec.feed(b"\x55" * 41) == []
     assert dec.counters == DecoderCounters()  # still a possible frame: pending
     dec.feed(b"\x55")
-    assert dec.counters == DecoderCounters(oversize=1, bytes_discarded=20)
+    assert dec.counters == DecoderCounters(oversize=1, bytes_discarded=42)
     dec.feed(b"\x55" * 1000)
     frame = encode(Sample(1, 2, 3, 4.0), 9)
-    assert dec.feed(DELIMITER + frame) == [Decoded(9, Sample(1, 2, 3, 4.0))]
-    assert dec.counters == DecoderCounters(frames_ok=1, oversize=1, bytes_discarded=1020)
+    assert dec.feed(frame) == [Decoded(9, Sample(1, 2, 3, 4.0))]
+    assert dec.counters == DecoderCounters(frames_ok=1, oversize=1, bytes_discarded=1042)
+
+
+def test_unknown_type_is_counted_apart() -> None:
+    frame = make_vectors.raw_frame(bytes([PROTOCOL_VERSION, 0x10, 0, 0, 1, 2]))
+    dec = FrameDecoder()
+    assert dec.feed(frame) == []
+    assert dec.counters == DecoderCounters(framing_errors=1, unknown_types=1, bytes_discarded=len(frame) - 2)
 
 
 def test_other_protocol_version_is_counted_apart() -> None:
@@ -392,7 +413,7 @@ def test_other_protocol_version_is_counted_apart() -> None:
     dec = FrameDecoder()
     assert dec.feed(frame) == []
     assert dec.counters == DecoderCounters(
-        framing_errors=1, version_errors=1, bytes_discarded=len(frame) - 1
+        framing_errors=1, version_errors=1, bytes_discarded=len(frame) - 2
     )
 
 
@@ -466,6 +487,8 @@ def test_bit_flips_never_yield_a_bad_frame_and_resync(
     for bit in bits:
         stream[bit // 8] ^= 1 << (bit % 8)
     hit = {bit // 8 for bit in bits}
+    # Each frame carries its own leading delimiter: one whose bytes are intact is decoded,
+    # whatever happened to the frame before it.
 
     dec = FrameDecoder()
     got = dec.feed(bytes(stream))
@@ -474,8 +497,7 @@ def test_bit_flips_never_yield_a_bad_frame_and_resync(
     start = 0
     for k, frame in enumerate(frames):
         end = start + len(frame)  # frame k is stream[start:end], its delimiter at end - 1
-        starts_clean = k == 0 or start - 1 not in hit
-        if starts_clean and not hit & set(range(start, end)):
+        if not hit & set(range(start, end)):
             assert k in decoded, f"intact frame {k} lost after corruption"
         start = end
     assert_accounting(bytes(stream), got, dec.counters)
@@ -493,7 +515,7 @@ def test_truncated_frames_are_dropped_and_counted(
     stream = b""
     for k, frame in enumerate(frames):
         if k in cut:  # lose the tail of the frame but not its delimiter
-            keep = data.draw(st.integers(0, len(frame) - 2))
+            keep = data.draw(st.integers(0, len(frame) - 2))  # frame[0] is the leading 0x00
             stream += frame[:keep] + DELIMITER
             kept.append(keep)
         else:
@@ -502,8 +524,8 @@ def test_truncated_frames_are_dropped_and_counted(
     got = dec.feed(stream)
     assert got == [d for k, d in enumerate(sent) if k not in cut]
     c = dec.counters
-    assert c.crc_errors + c.framing_errors == sum(1 for n in kept if n > 0)
-    assert c.bytes_discarded == sum(kept)
+    assert c.crc_errors + c.framing_errors == sum(1 for n in kept if n > 1)
+    assert c.bytes_discarded == sum(max(n - 1, 0) for n in kept)
     assert_accounting(stream, got, c)
 
 
@@ -513,44 +535,52 @@ def test_resynchronises_after_leading_garbage(garbage: bytes, sent: list[Decoded
     stream = garbage + stream_of(sent)
     dec = FrameDecoder()
     got = dec.feed(stream)
-    ks = in_order_subset(got, sent)
-    # The first frame may merge with an unterminated garbage tail; no later frame can.
-    assert set(range(1, len(sent))) <= set(ks)
-    if garbage.endswith(DELIMITER) or not garbage:
-        assert got == sent
+    in_order_subset(got, sent)
+    # The leading delimiter ends an unterminated garbage tail: no frame is lost to it.
+    assert got == sent
     assert_accounting(stream, got, dec.counters)
 
 
-# --- sequence tracking ----------------------------------------------------------------
+# --- sequence windows -----------------------------------------------------------------
 
 
-def test_sequence_tracker_counts_gaps_across_the_wrap() -> None:
-    tracker = SequenceTracker()
-    gaps = [tracker.update(s) for s in (65533, 65534, 1, 2, 5)]
-    assert gaps == [0, 0, 2, 0, 2]
-    assert (tracker.received, tracker.lost, tracker.out_of_order) == (5, 4, 0)
+def test_window_counts_gaps_across_the_wrap() -> None:
+    w = SequenceWindow()
+    got = [w.check(s) for s in (65533, 65534, 1, 2, 5)]
+    assert got == [(SeqVerdict.NEW, 0), (SeqVerdict.NEW, 0), (SeqVerdict.NEW, 2), (SeqVerdict.NEW, 0),
+                   (SeqVerdict.NEW, 2)]
+    assert w.lost == 4
 
 
-def test_sequence_tracker_duplicates_and_restarts() -> None:
-    tracker = SequenceTracker()
-    for s in (10, 11, 11, 3, 4):
-        tracker.update(s)
-    assert (tracker.lost, tracker.out_of_order) == (0, 2)
-    tracker.reset()
-    assert tracker.update(9000) == 0
-    assert tracker.received == 6
+def test_window_tells_duplicates_reorders_and_replays_apart() -> None:
+    w = SequenceWindow()
+    verdicts = [w.check(s)[0] for s in (100, 101, 101, 103, 102, 102, 100, 103 - 64, 103 - 63)]
+    assert verdicts == [SeqVerdict.NEW, SeqVerdict.NEW, SeqVerdict.DUPLICATE, SeqVerdict.NEW,
+                        SeqVerdict.REORDERED, SeqVerdict.DUPLICATE, SeqVerdict.DUPLICATE, SeqVerdict.REPLAYED,
+                        SeqVerdict.REORDERED]
+    assert [w.count(v) for v in SeqVerdict] == [3, 3, 2, 1]
+    w.reset()
+    assert w.check(7) == (SeqVerdict.NEW, 0)
 
 
 @given(u16, st.lists(st.booleans(), min_size=1, max_size=2000))
 @PROPERTY
-def test_sequence_tracker_counts_exactly_the_dropped(start: int, keep: list[bool]) -> None:
+def test_window_counts_exactly_the_dropped(start: int, keep: list[bool]) -> None:
     seqs = [(start + k) % 0x10000 for k, kept in enumerate(keep) if kept]
-    tracker = SequenceTracker()
-    for s in seqs:
-        tracker.update(s)
-    if seqs:
-        first = keep.index(True)
-        last = len(keep) - 1 - keep[::-1].index(True)
-        assert tracker.lost == keep[first : last + 1].count(False)
-    assert tracker.received == len(seqs)
-    assert tracker.out_of_order == 0
+    w = SequenceWindow()
+    assert all(w.check(s)[0] is SeqVerdict.NEW for s in seqs)
+    if not seqs:
+        return
+    first = keep.index(True)
+    last = len(keep) - 1 - keep[::-1].index(True)
+    assert w.lost == keep[first : last + 1].count(False)
+
+
+@given(u16, st.lists(st.integers(0, 300), min_size=1, max_size=300))
+@PROPERTY
+def test_window_acts_on_each_number_at_most_once_and_in_order(start: int, offsets: list[int]) -> None:
+    """Whatever a relay does (repeat, reorder, replay), only ever-newer numbers are NEW."""
+    w = SequenceWindow()
+    taken = [s for s in ((start + o) % 0x10000 for o in offsets) if w.check(s)[0] is SeqVerdict.NEW]
+    steps = [(b - a) % 0x10000 for a, b in zip(taken, taken[1:], strict=False)]
+    assert all(0 < step < 0x8000 for step in steps)

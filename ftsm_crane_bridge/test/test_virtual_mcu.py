@@ -22,6 +22,7 @@ from ftsm_crane_bridge.protocol import (
     FrameDecoder,
     Hello,
     Sample,
+    Status,
     StatusFlags,
     encode,
 )
@@ -56,13 +57,47 @@ def test_boot_streams_samples_and_says_hello_once() -> None:
     mcu = make_mcu()
     first = decode(mcu.tick())
     assert [type(f.msg) for f in first] == [Sample, Hello] and [f.seq for f in first] == [0, 1]
-    assert first[1].msg == Hello(PROTOCOL_VERSION, 1000)
+    hello = first[1].msg
+    assert isinstance(hello, Hello) and (hello.protocol_version, hello.sample_period_us) == (PROTOCOL_VERSION, 1000)
+    assert hello.voltage_limit == 10.0 and hello.session_id != 0, "its boot id, and u_sat as its own limit"
     s0 = first[0].msg
-    assert s0 == Sample(0, 200, 2048, 0.0, StatusFlags.NONE), "at rest: the potentiometers' offsets, 0 V, idle"
+    assert s0 == Sample(0, 200, 2048, 0.0, StatusFlags.UNSYNCED), "at rest: offsets, 0 V, idle, no host yet"
     nxt = decode(mcu.tick())
     assert [(f.seq, f.msg.t_us) for f in nxt if isinstance(f.msg, Sample)] == [(2, 1000)]
-    mcu.receive(encode(Hello(), 0))
-    assert Hello(PROTOCOL_VERSION, 1000) in [f.msg for f in decode(mcu.tick())], "every HELLO is answered"
+    mcu.receive(encode(Hello(session_id=7, voltage_limit=4.0), 0))
+    answer = decode(mcu.tick())
+    assert Hello(PROTOCOL_VERSION, 1000, hello.session_id, 4.0) in [f.msg for f in answer], \
+        "every HELLO is answered, with the same boot id and the limit now in force"
+    assert samples(answer)[0].flags == StatusFlags.NONE, "synced"
+
+
+def test_commands_not_newer_are_dropped_and_counted() -> None:
+    mcu = make_mcu(status_period=5)
+    mcu.receive(encode(Hello(session_id=1), 0) + encode(Command(1.0, True), 5))
+    mcu.tick()
+    for seq, volts in ((5, 9.0), (4, 9.0), (6, 2.0), ((6 - 64) % 65536, 9.0)):
+        mcu.receive(encode(Command(volts, True), seq))
+        mcu.tick()
+    c = mcu.counters
+    assert (c.commands, c.cmd_duplicates, c.cmd_reordered, c.cmd_replayed) == (2, 1, 1, 1)
+    assert mcu.last is not None and mcu.last.applied_v == mcu.dac(2.0), "only the newer commands were applied"
+    status = [f.msg for f in decode(b"".join(mcu.tick() for _ in range(5))) if isinstance(f.msg, Status)]
+    assert status and status[-1].cmd_duplicates == 1 and status[-1].cmd_replayed == 1
+    mcu.receive(encode(Hello(session_id=2), 0) + encode(Command(3.0, True), 1))
+    mcu.tick()
+    assert mcu.last.applied_v == mcu.dac(3.0), "a new host session numbers from 0 again"
+
+
+def test_mcu_clamps_to_the_limit_the_host_asked_for() -> None:
+    mcu = make_mcu()
+    mcu.receive(encode(Hello(session_id=1, voltage_limit=3.0), 0) + encode(Command(8.0, True), 1))
+    s = samples(decode(mcu.tick()))[0]
+    assert mcu.voltage_limit == 3.0 and abs(s.applied_voltage) <= 3.0 + LSB
+    assert s.flags & StatusFlags.CLAMPED
+    mcu.receive(encode(Hello(session_id=1, voltage_limit=30.0), 2) + encode(Command(-30.0, True), 3))
+    mcu.tick()
+    assert mcu.voltage_limit == 10.0, "the host cannot raise the limit above the hardware's"
+    assert mcu.last is not None and mcu.last.applied_v >= -10.0
 
 
 def test_dac_quantises_and_saturates_like_a_12_bit_converter() -> None:
@@ -73,7 +108,8 @@ def test_dac_quantises_and_saturates_like_a_12_bit_converter() -> None:
     mcu.receive(encode(Command(1.0, True), 0))
     s = samples(decode(mcu.tick()))[0]
     assert mcu.last is not None and mcu.last.applied_v == 205 * LSB
-    assert s.applied_voltage == 1.001 and s.flags == StatusFlags.ENABLED, "applied 1.0009765625 V, sent in mV"
+    assert s.applied_voltage == 1.001 and s.flags == StatusFlags.ENABLED | StatusFlags.UNSYNCED, \
+        "applied 1.0009765625 V, sent in mV"
 
 
 def test_plant_moves_as_its_twin_fed_the_dac_output() -> None:
@@ -95,13 +131,14 @@ def test_watchdog_zeroes_the_output_at_its_timeout_and_flags_it() -> None:
     trace = [samples(decode(mcu.tick()))[0] for _ in range(60)]
     volts = [s.applied_voltage for s in trace]
     assert volts[:50] == [round(mcu.dac(3.0), 3)] * 50, "the last command holds for 50 ms"
-    assert volts[50:] == [0.0] * 10 and all(s.flags == StatusFlags.WATCHDOG_TRIPPED for s in trace[50:])
+    assert volts[50:] == [0.0] * 10 and all(s.flags == StatusFlags.WATCHDOG_TRIPPED | StatusFlags.UNSYNCED
+                                            for s in trace[50:])
     assert mcu.counters.watchdog_trips == 1 and mcu.watchdog_mode is WatchdogMode.TRIPPED
     mcu.receive(encode(Command(0.5, False), 1))  # enable=0 does not clear the trip
-    assert samples(decode(mcu.tick()))[0].flags == StatusFlags.WATCHDOG_TRIPPED
+    assert samples(decode(mcu.tick()))[0].flags == StatusFlags.WATCHDOG_TRIPPED | StatusFlags.UNSYNCED
     mcu.receive(encode(Command(0.5, True), 2))
     s = samples(decode(mcu.tick()))[0]
-    assert s.flags == StatusFlags.ENABLED and s.applied_voltage == round(mcu.dac(0.5), 3)
+    assert s.flags == StatusFlags.ENABLED | StatusFlags.UNSYNCED and s.applied_voltage == round(mcu.dac(0.5), 3)
 
 
 def test_restart_resets_clock_sequence_and_watchdog_but_not_the_crane() -> None:
@@ -114,7 +151,7 @@ def test_restart_resets_clock_sequence_and_watchdog_but_not_the_crane() -> None:
     frames = decode(mcu.tick())
     assert [(type(f.msg), f.seq) for f in frames] == [(Sample, 0), (Hello, 1)]
     s = frames[0].msg
-    assert isinstance(s, Sample) and s.t_us == 0 and s.applied_voltage == 0.0 and s.flags == StatusFlags.NONE
+    assert isinstance(s, Sample) and s.t_us == 0 and s.applied_voltage == 0.0 and s.flags == StatusFlags.UNSYNCED
     assert mcu.watchdog_mode is WatchdogMode.IDLE
     assert mcu.last is not None and mcu.last.x == x_before > 0.1, "the crane did not reboot"
     assert mcu.counters.restarts == 1
@@ -229,7 +266,7 @@ def test_program_speaks_the_protocol_on_its_pty_and_logs(tmp_path: Path) -> None
             port.write(b"\x00" + encode(Hello(), 0) + encode(Command(2.5, True), 1))
             dec = FrameDecoder()
             frames = read_frames(port, dec, 200)
-        assert Hello(PROTOCOL_VERSION, 1000) in [f.msg for f in frames]
+        assert any(isinstance(f.msg, Hello) and f.msg.sample_period_us == 1000 for f in frames)
         got = [(f.seq, f.msg) for f in frames if isinstance(f.msg, Sample)]
         steps = [b.t_us - a.t_us for (_, a), (_, b) in zip(got, got[1:], strict=False)]
         assert steps == [1000] * len(steps), "one SAMPLE per millisecond of MCU time"
@@ -239,7 +276,7 @@ def test_program_speaks_the_protocol_on_its_pty_and_logs(tmp_path: Path) -> None
         proc.send_signal(signal.SIGINT)
         assert proc.wait(10) == 0
     rows = list(csv.DictReader(open(log)))
-    assert tuple(rows[0]) == LOG_COLUMNS and len(rows) >= 200
+    assert tuple(rows[0]) == LOG_COLUMNS and len(rows) >= len(got), "a row per tick, a SAMPLE per tick"
     assert [float(r["t"]) for r in rows[:3]] == [0.0, 0.001, 0.002]
     st = json.loads(stats.read_text())
     assert st["ticks"] == len(rows) and st["commands"] == 1 and st["hellos"] == 1 and st["watchdog_trips"] == 1

@@ -7,19 +7,24 @@
  * test_firmware.py writes vectors.txt, one record per line, tokens separated by spaces,
  * "-" for empty hex:
  *
- *   CRC  <data hex> <crc>                       ftsm_crc16 of data
+ *   CRC  <data hex> <crc>                       ftsm_crc32 of data
  *   COBS <raw hex> <encoded hex>                ftsm_cobs_encode / ftsm_cobs_decode
  *   ENC  <type> <seq> <fields...> <frame hex>   ftsm_encode, then decode of that frame
  *   DEC  <name> <stream hex>                    push the stream byte by byte; then
  *   MSG  <type> <seq> <fields...>               the next decoded message, and
- *   CNT  <ok> <crc> <framing> <version> <discarded> <oversize>   counters, end of DEC
+ *   CNT  <ok> <crc> <framing> <version> <unknown> <discarded> <oversize>   end of DEC
  *   WDI  <timeout_us>                           ftsm_wd_init
+ *   WDL  <limit_mv> <in_force_mv>               ftsm_wd_set_limit
  *   WDC  <now_us> <voltage_mv> <enable>         ftsm_wd_command
- *   WDU  <now_us> <voltage_mv> <flags> <mode>   ftsm_wd_update and expected result
+ *   WDU  <now_us> <voltage_mv> <flags> <mode> <clamped> <trips>   ftsm_wd_update, result
+ *   SEQI                                        ftsm_seq_init
+ *   SEQR                                        ftsm_seq_reset
+ *   SEQ  <seq> <verdict> <lost>                 ftsm_seq_check, verdict and lost total
  *   CONST <name> <value>                        a constant of ftsm_proto.h
  *
- * Fields: HELLO version period_us; HEARTBEAT none; COMMAND voltage_mv enable;
- * SAMPLE t_us cart_adc swing_adc applied_mv flags. Exit status 1 on any mismatch.
+ * Fields: HELLO version period_us session_id voltage_limit_mv; HEARTBEAT none; COMMAND
+ * voltage_mv enable; SAMPLE t_us cart_adc swing_adc applied_mv flags; STATUS 8 counters.
+ * Exit status 1 on any mismatch.
  */
 #include <stdio.h>
 #include <stdlib.h>
@@ -115,7 +120,16 @@ static ftsm_msg_t next_msg(void)
     case FTSM_MSG_HELLO:
         m.body.hello.protocol_version = (uint8_t)next_int();
         m.body.hello.sample_period_us = (uint32_t)next_int();
+        m.body.hello.session_id = (uint32_t)next_int();
+        m.body.hello.voltage_limit_mv = (uint16_t)next_int();
         break;
+    case FTSM_MSG_STATUS: {
+        size_t i;
+        for (i = 0u; i < FTSM_STATUS_COUNTERS; ++i) {
+            m.body.status.counter[i] = (uint32_t)next_int();
+        }
+        break;
+    }
     case FTSM_MSG_HEARTBEAT:
         break;
     case FTSM_MSG_COMMAND:
@@ -144,7 +158,12 @@ static int msg_equal(const ftsm_msg_t *a, const ftsm_msg_t *b)
     switch (a->type) {
     case FTSM_MSG_HELLO:
         return a->body.hello.protocol_version == b->body.hello.protocol_version &&
-               a->body.hello.sample_period_us == b->body.hello.sample_period_us;
+               a->body.hello.sample_period_us == b->body.hello.sample_period_us &&
+               a->body.hello.session_id == b->body.hello.session_id &&
+               a->body.hello.voltage_limit_mv == b->body.hello.voltage_limit_mv;
+    case FTSM_MSG_STATUS:
+        return memcmp(a->body.status.counter, b->body.status.counter,
+                      sizeof a->body.status.counter) == 0;
     case FTSM_MSG_HEARTBEAT:
         return 1;
     case FTSM_MSG_COMMAND:
@@ -165,7 +184,7 @@ static void do_crc(void)
 {
     long n = next_hex(bytes_a);
     long long want = next_int();
-    check(ftsm_crc16(FTSM_CRC_INIT, bytes_a, (size_t)n) == (uint16_t)want, "CRC mismatch");
+    check(ftsm_crc32(bytes_a, (size_t)n) == (uint32_t)want, "CRC mismatch");
 }
 
 static void do_cobs(void)
@@ -254,20 +273,23 @@ static void do_cnt(void)
     long long crc = next_int();
     long long framing = next_int();
     long long version = next_int();
+    long long unknown = next_int();
     long long discarded = next_int();
     long long oversize = next_int();
 
     check(n_checked == n_decoded, "C decoded more messages than Python");
     check(c.frames_ok == ok && c.crc_errors == crc && c.framing_errors == framing &&
-              c.version_errors == version && c.bytes_discarded == discarded &&
-              c.oversize == oversize,
+              c.version_errors == version && c.unknown_types == unknown &&
+              c.bytes_discarded == discarded && c.oversize == oversize,
           "decoder counters differ from Python");
     if (c.frames_ok != ok || c.crc_errors != crc || c.framing_errors != framing ||
-        c.version_errors != version || c.bytes_discarded != discarded ||
+        c.version_errors != version || c.unknown_types != unknown ||
+        c.bytes_discarded != discarded ||
         c.oversize != oversize) {
-        fprintf(stderr, "  C counters: %lu %lu %lu %lu %lu %lu\n",
+        fprintf(stderr, "  C counters: %lu %lu %lu %lu %lu %lu %lu\n",
                 (unsigned long)c.frames_ok, (unsigned long)c.crc_errors,
                 (unsigned long)c.framing_errors, (unsigned long)c.version_errors,
+                (unsigned long)c.unknown_types,
                 (unsigned long)c.bytes_discarded, (unsigned long)c.oversize);
     }
 }
@@ -294,9 +316,31 @@ static void do_wdu(void)
     long long mv = next_int();
     long long flags = next_int();
     long long mode = next_int();
+    long long clamped = next_int();
+    long long trips = next_int();
     ftsm_wd_output_t out = ftsm_wd_update(&wd, now);
-    check(out.voltage_mv == mv && out.flags == flags && (long long)wd.mode == mode,
+    check(out.voltage_mv == mv && out.flags == flags && (long long)wd.mode == mode &&
+              (long long)wd.clamped == clamped && (long long)wd.trips == trips,
           "watchdog differs from watchdog.py");
+}
+
+static void do_wdl(void)
+{
+    uint16_t limit = (uint16_t)next_int();
+    long long want = next_int();
+    check((long long)ftsm_wd_set_limit(&wd, limit) == want, "watchdog limit differs from watchdog.py");
+}
+
+static ftsm_seq_window_t seqw;
+
+static void do_seq(void)
+{
+    uint16_t seq = (uint16_t)next_int();
+    long long verdict = next_int();
+    long long lost = next_int();
+    ftsm_seq_verdict_t got = ftsm_seq_check(&seqw, seq);
+    check((long long)got == verdict && (long long)seqw.lost == lost,
+          "sequence window differs from protocol.SequenceWindow");
 }
 
 struct named_constant {
@@ -308,7 +352,17 @@ static const struct named_constant constants[] = {
     {"PROTOCOL_VERSION", FTSM_PROTOCOL_VERSION},
     {"HEADER_LEN", FTSM_HEADER_LEN},
     {"CRC_LEN", FTSM_CRC_LEN},
-    {"CRC_INIT", FTSM_CRC_INIT},
+    {"MIN_ENCODED_LEN", FTSM_MIN_ENCODED_LEN},
+    {"SEQ_WINDOW", FTSM_SEQ_WINDOW},
+    {"HW_VOLTAGE_LIMIT_MV", FTSM_HW_VOLTAGE_LIMIT_MV},
+    {"MSG_STATUS", FTSM_MSG_STATUS},
+    {"FLAG_UNSYNCED", FTSM_FLAG_UNSYNCED},
+    {"FLAG_CMD_REJECTED", FTSM_FLAG_CMD_REJECTED},
+    {"FLAG_CLAMPED", FTSM_FLAG_CLAMPED},
+    {"SEQ_NEW", FTSM_SEQ_NEW},
+    {"SEQ_DUPLICATE", FTSM_SEQ_DUPLICATE},
+    {"SEQ_REORDERED", FTSM_SEQ_REORDERED},
+    {"SEQ_REPLAYED", FTSM_SEQ_REPLAYED},
     {"MAX_PAYLOAD_LEN", FTSM_MAX_PAYLOAD_LEN},
     {"MAX_FRAME_LEN", FTSM_MAX_FRAME_LEN},
     {"DEFAULT_SAMPLE_PERIOD_US", FTSM_DEFAULT_SAMPLE_PERIOD_US},
@@ -355,8 +409,8 @@ static void builtin_checks(void)
     memset(&m, 0, sizeof m);
     m.type = (ftsm_msg_type_t)0x7F;
     check(ftsm_encode(&m, frame, sizeof frame) == 0u, "ftsm_encode must refuse a bad type");
-    check(ftsm_crc16(FTSM_CRC_INIT, (const uint8_t *)"123456789", 9u) == 0x29B1u,
-          "CRC-16/CCITT-FALSE check value");
+    check(ftsm_crc32((const uint8_t *)"123456789", 9u) == 0xCBF43926u,
+          "CRC-32/ISO-HDLC check value");
 }
 
 int main(int argc, char **argv)
@@ -401,6 +455,14 @@ int main(int argc, char **argv)
             do_wdc();
         } else if (strcmp(kind, "WDU") == 0) {
             do_wdu();
+        } else if (strcmp(kind, "WDL") == 0) {
+            do_wdl();
+        } else if (strcmp(kind, "SEQI") == 0) {
+            ftsm_seq_init(&seqw);
+        } else if (strcmp(kind, "SEQR") == 0) {
+            ftsm_seq_reset(&seqw);
+        } else if (strcmp(kind, "SEQ") == 0) {
+            do_seq();
         } else if (strcmp(kind, "CONST") == 0) {
             do_const();
         } else {

@@ -14,6 +14,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from dataclasses import astuple
 from pathlib import Path
 from typing import Any
 
@@ -32,9 +33,11 @@ from ftsm_crane_bridge.protocol import (  # noqa: E402
     Message,
     MsgType,
     Sample,
+    SequenceWindow,
+    Status,
     StatusFlags,
     cobs_encode,
-    crc16,
+    crc32,
     encode,
 )
 from ftsm_crane_bridge.watchdog import Watchdog, WatchdogConfig  # noqa: E402
@@ -51,7 +54,11 @@ def wire_fields(msg: Message) -> tuple[MsgType, Fields]:
             return MsgType.HELLO, {
                 "protocol_version": msg.protocol_version,
                 "sample_period_us": msg.sample_period_us,
+                "session_id": msg.session_id,
+                "voltage_limit_mv": round(msg.voltage_limit * 1000),
             }
+        case Status():
+            return MsgType.STATUS, {f"c{i}": v for i, v in enumerate(astuple(msg))}
         case Heartbeat():
             return MsgType.HEARTBEAT, {}
         case Command():
@@ -73,7 +80,10 @@ def wire_fields(msg: Message) -> tuple[MsgType, Fields]:
 def from_wire_fields(msg_type: MsgType, f: Fields) -> Message:
     """Inverse of wire_fields."""
     if msg_type is MsgType.HELLO:
-        return Hello(f["protocol_version"], f["sample_period_us"])
+        return Hello(f["protocol_version"], f["sample_period_us"], f["session_id"],
+                     f["voltage_limit_mv"] / 1000)
+    if msg_type is MsgType.STATUS:
+        return Status(*(f[f"c{i}"] for i in range(8)))
     if msg_type is MsgType.HEARTBEAT:
         return Heartbeat()
     if msg_type is MsgType.COMMAND:
@@ -86,14 +96,18 @@ def from_wire_fields(msg_type: MsgType, f: Fields) -> Message:
 
 def raw_frame(body: bytes) -> bytes:
     """A frame around arbitrary header+payload bytes, with a correct CRC."""
-    crc = crc16(body).to_bytes(CRC_LEN, "little")
-    return cobs_encode(body + crc) + DELIMITER
+    crc = crc32(body).to_bytes(CRC_LEN, "little")
+    return DELIMITER + cobs_encode(body + crc) + DELIMITER
 
 
 FRAMES: list[tuple[str, Message, int]] = [
     ("hello_default", Hello(), 0),
-    ("hello_500us", Hello(PROTOCOL_VERSION, 500), 1),
-    ("hello_max", Hello(0xFF, 0xFFFF_FFFF), 0xFFFF),
+    ("hello_500us", Hello(PROTOCOL_VERSION, 500, 0x1234_5678, 5.0), 1),
+    ("hello_max", Hello(0xFF, 0xFFFF_FFFF, 0xFFFF_FFFF, 32.767), 0xFFFF),
+    ("hello_no_limit", Hello(PROTOCOL_VERSION, 1000, 1, 0.0), 7),
+    ("status_zero", Status(), 3),
+    ("status_typical", Status(1000, 3, 2, 5, 7, 11, 13, 1), 0x0102),
+    ("status_max", Status(*[0xFFFF_FFFF] * 8), 0xFFFF),
     ("heartbeat", Heartbeat(), 2),
     ("heartbeat_seq_max", Heartbeat(), 0xFFFF),
     ("command_disabled_zero", Command(0.0, False), 0),
@@ -149,9 +163,9 @@ def _streams() -> list[tuple[str, bytes]]:
     cmd = _frame("command_positive")
     flipped = bytearray(good)
     flipped[8] ^= 0x04  # a payload byte, stays non-zero
-    merged = good[:-1] + b"\x01" + cmd  # first delimiter corrupted: two frames merge
+    merged = good[:-1] + b"\x01" + cmd[1:]  # delimiters between corrupted: two frames merge
     body = bytes([PROTOCOL_VERSION, MsgType.COMMAND, 5, 0])
-    crc_be = body + b"\x88\x13\x01" + crc16(body + b"\x88\x13\x01").to_bytes(2, "big")
+    crc_be = body + b"\x88\x13\x01" + crc32(body + b"\x88\x13\x01").to_bytes(4, "big")
     return [
         ("all_frames", b"".join(encode(m, s) for _, m, s in FRAMES)),
         (
@@ -164,12 +178,19 @@ def _streams() -> list[tuple[str, bytes]]:
         ("bit_flip_delimiter", merged + good),
         ("truncated", good[:7] + DELIMITER + good),
         ("truncated_no_delimiter", good[:9] + cmd + good),
-        ("oversize", b"\x55" * 40 + DELIMITER + good),
-        ("oversize_exact_limit", b"\x01" * 19 + DELIMITER + b"\x01" * 20 + DELIMITER + cmd),
-        ("oversize_unterminated", good + b"\xaa" * 30),
+        ("garbage_no_delimiter", b"\x17\x42\x99" + good + b"\x05" * 10 + cmd),
+        ("oversize", b"\x55" * 60 + DELIMITER + good),
+        ("oversize_exact_limit", b"\x01" * 41 + DELIMITER + b"\x01" * 42 + DELIMITER + cmd),
+        ("oversize_unterminated", good + b"\xaa" * 50),
+        ("zero_flood", bytes(100) + good + bytes(50)),
+        ("short_runs", b"\x01\x00" * 20 + b"\x02" * 8 + DELIMITER + good),
         ("pending_tail", good + cmd[:5]),
         ("bad_version", raw_frame(bytes([PROTOCOL_VERSION + 1, MsgType.HEARTBEAT, 9, 0]))),
+        ("version_1_frame", cobs_encode(bytes([1, MsgType.HEARTBEAT, 9, 0, 0x12, 0x34])) + DELIMITER + cmd),
         ("unknown_type", raw_frame(bytes([PROTOCOL_VERSION, 0x7F, 9, 0])) + cmd),
+        ("application_type", raw_frame(bytes([PROTOCOL_VERSION, 0x10, 9, 0, 1, 2, 3, 4])) + cmd),
+        ("hello_limit_too_large",
+         raw_frame(bytes([PROTOCOL_VERSION, MsgType.HELLO, 1, 0, 2, 0xE8, 3, 0, 0, 1, 0, 0, 0, 0, 0x80])) + cmd),
         (
             "wrong_length",
             raw_frame(bytes([PROTOCOL_VERSION, MsgType.COMMAND, 9, 0, 1, 2, 3, 4])) + cmd,
@@ -182,7 +203,7 @@ def _streams() -> list[tuple[str, bytes]]:
             "enable_not_bool",
             raw_frame(bytes([PROTOCOL_VERSION, MsgType.COMMAND, 9, 0, 0x10, 0, 2])) + cmd,
         ),
-        ("short_frame", cobs_encode(b"\x01\x02\x03\x04\x05") + DELIMITER + cmd),
+        ("short_frame", cobs_encode(b"\x01\x02\x03\x04\x05\x06\x07\x08\x09") + DELIMITER + cmd),
         ("bad_cobs", b"\x09\x01\x02\x03" + DELIMITER + cmd),
         ("crc_big_endian", cobs_encode(crc_be) + DELIMITER + cmd),
         ("empty_runs", b"\x00\x00" + good + b"\x00\x00\x00" + cmd),
@@ -204,7 +225,11 @@ def _watchdog() -> dict[str, Any]:
         out = wd.update(now_us)
         steps.append({"op": "update", "now_us": now_us,
                       "voltage_mv": round(out.voltage * 1000), "flags": int(out.flags),
-                      "mode": out.mode.name})
+                      "mode": out.mode.name, "clamped": wd.clamped, "trips": wd.trips})
+
+    def limit(mv: int) -> None:
+        steps.append({"op": "limit", "limit_mv": mv,
+                      "in_force_mv": round(wd.set_limit(mv / 1000) * 1000)})
 
     wrap = 1 << 32
     update(0)  # IDLE: 0 V, no flag, no timeout without a first COMMAND
@@ -230,8 +255,35 @@ def _watchdog() -> dict[str, Any]:
     command(41_000, -32_768, True)
     update(41_000)
     command(41_500, 32_767, True)
-    update(41_500)
+    update(41_500)  # cut to the 10 V hardware limit
+    limit(5_000)  # the host asks for 5 V: the held 10 V is cut at once
+    update(41_600)
+    command(41_700, -7_000, True)
+    update(41_700)
+    command(41_800, 4_999, True)
+    update(41_800)
+    limit(20_000)  # asking for more than the hardware gives the hardware's
+    command(41_900, 12_000, True)
+    update(41_900)
+    limit(0)  # 0 V limit: every enabled COMMAND applies 0 V
+    command(42_000, 1, True)
+    update(42_000)
     return {"timeout_us": config.timeout_us, "steps": steps}
+
+
+def _sequence() -> list[dict[str, Any]]:
+    """Steps of one SequenceWindow: new, gaps, duplicates, late, replayed, wrap, reset."""
+    w = SequenceWindow()
+    steps: list[dict[str, Any]] = []
+    seqs = [10, 11, 11, 13, 12, 12, 9, 14, 14 - 63, 14 - 64, 14 + 32767, 14 + 32768, 200, 100,
+            65_530, 65_535, 0, 65_534, 3, 3 - 64]
+    for i, seq in enumerate(seqs):
+        if i == 16:
+            steps.append({"op": "reset"})
+            w.reset()
+        verdict, _ = w.check(seq % 65_536)
+        steps.append({"op": "check", "seq": seq % 65_536, "verdict": verdict.name, "lost": w.lost})
+    return steps
 
 
 def build() -> dict[str, Any]:
@@ -254,6 +306,7 @@ def build() -> dict[str, Any]:
                 "crc_errors": counters.crc_errors,
                 "framing_errors": counters.framing_errors,
                 "version_errors": counters.version_errors,
+                "unknown_types": counters.unknown_types,
                 "bytes_discarded": counters.bytes_discarded,
                 "oversize": counters.oversize,
             },
@@ -266,11 +319,12 @@ def build() -> dict[str, Any]:
     return {
         "protocol_version": PROTOCOL_VERSION,
         "generated_by": "ftsm_crane_bridge/test/vectors/make_vectors.py",
-        "crc16": [{"data": d.hex(), "crc": crc16(d)} for d in CRC_INPUTS],
+        "crc32": [{"data": d.hex(), "crc": crc32(d)} for d in CRC_INPUTS],
         "cobs": [{"raw": d.hex(), "encoded": cobs_encode(d).hex()} for d in COBS_INPUTS],
         "frames": frames,
         "streams": streams,
         "watchdog": _watchdog(),
+        "sequence": _sequence(),
     }
 
 
