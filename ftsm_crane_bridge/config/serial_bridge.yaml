@@ -24,6 +24,9 @@ serial_bridge:
     sample_timeout: 0.25      # no SAMPLE for this long: handshake again [s]
     reconnect_min: 0.1        # retry delay after a failed open or a lost port [s] ...
     reconnect_max: 2.0        # ... doubling up to this [s]
+    adc_bits: 12              # the MCU converter's resolution: a larger count is a corrupted frame, dropped
+    auto_rearm: false         # after a link loss 0 V until ~/rearm; true resumes the move by itself
     qos_reliability: reliable # reliable | best_effort (joint_states, voltage_cmd), as the controller
     qos_depth: 1              # keep-last depth: only the newest sample matters
     diagnostics_period: 1.0   # [s]
+    autostart: false          # managed node: configure/activate by `ros2 lifecycle set` or the launch file

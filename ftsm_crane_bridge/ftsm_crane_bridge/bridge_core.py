@@ -52,6 +52,8 @@ class BridgeSettings:
     sample_timeout: float = _LINK.sample_timeout  # [s]
     reconnect_min: float = _LINK.reconnect_min  # [s]
     reconnect_max: float = _LINK.reconnect_max  # [s]
+    adc_bits: int = _LINK.adc_bits  # the MCU converter's resolution: larger counts are dropped as corrupt
+    auto_rearm: bool = _LINK.auto_rearm  # resume commanding after a link loss without ~/rearm
 
     def __post_init__(self) -> None:
         for name, unit in (("cart_gain", "counts per metre"), ("swing_gain", "counts per radian")):

@@ -1,16 +1,24 @@
-"""`serial_bridge`: the crane's microcontroller on the same topics as the simulator.
+"""`serial_bridge`: the crane's microcontroller on the same topics as the simulator, as a managed node.
 
-Publishes `joint_states` (one per MCU SAMPLE, from the link's reader thread, so a sample is
-published the moment it is decoded) and forwards `voltage_cmd` to the MCU as COMMAND frames,
-never as NaN, inf or beyond [voltage_min, voltage_max]; after `command_timeout` without a
-voltage it sends 0 V. A lost port is reported on /diagnostics and reopened with back-off.
+Lifecycle (rclpy.lifecycle, `ros2 lifecycle set /serial_bridge <transition>`):
+configure opens the port and waits up to `handshake_timeout` for the MCU's HELLO (failure:
+back to unconfigured, with the reason in the log); activate publishes `joint_states` (one per
+MCU SAMPLE, from the link's reader thread, so a sample is published the moment it is decoded)
+and forwards `voltage_cmd`; deactivate sends COMMAND(0 V, enable=0) and stops forwarding;
+cleanup and shutdown send 0 V and close the port. `autostart: true` configures and activates
+at start-up (for `ros2 run` and tests); the launch file drives the transitions itself.
+
+Active: voltages go to the MCU as COMMAND frames, never as NaN, inf or beyond [voltage_min,
+voltage_max]; after `command_timeout` without a voltage 0 V is sent. A lost port is reported
+on /diagnostics and reopened with back-off; after any link loss commands go out as 0 V until
+`~/rearm` (std_srvs/Trigger), or by themselves with `auto_rearm: true`.
 
 Stamps: the MCU's sample time mapped onto the host clock (the least-delayed sample of the last
 two seconds fixes the offset; link.ClockMapper), so the controller's reference and its
 sample-spacing checks run on the MCU's timing, not on when the bytes were read.
 
-Topics (relative): sub voltage_cmd; pub joint_states; pub /diagnostics. Parameters:
-config/serial_bridge.yaml.
+Topics (relative): sub voltage_cmd; pub joint_states; pub /diagnostics; service ~/rearm.
+Parameters: config/serial_bridge.yaml.
 """
 
 from __future__ import annotations
@@ -27,9 +35,10 @@ import rclpy
 from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.clock import Clock, ClockType
-from rclpy.node import Node
+from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64
+from std_srvs.srv import Trigger
 
 from ftsm_crane_bridge.bridge_core import BridgeSettings, SampleConverter
 from ftsm_crane_bridge.link import (
@@ -62,8 +71,11 @@ __all__ = ["BridgeNodeSettings", "BRIDGE_SPECS", "build_bridge", "BridgeNode", "
 
 NODE_NAME = "serial_bridge"
 _LOG_THROTTLE = 1.0  # [s]
-_WINDOW_ERRORS = ("crc_errors", "framing_errors", "oversize", "frames_lost", "late_samples", "commands_clamped",
-                  "commands_nonfinite", "mcu_rx_errors", "handler_errors", "write_timeouts")
+# Counters that move in a healthy session; every other counter that moved is named on /diagnostics.
+_HEALTHY = frozenset({"frames_ok", "bytes_rx", "bytes_tx", "samples", "mcu_hellos", "mcu_status", "hellos_sent",
+                      "heartbeats_sent", "commands_received", "commands_sent", "handshakes", "rearms",
+                      "stale_zero_commands", "watchdog_trips"})
+_MOVED_FIELDS = tuple(f.name for f in fields(LinkCounters) if f.name not in _HEALTHY)
 
 
 @dataclass(frozen=True)
@@ -73,6 +85,7 @@ class BridgeNodeSettings:
     qos_reliability: Reliability = Reliability.RELIABLE
     qos_depth: int = 1
     diagnostics_period: float = 1.0  # [s]
+    autostart: bool = False  # configure and activate at start-up instead of waiting for `ros2 lifecycle set`
 
     def __post_init__(self) -> None:
         check_node_common(self)
@@ -99,10 +112,13 @@ _TABLE: dict[str, Range | str] = {
     "sample_timeout": (0.0, 60.0, "no SAMPLE for this long: handshake again [s]"),
     "reconnect_min": (0.0, 600.0, "first retry delay after a failed open or a lost port [s]"),
     "reconnect_max": (0.0, 600.0, "retry delays double up to this [s]"),
+    "adc_bits": (1, 16, "resolution of the MCU's converter [bits]; a larger count is dropped as corrupt"),
+    "auto_rearm": "resume commanding after a link loss by itself (otherwise 0 V until ~/rearm)",
+    "autostart": "configure and activate at start-up (otherwise wait for `ros2 lifecycle set`)",
     **NODE_COMMON_TABLE,
 }
 _READ_ONLY = ("port", "baud", "sample_period_us", "cart_joint", "swing_joint", "qos_reliability", "qos_depth",
-              "diagnostics_period")
+              "diagnostics_period", "autostart", "adc_bits")
 
 BRIDGE_SPECS: tuple[ParamSpec, ...] = (
     specs_from_dataclass(BridgeSettings, _TABLE, read_only=_READ_ONLY)
@@ -125,7 +141,7 @@ def _pct(h: LatencyHistogram, p: float) -> float:
     return h.percentile(p) * 1e6 if h.count else math.nan
 
 
-class BridgeNode(Node):
+class BridgeNode(LifecycleNode):
     def __init__(self, *, port_factory: PortFactory = open_serial, **kwargs: Any) -> None:
         super().__init__(NODE_NAME, **kwargs)
         self._log = self.get_logger()  # type: ignore[no-untyped-call]  # rclpy leaves it unannotated
@@ -137,6 +153,7 @@ class BridgeNode(Node):
             raise
         self._core = core
         self._node_settings = node_settings
+        self._factory = port_factory
         self._converter = SampleConverter(core)
         # Host monotonic ns -> ROS time ns, fixed at start so stamps never jump with the wall clock.
         self._epoch_ns = self.get_clock().now().nanoseconds - time.monotonic_ns()
@@ -154,39 +171,112 @@ class BridgeNode(Node):
         self._last_result: CommandResult | None = None
         self._last_joint: tuple[float, float, float, float, float] = (math.nan,) * 5
         self._published = 0
+        self._active = False  # lifecycle state is active: publish states, forward commands
+        self._lifecycle = "unconfigured"
+        self._commands_inactive = 0  # voltage_cmd received while not active (dropped)
+        self._link: SerialLink | None = None
+        self._last_counters = LinkCounters()  # of the link, kept across cleanup
 
         qos = control_qos(node_settings.qos_reliability, node_settings.qos_depth)
         self._msg = JointState()
         self._msg.name = [core.cart_joint, core.swing_joint]
         # As the simulator: the writer keeps history for resends, the reader only the newest sample.
-        self._pub_js = self.create_publisher(
+        self._pub_js = self.create_lifecycle_publisher(  # type: ignore[no-untyped-call]
             JointState, itf.JOINT_STATES,
             control_qos(node_settings.qos_reliability, node_settings.qos_depth, publisher=True))
         self._pub_diag = self.create_publisher(DiagnosticArray, itf.DIAGNOSTICS, 10, event_callbacks=side_pub_events())
         self.create_subscription(Float64, itf.VOLTAGE_CMD, self._on_command, qos)
+        self.create_service(Trigger, "~/rearm", self._on_rearm)
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
         self.create_timer(node_settings.diagnostics_period, self._publish_diagnostics, clock=self._steady)
-        self._link = SerialLink(core.link_config, port_factory=port_factory, on_sample=self._on_sample,
-                                on_state=self._on_state, on_error=self._on_link_error)
         self._live = LiveParameters(self, values, build_bridge, self._apply)
         self._log.info(
             f"{core.port} at {core.baud} baud, {core.sample_period_us} µs samples, voltage "
             f"[{core.voltage_min}, {core.voltage_max}] V, command_timeout {core.command_timeout * 1e3:g} ms")
-        self._link.start()
+        if node_settings.autostart:
+            if self.trigger_configure() == TransitionCallbackReturn.SUCCESS:  # type: ignore[no-untyped-call]
+                self.trigger_activate()  # type: ignore[no-untyped-call]
+        else:
+            self._log.info(f"unconfigured: `ros2 lifecycle set {self.get_fully_qualified_name()} configure`, "
+                           "then `activate` (or -p autostart:=true)")
+
+    @property
+    def settings(self) -> BridgeSettings:
+        """The settings in effect (run-time parameter changes included)."""
+        return self._core
 
     @property
     def link(self) -> SerialLink:
+        if self._link is None:
+            raise RuntimeError("serial_bridge is unconfigured: no link")
         return self._link
+
+    # --- lifecycle ---------------------------------------------------------------------------
+
+    def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """Open the port and wait for the MCU's HELLO; failure leaves the node unconfigured."""
+        link = SerialLink(self._core.link_config, port_factory=self._factory, on_sample=self._on_sample,
+                          on_state=self._on_state, on_error=self._on_link_error)
+        self._link = link
+        self._lifecycle = "configuring"
+        link.start()
+        end = time.monotonic() + self._core.handshake_timeout
+        while link.state is not LinkState.CONNECTED and time.monotonic() < end:
+            time.sleep(0.005)
+        if link.state is not LinkState.CONNECTED:
+            why = f"{link.state.value}: {link.reason}"
+            self._close_link()
+            self._lifecycle = "unconfigured"
+            self._log.error(f"configure failed, no MCU handshake within handshake_timeout="
+                            f"{self._core.handshake_timeout} s ({why})")
+            return TransitionCallbackReturn.FAILURE
+        self._lifecycle = "inactive"
+        self._log.info("configured: MCU connected; activate to publish joint_states and forward voltage_cmd")
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
+        self._active = True
+        self._lifecycle = "active"
+        self._log.info("active: publishing joint_states, forwarding voltage_cmd")
+        return super().on_activate(state)
+
+    def on_deactivate(self, state: LifecycleState) -> TransitionCallbackReturn:
+        self._active = False
+        self._lifecycle = "inactive"
+        if self._link is not None:
+            self._link.zero()
+        self._log.info("inactive: 0 V sent, voltage_cmd no longer forwarded")
+        return super().on_deactivate(state)
+
+    def on_cleanup(self, state: LifecycleState) -> TransitionCallbackReturn:
+        self._close_link()
+        self._lifecycle = "unconfigured"
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_shutdown(self, state: LifecycleState) -> TransitionCallbackReturn:
+        self._active = False
+        self._close_link()
+        self._lifecycle = "finalized"
+        return TransitionCallbackReturn.SUCCESS
+
+    def _close_link(self) -> None:
+        link, self._link = self._link, None
+        if link is not None:
+            link.stop()
+            self._last_counters = link.counters
 
     def stop(self) -> None:
         """0 V to the MCU, then close the port (before destroy_node); logs a summary of the counters."""
-        self._link.stop()
-        c = self._link.counters
+        self._active = False
+        self._close_link()
+        c = self._last_counters
         summary = (f"{c.samples} samples ({c.late_samples} late, {c.frames_lost} frames lost in {c.sequence_gaps} "
-                   f"gaps, {c.crc_errors} bad CRC, {c.framing_errors} framing errors), {c.commands_sent} commands "
+                   f"gaps, {c.samples_duplicate} duplicate, {c.samples_reordered} reordered, {c.samples_replayed} "
+                   f"replayed, {c.crc_errors} bad CRC, {c.framing_errors} framing errors), {c.commands_sent} commands "
                    f"({c.commands_clamped} clamped, {c.commands_nonfinite} non-finite, {c.stale_zero_commands} "
-                   f"stale -> 0 V, {c.commands_dropped} dropped), {c.mcu_restarts} MCU restarts, {c.reconnects} "
-                   f"reconnects, {c.watchdog_trips} MCU watchdog trips")
+                   f"stale -> 0 V, {c.commands_latched} latched at 0 V, {c.commands_dropped} dropped), "
+                   f"{c.mcu_restarts} MCU restarts, {c.reconnects} reconnects, {c.trips} trips, {c.rearms} re-arms, "
+                   f"{c.watchdog_trips} MCU watchdog trips")
         if rclpy.ok(context=self.context):
             self._log.info(summary)
         else:
@@ -196,7 +286,8 @@ class BridgeNode(Node):
         core, _ = built
         self._core = core
         self._converter.reconfigure(core)
-        self._link.reconfigure(core.link_config)
+        if self._link is not None:
+            self._link.reconfigure(core.link_config)
         self._log.info("parameters changed: calibration, filter, limits and timers updated")
 
     # --- the two directions ------------------------------------------------------------------
@@ -204,6 +295,9 @@ class BridgeNode(Node):
     def _on_sample(self, rx: ReceivedSample) -> None:
         """Link thread: one SAMPLE in, one JointState out."""
         js = self._converter.convert(rx)
+        self._last_joint = (js.x, js.theta, js.x_dot, js.theta_dot, js.applied_voltage)
+        if not self._active:
+            return
         msg = self._msg
         msg.header.stamp = _stamp(js.stamp_ns + self._epoch_ns)
         msg.position = [js.x, js.theta]
@@ -216,11 +310,16 @@ class BridgeNode(Node):
             self._rx_delay.add(rx.delay_ns * 1e-9)
             self._win_samples += 1
             self._published += 1
-        self._last_joint = (js.x, js.theta, js.x_dot, js.theta_dot, js.applied_voltage)
 
     def _on_command(self, msg: Float64) -> None:
         t_in = time.monotonic_ns()
-        result = self._link.send_command(msg.data)
+        link = self._link
+        if not self._active or link is None:
+            self._commands_inactive += 1
+            self._log.warning(f"voltage_cmd dropped: serial_bridge is {self._lifecycle}, not active",
+                              throttle_duration_sec=_LOG_THROTTLE)
+            return
+        result = link.send_command(msg.data)
         if result in (CommandResult.SENT, CommandResult.CLAMPED, CommandResult.NONFINITE):
             lat = (time.monotonic_ns() - t_in) * 1e-9
             with self._lock:
@@ -238,8 +337,19 @@ class BridgeNode(Node):
             self._log.warning(f"voltage_cmd {msg.data} V is outside [{c.voltage_min}, {c.voltage_max}] V: clamped",
                               throttle_duration_sec=_LOG_THROTTLE)
         elif result is CommandResult.NOT_CONNECTED:
-            self._log.warning(f"voltage_cmd dropped: link {self._link.state.value} ({self._link.reason})",
+            self._log.warning(f"voltage_cmd dropped: link {link.state.value} ({link.reason})",
                               throttle_duration_sec=_LOG_THROTTLE)
+        elif result is CommandResult.LATCHED:
+            self._log.warning("the link was lost since the last re-arm: 0 V sent; call ~/rearm to resume",
+                              throttle_duration_sec=_LOG_THROTTLE)
+
+    def _on_rearm(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
+        link = self._link
+        why = "serial_bridge is unconfigured" if link is None else link.rearm()
+        response.success = why is None
+        response.message = why or "re-armed: voltage_cmd is forwarded again"
+        (self._log.info if why is None else self._log.warning)(f"~/rearm: {response.message}")
+        return response
 
     def _on_state(self, state: LinkState, reason: str) -> None:
         if state is LinkState.STOPPED or not rclpy.ok(context=self.context):
@@ -259,6 +369,9 @@ class BridgeNode(Node):
 
     def _publish_diagnostics(self, window: bool = True) -> None:
         link = self._link
+        if link is None:
+            self._publish_unconfigured()
+            return
         c = link.counters
         now = time.monotonic_ns()
         with self._lock:
@@ -296,6 +409,9 @@ class BridgeNode(Node):
         values.update({
             "mcu_protocol_version": hello.protocol_version if hello else "none",
             "mcu_sample_period_us": hello.sample_period_us if hello else "none",
+            "mcu_voltage_limit_v": hello.voltage_limit if hello else "none",
+            "lifecycle": self._lifecycle,
+            "latched": link.latched,
             "mcu_flags": flags.name.lower() if flags.name else ("none" if not flags else str(int(flags))),
             "mcu_watchdog_tripped": bool(flags & StatusFlags.WATCHDOG_TRIPPED),
             "mcu_enabled": bool(flags & StatusFlags.ENABLED),
@@ -312,15 +428,25 @@ class BridgeNode(Node):
         counts["states_published"] = published
         counts["stamps_adjusted"] = self._converter.stamps_adjusted
         counts["estimator_resets"] = self._converter.estimator_resets
+        counts["commands_inactive"] = self._commands_inactive
         values.update({f"{k}_total": v for k, v in counts.items()})
-        level, message = self._level(link.state, link.reason, flags, c, link.commanding)
+        level, message = self._level(link, flags, c)
         if window:
             self._win_base = c
         self._pub_diag.publish(make_array(self.get_clock().now().to_msg(),
                                           [make_status(self.get_fully_qualified_name(), level, message, values)]))
 
-    def _level(self, state: LinkState, reason: str, flags: StatusFlags, c: LinkCounters,
-               commanding: bool) -> tuple[Level, str]:
+    def _publish_unconfigured(self) -> None:
+        c = self._last_counters
+        values: dict[str, object] = {"state": LinkState.STOPPED, "lifecycle": self._lifecycle, "port": self._core.port,
+                                     **{f"{k}_total": v for k, v in c.__dict__.items()},
+                                     "commands_inactive_total": self._commands_inactive}
+        message = f"{self._lifecycle}: port closed; `ros2 lifecycle set {self.get_fully_qualified_name()} configure`"
+        self._pub_diag.publish(make_array(self.get_clock().now().to_msg(), [
+            make_status(self.get_fully_qualified_name(), Level.WARN, message, values)]))
+
+    def _level(self, link: SerialLink, flags: StatusFlags, c: LinkCounters) -> tuple[Level, str]:
+        state, reason, commanding = link.state, link.reason, link.commanding
         if state is not LinkState.CONNECTED:
             return Level.ERROR, f"{state.value}: {reason}"
         if flags & StatusFlags.FAULT:
@@ -330,9 +456,15 @@ class BridgeNode(Node):
         if commanding and flags & StatusFlags.WATCHDOG_TRIPPED:
             return Level.WARN, "MCU watchdog tripped while commanding: commands are late or lost"
         base = self._win_base
-        errors = {k: getattr(c, k) - getattr(base, k) for k in _WINDOW_ERRORS if getattr(c, k) > getattr(base, k)}
-        if errors:
-            return Level.WARN, "connected; since last report: " + ", ".join(f"{k} +{v}" for k, v in errors.items())
+        moved = ", ".join(f"{k} +{getattr(c, k) - getattr(base, k)}" for k in _MOVED_FIELDS
+                          if getattr(c, k) > getattr(base, k))
+        since = f"; since last report: {moved}" if moved else ""
+        if link.latched:
+            return Level.WARN, f"latched after a link loss: 0 V until ~/rearm{since}"
+        if not self._active:
+            return Level.WARN, f"connected, {self._lifecycle}: 0 V, joint_states not published{since}"
+        if moved:
+            return Level.WARN, "connected" + since
         if not commanding:
             tripped = " (MCU watchdog tripped)" if flags & StatusFlags.WATCHDOG_TRIPPED else ""
             return Level.OK, f"connected, idle: no voltage_cmd, 0 V{tripped}"

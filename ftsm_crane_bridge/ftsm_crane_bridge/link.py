@@ -159,6 +159,11 @@ class SerialLink:
         self._report()
         return result
 
+    def zero(self) -> None:
+        """COMMAND(0 V, enable=0) now, if connected (the bridge deactivates)."""
+        with self._lock:
+            self._write(self._session.stopping())
+
     def rearm(self) -> str | None:
         """Clear the latch after a link loss; None if done, else why not."""
         with self._lock:

@@ -16,9 +16,10 @@ caller passes every time (host monotonic nanoseconds) and writes the bytes it re
   clock); duplicates, late (reordered) and replayed ones are dropped and counted apart, as
   are ADC counts the converter cannot produce. An MCU restart is recognised by a HELLO with
   a new boot id (or asked for when a SAMPLE says UNSYNCED), never by its clock going back.
-- After a link loss (session ended, MCU restart, no SAMPLE for `sample_timeout`, the MCU's
-  watchdog tripping while commanding) the session is latched: every command goes out as
-  0 V with enable=0 until `rearm()` (or at once with `auto_rearm`).
+- After a link loss (the port session ended, an MCU restart, no SAMPLE for `sample_timeout`)
+  the session is latched: every command goes out as 0 V with enable=0 until `rearm()` (or at
+  once with `auto_rearm`). The MCU's own watchdog trip (no COMMAND for 50 ms: a stalled
+  controller, not a lost link) is counted but does not latch; the next COMMAND clears it there.
 - MCU time: each SAMPLE's `t_us` is unwrapped and mapped onto the host clock by
   `ClockMapper`, so a sample's host time is when it was taken, not when its bytes were read.
 """
@@ -240,7 +241,7 @@ class LinkCounters:
     handshakes: int = 0  # times the MCU was accepted
     reconnects: int = 0  # handshakes after the first: the link recovered
     link_losses: int = 0  # connected sessions that ended (port error, handshake lost)
-    trips: int = 0  # times the session latched (link loss, MCU restart, MCU watchdog)
+    trips: int = 0  # times the session latched (link loss, MCU restart, no SAMPLE for sample_timeout)
     rearms: int = 0
     open_failures: int = 0
     io_errors: int = 0
@@ -628,10 +629,8 @@ class SerialSession:
             n["late_samples"] += 1
         rising = flags & ~int(self._flags)
         if rising:
-            if rising & _TRIPPED:
+            if rising & _TRIPPED:  # late commands, not a lost link: the next COMMAND clears it at the MCU
                 n["watchdog_trips"] += 1
-                if self._commanding:
-                    self._trip()
             if rising & _LIMIT:
                 n["limit_switch_events"] += 1
             if rising & _FAULT:

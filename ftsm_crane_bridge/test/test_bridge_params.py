@@ -10,17 +10,18 @@ import sys
 import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
+from typing import Any
 
 import pytest
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.context import Context
 from rclpy.executors import SingleThreadedExecutor
+from rclpy.lifecycle import TransitionCallbackReturn
 from rclpy.parameter import Parameter
 
 from ftsm_crane_bridge.bridge_core import CALIBRATION_KEYS, BridgeSettings
 from ftsm_crane_bridge.bridge_node import BRIDGE_SPECS, BridgeNode
-from ftsm_crane_bridge.link import LinkState
 from ftsm_crane_control.config import load_ros_params
 from ftsm_crane_control.resources import config_path
 from ftsm_crane_sim import cmd_calibrate
@@ -36,8 +37,9 @@ _ids = itertools.count()
 
 @pytest.fixture(autouse=True)
 def domain(monkeypatch: pytest.MonkeyPatch) -> None:
-    """This file's DDS traffic stays on this machine, in domains 80-99."""
-    monkeypatch.setenv("ROS_DOMAIN_ID", str(80 + (os.getpid() + next(_ids)) % 20))
+    """This file's DDS traffic stays on this machine, in the domains FTSM_TEST_DOMAINS allows (test/conftest.py)."""
+    lo, hi = (int(v) for v in os.environ.get("FTSM_TEST_DOMAINS", "80-99").split("-"))
+    monkeypatch.setenv("ROS_DOMAIN_ID", str(lo + (os.getpid() + next(_ids)) % (hi - lo + 1)))
     monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
 
 
@@ -88,8 +90,8 @@ def test_calibrate_writes_exactly_the_bridge_calibration_keys() -> None:
     assert cmd_calibrate.BRIDGE_NODE == "serial_bridge"
 
 
-def test_node_starts_from_the_shipped_file_and_reports_the_missing_port(make_node: MakeNode) -> None:
-    node, ctx = make_node("--params-file", str(BRIDGE_YAML))
+def test_node_starts_unconfigured_and_a_configure_without_mcu_fails_with_the_reason(make_node: MakeNode) -> None:
+    node, ctx = make_node("--params-file", str(BRIDGE_YAML), "-p", "handshake_timeout:=0.3")
     assert node.get_parameter("cart_gain").value == 1800.0
     assert node.get_parameter("baud").value == 921600
     seen: list[DiagnosticArray] = []
@@ -98,17 +100,29 @@ def test_node_starts_from_the_shipped_file_and_reports_the_missing_port(make_nod
     ex = SingleThreadedExecutor(context=ctx)
     ex.add_node(node)
     ex.add_node(listener)
-    end = time.monotonic() + 15
-    while not seen and time.monotonic() < end:
-        ex.spin_once(timeout_sec=0.05)
+
+    def next_status(lifecycle: str) -> tuple[Any, dict[str, str]]:
+        """The first /diagnostics status from now on that reports this lifecycle state."""
+        seen.clear()
+        end = time.monotonic() + 15
+        while time.monotonic() < end:
+            ex.spin_once(timeout_sec=0.05)
+            for array in seen:
+                status = array.status[0]
+                values = {kv.key: kv.value for kv in status.values}
+                if values.get("lifecycle") == lifecycle:
+                    return status, values
+        raise AssertionError(f"no /diagnostics from the bridge saying {lifecycle}")
+
+    status, values = next_status("unconfigured")
+    assert status.level == bytes([1]) and values["lifecycle"] == "unconfigured" and "configure" in status.message
+    assert node.trigger_configure() == TransitionCallbackReturn.FAILURE
+    status, values = next_status("unconfigured")
     ex.shutdown()
     listener.destroy_node()
-    assert seen, "no /diagnostics from the bridge"
-    status = seen[-1].status[0]
-    values = {kv.key: kv.value for kv in status.values}
-    assert status.level == bytes([2]) and "cannot open" in status.message
-    assert values["state"] == "disconnected" and int(values["open_failures_total"]) >= 1
-    assert node.link.state is LinkState.DISCONNECTED
+    assert int(values["open_failures_total"]) >= 1, "the failed attempt's counters are kept"
+    with pytest.raises(RuntimeError, match="unconfigured"):
+        node.link  # noqa: B018  # the property raises: no link while unconfigured
 
 
 @pytest.mark.parametrize(("args", "words"), [
@@ -137,10 +151,10 @@ def test_run_time_changes_are_validated_and_applied(make_node: MakeNode) -> None
     node, _ = make_node()
     ok = node.set_parameters([Parameter("voltage_max", value=5.0), Parameter("cart_gain", value=1700.0)])
     assert all(r.successful for r in ok)
-    assert node.link.config.voltage_max == 5.0
+    assert node.settings.voltage_max == 5.0
     bad = node.set_parameters([Parameter("voltage_max", value=-3.0)])[0]
     assert not bad.successful and "0 V must be reachable" in bad.reason
-    assert node.get_parameter("voltage_max").value == 5.0 and node.link.config.voltage_max == 5.0
+    assert node.get_parameter("voltage_max").value == 5.0 and node.settings.voltage_max == 5.0
     nyq = node.set_parameters([Parameter("velocity_cutoff_hz", value=900.0)])[0]
     assert not nyq.successful and "Nyquist" in nyq.reason
     port = node.set_parameters([Parameter("port", value="/dev/other")])[0]
