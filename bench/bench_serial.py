@@ -285,7 +285,7 @@ class EmulatedMcu:
                 if isinstance(f.msg, Hello):
                     self.handshakes += 1
                     with self._lock:
-                        self._send(encode(Hello(PROTOCOL_VERSION, 1000), self._seq))
+                        self._send(encode(Hello(PROTOCOL_VERSION, 1000, 0xBE7C, f.msg.voltage_limit), self._seq))
                         self._seq = (self._seq + 1) % 65536
                 elif isinstance(f.msg, Command) and f.msg.enable:
                     self.commands.append(t)
@@ -345,7 +345,9 @@ def phase_b(listener: Listener, echo: Echo, env: dict[str, str], tmp: Path) -> t
     log = open(tmp / "bridge.log", "wb")
     bridge = subprocess.Popen([str(BIN / "serial_bridge"), "--ros-args", "--params-file",
                                str(config_path("ftsm_crane_bridge", "serial_bridge.yaml")), "-p", f"port:={mcu.path}",
-                               "-p", "cart_gain:=1000.0", "-p", "cart_offset:=0.0", "-p", "diagnostics_period:=0.25"],
+                               "-p", "cart_gain:=1000.0", "-p", "cart_offset:=0.0", "-p", "diagnostics_period:=0.25",
+                               # the sample number travels in the cart counts: more than a 12-bit ADC gives
+                               "-p", "adc_bits:=16", "-p", "autostart:=true"],
                               env=env, stdout=log, stderr=subprocess.STDOUT)
     listener.wait_diag("/serial_bridge", state="connected")
     time.sleep(1.0)  # discovery of the echo and the bridge
@@ -425,7 +427,8 @@ def phase_d(listener: Listener, env: dict[str, str], tmp: Path) -> dict[str, Any
                            text=True)
     assert mcu.stdout is not None
     mcu.stdout.readline()
-    procs = [subprocess.Popen([str(BIN / "serial_bridge"), "--ros-args", "-p", f"port:={tmp / 'mcu'}"], env=env,
+    procs = [subprocess.Popen([str(BIN / "serial_bridge"), "--ros-args", "-p", f"port:={tmp / 'mcu'}",
+                               "-p", "autostart:=true"], env=env,
                               stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL),
              subprocess.Popen([str(BIN / "ftsm_controller"), "--ros-args", *ctrl_args], env=env,
                               stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)]

@@ -367,12 +367,19 @@ class FrameDecoder:
         out: list[Decoded] = []
         data = bytes(data)
         start = 0  # where the current run begins in data
+        short = short_bytes = 0  # runs too short to be a frame, counted here without a call
         for i, b in enumerate(data):
             if b:
                 continue
-            if i > start or self._pending or self._discarding:
+            n = i - start
+            if self._pending or self._discarding or n >= MIN_ENCODED_LEN:
                 self._end_run(data[start:i], out)
+            elif n:
+                short += 1
+                short_bytes += n
             start = i + 1
+        self._framing += short
+        self._discarded += short_bytes
         tail = data[start:]
         if tail:
             if self._discarding:
