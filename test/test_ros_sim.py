@@ -156,6 +156,25 @@ def _pause(probe: Any, drv: Driver, describe: Any) -> float:
 
 
 @pytest.mark.timeout(60)
+def test_bad_commands_are_applied_safely_and_reported(start_node: Any, probe: Any) -> None:
+    """NaN, inf and 1e9 V: the plant applies 0 V or u_sat, and the diagnostics say how many came."""
+    bad = iter([math.nan, 1e9, math.inf, -1e9, -math.inf] + [0.0] * 100000)
+    drv = Driver(probe, answer=False)
+    probe.node.create_subscription(JointState, itf.JOINT_STATES,
+                                   lambda msg: drv.pub.publish(Float64(data=next(bad))), DEEP)
+    sim = start_node("crane_sim", params_file=SIM_YAML, params={
+        "mode": "lockstep", "lockstep_timeout": 5.0, "diagnostics_period": 0.2})
+    probe.spin_until(lambda: int(drv.diag().get("commands_total", 0)) >= 20, 20.0, "commands answered",
+                     sim.describe)
+    d = drv.diag()
+    assert d["commands_nonfinite_total"] == "3" and d["commands_beyond_u_sat_total"] == "2", d
+    status = [st for a in drv.diags for st in a.status if st.name == NODE][-1]
+    assert status.level == bytes([1]) and "3 not finite" in status.message and "2 beyond u_sat" in status.message
+    assert all(math.isfinite(m.position[0]) and abs(m.position[0]) < 0.1 for m in drv.states), \
+        "the crane moved at most by u_sat for two steps"
+
+
+@pytest.mark.timeout(60)
 def test_realtime_runs_its_duration_and_pauses(start_node: Any, probe: Any) -> None:
     drv = Driver(probe)
     duration = 1.5

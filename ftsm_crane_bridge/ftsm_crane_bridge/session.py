@@ -588,14 +588,19 @@ class SerialSession:
             self._new_session = True
             self._mapper.reset()
             self._t_last_sample = now
-            if self._cfg.auto_rearm and self._latched:
-                self._latched = False
-                n["rearms"] += 1
+            self._auto_rearm()
             latch = "; latched at 0 V until rearm" if self._latched else ""
             self._set_state(LinkState.CONNECTED, f"MCU protocol v{hello.protocol_version}, "
                                                  f"{hello.sample_period_us} µs period, limit {hello.voltage_limit} V"
                                                  f"{latch}")
+        else:
+            self._auto_rearm()  # a restart while connected latched just now
         return b""
+
+    def _auto_rearm(self) -> None:
+        if self._cfg.auto_rearm and self._latched:
+            self._latched = False
+            self._n["rearms"] += 1
 
     def _on_sample(self, s: Sample, seq: int, now: int) -> tuple[ReceivedSample | None, bytes]:
         n = self._n

@@ -227,6 +227,15 @@ def test_restart_is_recognised_by_a_new_boot_id_and_latches() -> None:
     assert (s.counters.trips, s.counters.rearms) == (1, 1)
 
 
+def test_auto_rearm_releases_the_latch_of_a_restart_at_its_hello() -> None:
+    s, mcu = connected(auto_rearm=True)
+    mcu.seq = 0
+    s.receive(mcu.hello(boot=BOOT + 1), 2 * MS)
+    c = s.counters
+    assert (c.mcu_restarts, c.trips, c.rearms) == (1, 1, 1) and not s.latched
+    assert s.command(1.0, 3 * MS)[0] is CommandResult.SENT
+
+
 def test_a_replayed_hello_of_the_same_boot_is_ignored() -> None:
     s, mcu = connected()
     old_hello = encode(Hello(PROTOCOL_VERSION, 1000, BOOT, 10.0), 0)

@@ -278,7 +278,8 @@ class SimNode(Node):
         self._answered_seq = 0  # _cmd_seq when the last sample went out
         self._sent_ns = 0  # time.monotonic_ns() when the last sample went out
         self._awaiting = False  # lockstep: the last sample's command has not been used yet
-        self._counts = dict.fromkeys(("steps", "commands", "late", "overruns", "missed", "timeouts", "resets"), 0)
+        self._counts = dict.fromkeys(("steps", "commands", "late", "overruns", "missed", "timeouts", "resets",
+                                      "commands_nonfinite", "commands_beyond_u_sat"), 0)
         self._lat_total = LatencyHistogram()  # sample sent -> first command after it, whole run
         self._lat_window = LatencyHistogram()
         self._first_cmd_pending = False
@@ -342,6 +343,11 @@ class SimNode(Node):
             self._u = msg.data
             self._cmd_seq += 1
             self._counts["commands"] += 1
+            # The plant applies 0 V for NaN/inf and saturates the rest; bad commands are still news.
+            if not math.isfinite(msg.data):
+                self._counts["commands_nonfinite"] += 1
+            elif abs(msg.data) > self._cfg.plant.u_sat:
+                self._counts["commands_beyond_u_sat"] += 1
             if self._first_cmd_pending:
                 self._first_cmd_pending = False
                 lat = (now - self._sent_ns) * 1e-9
@@ -594,6 +600,9 @@ class SimNode(Node):
         elif c["overruns"]:
             level, message = Level.ERROR, (f"NOT REAL TIME: {c['overruns']} samples went out a whole period or "
                                            f"more after their deadline; {state}, missed {c['missed']}")
+        elif c["commands_nonfinite"] or c["commands_beyond_u_sat"]:
+            level, message = Level.WARN, (f"{state}; bad voltage_cmd: {c['commands_nonfinite']} not finite (0 V "
+                                          f"applied), {c['commands_beyond_u_sat']} beyond u_sat (saturated)")
         elif c["late"] or c["missed"] or c["timeouts"]:
             level, message = Level.WARN, f"{state}; late {c['late']}, missed {c['missed']}, timeouts {c['timeouts']}"
         else:
