@@ -6,6 +6,10 @@ COMMAND on (the move starts at the controller's first state). Faults are injecte
 virtual MCU (corrupted or dropped bytes, a restart, the port closing and coming back) or by
 the test (the bridge killed, NaN/inf/too large voltages on voltage_cmd). The assertions are on
 physics and behaviour; the waits are generous deadlines for a loaded machine.
+
+Only what needs real processes is here: the session's logic (sequence checks, restarts, the
+latch, timers, back-off) and each fault of issue 13 are tested on a fake clock in
+ftsm_crane_bridge/test/test_session.py.
 """
 
 from __future__ import annotations
@@ -26,6 +30,7 @@ import pytest
 from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from std_msgs.msg import Float64
+from std_srvs.srv import Trigger
 
 from ftsm_crane_bridge.protocol import StatusFlags
 from ftsm_crane_bridge.watchdog import WatchdogMode
@@ -166,8 +171,17 @@ class Diagnostics:
         return matching[-1]
 
 
+def start_bridge(start_node: Any, mcu: VirtualMcu, **bridge: object) -> Any:
+    """serial_bridge on the MCU's pty, configured and activated by itself (a managed node otherwise waits)."""
+    return start_node("serial_bridge", params_file=BRIDGE_YAML, params={"port": str(mcu.link), "autostart": True,
+                                                                        **bridge})
+
+
 def start_loop(start_node: Any, mcu: VirtualMcu, **bridge: object) -> tuple[Any, Any]:
-    b = start_node("serial_bridge", params_file=BRIDGE_YAML, params={"port": str(mcu.link), **bridge})
+    """Bridge and controller. These runs test the physics through a fault, so the bridge re-arms by
+    itself after a link loss (a stall of a loaded machine can look like one); the latch is tested
+    by test_port_closing_and_reappearing_latches_until_rearm and on a fake clock in test_session.py."""
+    b = start_bridge(start_node, mcu, **{"auto_rearm": True, **bridge})
     c = start_node("ftsm_controller", params_file=FTSM_YAML, params={"enabled": True, "initial_target": TARGET})
     return b, c
 
@@ -212,12 +226,14 @@ def test_closed_loop_over_the_pty_settles_like_the_simulator(start_node: Any, pr
     m = mcu.log().metrics()
     assert_paper_bounds(m)
     # Like the simulator: 12-bit ADC and DAC, estimated velocities and a one-period delay change little.
-    assert abs(m.settling_time - simulated.settling_time) < 0.5, (m, simulated)
+    assert abs(m.settling_time - simulated.settling_time) < 0.4, (m, simulated)
     for name in ("peak_speed", "peak_swing", "peak_voltage"):
         assert getattr(m, name) == pytest.approx(getattr(simulated, name), rel=0.15), name
     b = diag.last("/serial_bridge", state="connected")
     assert b["crc_errors_total"] == "0" and b["framing_errors_total"] == "0" and b["mcu_restarts_total"] == "0"
-    assert int(b["states_published_total"]) > 1000 and b["mcu_protocol_version"] == "1"
+    assert int(b["states_published_total"]) > 1000 and b["mcu_protocol_version"] == "2"
+    assert b["samples_duplicate_total"] == b["samples_reordered_total"] == b["samples_replayed_total"] == "0"
+    assert b["mcu_cmd_replayed_total"] == b["mcu_cmd_duplicates_total"] == "0"
     assert diag.last("/ftsm_controller")["stamp_backwards_total"] == "0"
 
 
@@ -239,24 +255,33 @@ def test_loop_settles_through_one_percent_bad_bytes(start_node: Any, probe: Any,
     assert int(b["crc_errors_total"]) + int(b["framing_errors_total"]) > 0
 
 
-def test_mcu_restart_mid_move_is_ridden_through(start_node: Any, probe: Any, mcu_factory: Any) -> None:
+def test_mcu_restart_mid_move_is_ridden_through_with_auto_rearm(start_node: Any, probe: Any,
+                                                                mcu_factory: Any) -> None:
     mcu = mcu_factory("--restart-at", "1.5")
     diag = Diagnostics(probe)
-    bridge, ctrl = start_loop(start_node, mcu)
+    bridge, ctrl = start_loop(start_node, mcu, auto_rearm=True)
     run_to_end(probe, mcu, bridge, ctrl)
     assert mcu.stats()["restarts"] == 1
     assert_ridden_through(mcu.log().metrics())
     b = diag.last("/serial_bridge", state="connected")
-    # Recognised as a restart, not a lost port: the session never ended (a loaded machine may still
-    # add a re-handshake if the rebooting MCU stays silent for sample_timeout).
+    # Recognised by the MCU's new boot id, not a lost port: the session never ended.
     assert b["mcu_restarts_total"] == "1" and b["link_losses_total"] == "0"
+    assert int(b["trips_total"]) >= 1 and b["trips_total"] == b["rearms_total"], \
+        "the restart latched, auto_rearm released it"
     assert diag.last("/ftsm_controller")["stamp_backwards_total"] == "0", "stamps stay monotonic across the reboot"
 
 
-def test_port_closing_and_reappearing_is_recovered_by_itself(start_node: Any, probe: Any, mcu_factory: Any) -> None:
-    mcu = mcu_factory("--reopen-at", "1.5", "--reopen-gap", "0.5", run=8.0)
+def test_port_closing_and_reappearing_latches_until_rearm(start_node: Any, probe: Any, mcu_factory: Any) -> None:
+    mcu = mcu_factory("--reopen-at", "1.5", "--reopen-gap", "0.5", run=10.0)
     diag = Diagnostics(probe)
-    bridge, ctrl = start_loop(start_node, mcu)
+    bridge, ctrl = start_loop(start_node, mcu, auto_rearm=False)
+    latched = 200  # 0 V COMMANDs the bridge sends after the reconnect before the test re-arms it
+    probe.spin_until(lambda: any(d["state"] == "connected" and d["latched"] == "true" and
+                                 int(d["link_losses_total"]) >= 1 and int(d["commands_latched_total"]) >= latched
+                                 for d in diag.of("/serial_bridge")),
+                     40, "the bridge reconnected after the port came back, latched", lambda: bridge.output[-2000:])
+    resp = probe.call(Trigger, "/serial_bridge/rearm", Trigger.Request())
+    assert resp.success, resp.message
     run_to_end(probe, mcu, bridge, ctrl)
     log = mcu.log()
     gone = np.nonzero(log.port_open == 0)[0]
@@ -264,16 +289,22 @@ def test_port_closing_and_reappearing_is_recovered_by_itself(start_node: Any, pr
     tripped = gone[(log.flags[gone] & TRIPPED) != 0]
     assert len(tripped) and log.t[tripped[0]] - log.t[gone[0]] <= 0.051, "the MCU watchdog stopped the motor"
     assert np.all(log.u[tripped[0]:gone[-1] + 1] == 0.0)
+    after = np.arange(gone[-1] + 1, len(log.t))
+    resumed = after[log.mode[after] == WatchdogMode.ENABLED]
+    assert len(resumed), "the move resumed after the re-arm"
+    held = slice(gone[-1] + 1, int(resumed[0]))
+    assert log.commands[int(resumed[0])] - log.commands[gone[-1]] >= latched, "commands came, as 0 V, until re-armed"
+    assert np.all(log.u[held] == 0.0), "no voltage between the reconnect and the re-arm"
     i = log.start
-    assert abs(log.x[-1] - TARGET) < 0.02 * TARGET, "the move completed after the port came back"
+    assert abs(log.x[-1] - TARGET) < 0.02 * TARGET, "the move completed after the re-arm"
     assert np.max(np.abs(log.theta[-500:])) < 0.03
-    assert log.commands[-1] > log.commands[gone[-1]] + 1000, "commands flowed again"
-    back = [d for d in diag.of("/serial_bridge") if d["state"] == "connected" and int(d["reconnects_total"]) >= 1]
-    assert back, "diagnostics show the link connected again after a reconnect"
-    assert int(back[-1]["link_losses_total"]) >= 1 and int(back[-1]["io_errors_total"]) >= 1
+    b = diag.last("/serial_bridge", state="connected", latched="false")
+    # One port session ended; how many re-handshakes a loaded machine adds is the fake-clock tests' business.
+    assert b["link_losses_total"] == "1" and int(b["io_errors_total"]) >= 1 and int(b["reconnects_total"]) >= 1
+    assert int(b["rearms_total"]) >= 1
     lost = [d for d in diag.of("/serial_bridge") if d["state"] == "disconnected"]
     assert lost and lost[0]["_level"] == "2" and "port lost" in lost[0]["_message"], "reported when it happened"
-    assert log.t[-1] - log.t[i] >= 7.9
+    assert log.t[-1] - log.t[i] >= 9.9
 
 
 def test_killed_bridge_lets_the_mcu_watchdog_zero_the_voltage(start_node: Any, probe: Any,
@@ -282,8 +313,7 @@ def test_killed_bridge_lets_the_mcu_watchdog_zero_the_voltage(start_node: Any, p
     mcu = mcu_factory(run=2.0)
     diag = Diagnostics(probe)
     # A long command_timeout: a stalled test process must not make the bridge send 0 V itself.
-    bridge = start_node("serial_bridge", params_file=BRIDGE_YAML, params={"port": str(mcu.link),
-                                                                          "command_timeout": 1.0})
+    bridge = start_bridge(start_node, mcu, command_timeout=1.0)
     pub = probe.node.create_publisher(Float64, "voltage_cmd", QoSProfile(depth=1,
                                                                           reliability=ReliabilityPolicy.RELIABLE))
     probe.spin_until(lambda: pub.get_subscription_count() > 0 and any(
@@ -312,8 +342,7 @@ def test_nan_inf_and_too_large_commands_never_reach_the_motor(start_node: Any, p
     # Generous timeouts: a stalled test process must not look like a stale command here.
     mcu = mcu_factory("--watchdog-ms", "500", run=3.0)
     diag = Diagnostics(probe)
-    bridge = start_node("serial_bridge", params_file=BRIDGE_YAML,
-                        params={"port": str(mcu.link), "voltage_max": 5.0, "command_timeout": 0.2})
+    bridge = start_bridge(start_node, mcu, voltage_max=5.0, command_timeout=0.2)
     pub = probe.node.create_publisher(Float64, "voltage_cmd", QoSProfile(depth=1,
                                                                           reliability=ReliabilityPolicy.RELIABLE))
     probe.spin_until(lambda: pub.get_subscription_count() > 0 and any(
