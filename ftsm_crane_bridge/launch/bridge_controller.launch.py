@@ -17,10 +17,14 @@ import math
 import os
 from typing import Any
 
+import lifecycle_msgs.msg
 from ament_index_python.packages import get_package_share_directory
-from launch import LaunchContext, LaunchDescription
-from launch.actions import DeclareLaunchArgument, OpaqueFunction
-from launch_ros.actions import Node
+from launch import Action, LaunchContext, LaunchDescription
+from launch.actions import DeclareLaunchArgument, EmitEvent, OpaqueFunction, RegisterEventHandler
+from launch.events import matches_action
+from launch_ros.actions import LifecycleNode, Node
+from launch_ros.event_handlers import OnStateTransition
+from launch_ros.events.lifecycle import ChangeState
 
 from ftsm_crane_sim.rsp import robot_state_publisher
 from ftsm_crane_sim.urdf import urdf_from_controller_file
@@ -59,6 +63,19 @@ def _flag(name: str, text: str) -> bool:
     return value == "true"
 
 
+def _bring_up(bridge: LifecycleNode) -> list[Action]:
+    """serial_bridge is a managed node: configure it at once, activate it when it is inactive."""
+    def change(transition: int) -> EmitEvent:
+        return EmitEvent(event=ChangeState(lifecycle_node_matcher=matches_action(bridge), transition_id=transition))
+
+    return [
+        RegisterEventHandler(OnStateTransition(target_lifecycle_node=bridge, start_state="configuring",
+                                               goal_state="inactive",
+                                               entities=[change(lifecycle_msgs.msg.Transition.TRANSITION_ACTIVATE)])),
+        change(lifecycle_msgs.msg.Transition.TRANSITION_CONFIGURE),
+    ]
+
+
 def _nodes(context: LaunchContext, *args: Any, **kwargs: Any) -> list[Any]:
     arg = {name: context.launch_configurations[name] for name, _, _ in ARGUMENTS}
     if arg["controller"] not in CONTROLLER_FILES:
@@ -69,15 +86,18 @@ def _nodes(context: LaunchContext, *args: Any, **kwargs: Any) -> list[Any]:
         target = float(arg["initial_target"])
     except ValueError:
         raise ValueError(f"launch argument initial_target must be a number, got {arg['initial_target']!r}") from None
-    bridge_overrides: dict[str, Any] = {"port": arg["port"]} if arg["port"] else {}
+    # The launch file drives the lifecycle itself; autostart would race it.
+    bridge_overrides: dict[str, Any] = {"autostart": False, **({"port": arg["port"]} if arg["port"] else {})}
     controller_overrides: dict[str, Any] = {
         "enabled": _flag("enabled", arg["enabled"]),
         "initial_target": target if math.isfinite(target) else math.nan,
         "reference": arg["reference"],
     }
-    nodes = [
-        Node(package="ftsm_crane_bridge", executable="serial_bridge", name="serial_bridge",
-             namespace=arg["namespace"], parameters=[bridge_params, bridge_overrides], output="screen"),
+    bridge = LifecycleNode(package="ftsm_crane_bridge", executable="serial_bridge", name="serial_bridge",
+                           namespace=arg["namespace"], parameters=[bridge_params, bridge_overrides], output="screen")
+    nodes: list[Action] = [
+        bridge,
+        *_bring_up(bridge),
         Node(package="ftsm_crane_control", executable="ftsm_controller", name="ftsm_controller",
              namespace=arg["namespace"], parameters=[controller_params, controller_overrides], output="screen"),
     ]
