@@ -140,7 +140,7 @@ class SerialLink:
         if self._thread is not None:
             self._thread.join(timeout)
             self._thread = None
-        self._close("stopped")
+        self._close("stopped", lost=False)
         self._stopped = True
         self._report()
         self._call(self._on_state, LinkState.STOPPED, "stopped")
@@ -222,11 +222,11 @@ class SerialLink:
             self._session.count("io_errors")
         self._close(why)
 
-    def _close(self, why: str) -> None:
+    def _close(self, why: str, *, lost: bool = True) -> None:
         with self._lock:
             port, self._port = self._port, None
             if port is not None:
-                self._session.closed(time.monotonic_ns(), why)
+                self._session.closed(time.monotonic_ns(), why, lost=lost)
         if port is not None:
             try:
                 port.close()

@@ -456,13 +456,13 @@ class SerialSession:
         self._open_at = now + round(delay * _NS)
         self._set_state(LinkState.DISCONNECTED, f"cannot open {self._cfg.port}: {why}; retry in {delay:.3g} s")
 
-    def closed(self, now: int, why: str) -> None:
-        """The port is closed or lost (why says which); commands stop, the next open waits a back-off."""
+    def closed(self, now: int, why: str, *, lost: bool = True) -> None:
+        """The port is lost (or, lost=False, closed on purpose); commands stop, the next open waits a back-off."""
         was_connected = self._connected_once or self._state is LinkState.CONNECTED
         self._open = False
         self._close_reason = None
         self._commanding = False
-        if was_connected:
+        if was_connected and lost:
             self._n["link_losses"] += 1
             self._backoff.reset()
             self._trip()

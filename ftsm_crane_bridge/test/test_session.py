@@ -125,6 +125,12 @@ def test_reopen_waits_a_doubling_back_off_reset_by_a_good_session() -> None:
     assert s.counters.open_failures == 4 and s.counters.link_losses == 1
 
 
+def test_closing_on_purpose_is_no_link_loss() -> None:
+    s, _ = connected()
+    s.closed(5 * MS, "stopped", lost=False)
+    assert (s.counters.link_losses, s.counters.trips) == (0, 0) and not s.latched
+
+
 def test_mcu_with_another_period_or_a_higher_limit_is_refused() -> None:
     s, mcu = session(voltage_max=5.0, voltage_min=-5.0), Mcu()
     s.opened(0)
