@@ -16,9 +16,14 @@ from __future__ import annotations
 
 import csv
 import json
+import os
+import select
 import signal
 import subprocess
 import sys
+import threading
+import time
+import tty
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -32,7 +37,7 @@ from rclpy.qos import QoSProfile, ReliabilityPolicy
 from std_msgs.msg import Float64
 from std_srvs.srv import Trigger
 
-from ftsm_crane_bridge.protocol import StatusFlags
+from ftsm_crane_bridge.protocol import Command, FrameDecoder, Sample, StatusFlags
 from ftsm_crane_bridge.watchdog import WatchdogMode
 from ftsm_crane_control.metrics import Metrics, compute_metrics
 from ftsm_crane_control.model import CraneParams
@@ -371,3 +376,125 @@ def test_nan_inf_and_too_large_commands_never_reach_the_motor(start_node: Any, p
     b = diag.last("/serial_bridge", state="connected")
     assert int(b["commands_nonfinite_total"]) >= 2 and int(b["commands_clamped_total"]) >= 1
     assert int(b["stale_zero_commands_total"]) == 1
+
+
+class Relay:
+    """A man in the middle on real ptys: opens the MCU's pty as the host would, offers the bridge a pty
+    of its own, and forwards both ways, each direction through a fault (bytes read, when -> bytes to send)."""
+
+    def __init__(self, mcu_link: Path, bridge_link: Path, up: Any, down: Any) -> None:
+        self.mcu_fd = os.open(mcu_link, os.O_RDWR | os.O_NOCTTY | os.O_NONBLOCK)
+        tty.setraw(self.mcu_fd)
+        self.master, self.slave = os.openpty()
+        tty.setraw(self.slave)
+        os.set_blocking(self.master, False)
+        bridge_link.symlink_to(os.ttyname(self.slave))
+        self.up, self.down = up, down
+        self.stop = threading.Event()
+        self.thread = threading.Thread(target=self._run, daemon=True)
+        self.thread.start()
+
+    def _run(self) -> None:
+        t0 = time.monotonic()
+        while not self.stop.is_set():
+            ready, _, _ = select.select([self.mcu_fd, self.master], [], [], 0.05)
+            for fd in ready:
+                try:
+                    data = os.read(fd, 4096)
+                except (BlockingIOError, OSError):
+                    continue
+                t = time.monotonic() - t0
+                out, to = (self.up(t, data), self.master) if fd == self.mcu_fd else (self.down(t, data), self.mcu_fd)
+                self._write_all(to, out)
+
+    def _write_all(self, fd: int, data: bytes) -> None:
+        """Every byte, waiting while the reader is slow: a relay that drops bytes would test less."""
+        view = memoryview(data)
+        while view and not self.stop.is_set():
+            try:
+                view = view[os.write(fd, view):]
+            except BlockingIOError:
+                select.select([], [fd], [], 0.05)
+            except OSError:
+                return
+
+    def close(self) -> None:
+        self.stop.set()
+        self.thread.join(2.0)
+        for fd in (self.mcu_fd, self.master, self.slave):
+            os.close(fd)
+
+
+class ReplaySecond:
+    """From `start` [s] after the first COMMAND (the move's start) on, for one second, send along with
+    each read what was read one second earlier; counts the frames of `kind` it replayed."""
+
+    def __init__(self, start: float, kind: type, moved: dict[str, float]) -> None:
+        self.start = start
+        self.kind = kind
+        self.moved = moved  # {"t": time of the first COMMAND}, written by the host -> MCU direction
+        self.history: list[tuple[float, bytes]] = []
+        self.next = 0  # first history entry not replayed yet
+        self.frames = 0
+
+    def __call__(self, t: float, data: bytes) -> bytes:
+        self.history.append((t, data))
+        if "t" not in self.moved and any(isinstance(f.msg, Command) for f in FrameDecoder().feed(data)):
+            self.moved["t"] = t
+        first = self.moved.get("t")
+        if first is None or not first + self.start <= t < first + self.start + 1.0:
+            return data
+        old = bytearray()
+        begin = first + self.start - 1.0  # the replayed second starts one second before the replay
+        while self.next < len(self.history) and self.history[self.next][0] < begin:
+            self.next += 1
+        while self.next < len(self.history) and self.history[self.next][0] <= t - 1.0:
+            old += self.history[self.next][1]  # everything read one second ago, once
+            self.next += 1
+        self.frames += sum(isinstance(f.msg, self.kind) for f in FrameDecoder().feed(bytes(old)))
+        return data + bytes(old)
+
+
+def twice(t: float, data: bytes) -> bytes:
+    return data + data
+
+
+@pytest.mark.parametrize("fault", ["replay", "duplicate"])
+def test_faults_through_a_relay_on_real_ptys_never_pass_the_target(start_node: Any, probe: Any, mcu_factory: Any,
+                                                                   tmp_path: Path, fault: str) -> None:
+    """Issue 13's relay campaign on real processes: replayed (1 s old, both ways) or doubled traffic.
+    Before protocol v2 the replay drove the cart to 1.77-1.98 m. The MCU is asked for an 8 V limit."""
+    mcu = mcu_factory()
+    moved: dict[str, float] = {}
+    up, down = ((ReplaySecond(1.5, Sample, moved), ReplaySecond(1.5, Command, moved)) if fault == "replay"
+                else (twice, twice))
+    relay = Relay(mcu.link, tmp_path / "relay", up, down)
+    try:
+        diag = Diagnostics(probe)
+        bridge = start_bridge(start_node, mcu, port=str(tmp_path / "relay"), voltage_min=-8.0, voltage_max=8.0,
+                              auto_rearm=True)
+        ctrl = start_node("ftsm_controller", params_file=FTSM_YAML, params={"enabled": True,
+                                                                            "initial_target": TARGET})
+        run_to_end(probe, mcu, bridge, ctrl)
+    finally:
+        relay.close()
+    log = mcu.log()
+    i = log.start
+    assert np.max(log.x[i:]) <= TARGET * 1.02, f"the cart passed the target: peak {np.max(log.x[i:])} m"
+    assert np.max(np.abs(log.u)) <= 8.0 + LSB, "the MCU applied more than the limit the bridge asked for"
+    assert abs(log.x[-1] - TARGET) < 0.02 * TARGET
+    b = diag.last("/serial_bridge", state="connected")
+    st = mcu.stats()
+    if isinstance(up, ReplaySecond) and isinstance(down, ReplaySecond):
+        # Every frame replayed is dropped as not newer: a replay when it is 64 or more frames old, a
+        # duplicate or late frame when a loaded machine stalled the MCU so that a second held fewer.
+        assert up.frames > 0 and down.frames > 0, (up.frames, down.frames)
+        dropped = sum(int(b[f"samples_{k}_total"]) for k in ("duplicate", "reordered", "replayed"))
+        assert 0.9 * up.frames <= dropped <= up.frames and int(b["samples_replayed_total"]) > 0, (up.frames, b)
+        rejected = st["cmd_duplicates"] + st["cmd_reordered"] + st["cmd_replayed"]
+        assert 0.9 * down.frames <= rejected <= down.frames and st["cmd_replayed"] > 0, (down.frames, st)
+    else:  # every read twice: the second copy of each whole frame is a duplicate (a frame split across
+        # two reads has its head cut off by the copy's leading 0x00, so a few are lost instead)
+        assert int(b["samples_duplicate_total"]) >= 0.95 * int(b["samples_total"]), b
+        assert st["cmd_duplicates"] >= 0.99 * st["commands"] > 0, st
+    assert b["mcu_restarts_total"] == "0", "old samples are not taken for a restart"
