@@ -221,7 +221,7 @@ def _declare(lib: ctypes.CDLL) -> None:
         "ftsm_est_reset": (None, [_P(_Estimator)]),
         "ftsm_est_update": (_D, [_P(_Estimator), _D, _D]),
         "ftsm_ref_eval": (None, [_P(_Ref), _D, _P(_D)]),
-        "ftsm_crc16": (ctypes.c_uint16, [ctypes.c_uint16, ctypes.c_char_p, ctypes.c_size_t]),
+        "ftsm_crc32": (ctypes.c_uint32, [ctypes.c_char_p, ctypes.c_size_t]),
     }
     for name, (restype, argtypes) in sigs.items():
         fn = getattr(lib, name)

@@ -18,7 +18,7 @@ from typing import Any
 
 import pytest
 import serial
-from hypothesis import given
+from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from ftsm_crane_bridge.link import (
@@ -344,6 +344,7 @@ def test_narrower_limits_clamp_to_themselves(make_link: Any, mcu: FakeMcu) -> No
 
 
 @given(st.floats(allow_nan=True, allow_infinity=True), st.floats(-32.768, 0.0), st.floats(0.001, 32.767))
+@settings(deadline=None)  # pure arithmetic: a loaded machine must not fail it on time
 def test_sanitized_commands_are_always_encodable(v: float, lo: float, hi: float) -> None:
     cmd, result = sanitize_command(v, lo, hi)
     assert math.isfinite(cmd.voltage) and lo <= cmd.voltage <= hi
