@@ -53,6 +53,7 @@ __all__ = [
     "Sample",
     "Status",
     "Message",
+    "MessageSpec",
     "Decoded",
     "DecoderCounters",
     "FrameDecoder",

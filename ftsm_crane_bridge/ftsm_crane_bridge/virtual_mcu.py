@@ -5,12 +5,15 @@ No ROS: a plain program (`virtual_mcu`, `python -m ftsm_crane_bridge.virtual_mcu
 on stdout (optionally a symlink, `--link PATH`), and behaves there like the firmware of
 firmware/README.md, one tick per sampling period at absolute deadlines:
 
-1. decode the bytes the host sent since the previous tick (COMMAND feeds the watchdog, HELLO
-   asks for a HELLO back);
-2. the watchdog (default 50 ms) decides the voltage; the DAC quantises it (12 bit over
-   +-u_sat by default, the AD5726);
+1. decode the bytes the host sent since the previous tick: a HELLO with a new session id
+   restarts the sequence window, sets the voltage limit (at most u_sat) and asks for a HELLO
+   back (with this boot's id); a COMMAND feeds the watchdog only if its sequence number is
+   newer than any before (duplicates, late and replayed ones are dropped and counted);
+2. the watchdog (default 50 ms) decides the voltage, within the limit; the DAC quantises it
+   (12 bit over +-u_sat by default, the AD5726);
 3. the potentiometers are read (eq. 41 and the ADC, noise optional) and a SAMPLE goes out with
-   the MCU clock, the applied voltage and the flags (plus a HELLO when due);
+   the MCU clock, the applied voltage and the flags (plus a HELLO when due, and a STATUS with
+   the counters every `status_period` ticks);
 4. the plant (`ftsm_crane_sim.plant.Plant`, the simulator's options from crane_sim.yaml or
    `--params`, `--set NAME=VALUE`) advances one period with that voltage.
 
