@@ -105,7 +105,8 @@ def test_launch_files_name_what_is_installed(install: Path, package: str, name: 
     compile(tree, name, "exec")
     functions = {n.name for n in tree.body if isinstance(n, ast.FunctionDef)}
     assert "generate_launch_description" in functions
-    nodes = [n for n in ast.walk(tree) if isinstance(n, ast.Call) and getattr(n.func, "id", "") == "Node"]
+    node_calls = ("Node", "LifecycleNode")  # serial_bridge is a managed node
+    nodes = [n for n in ast.walk(tree) if isinstance(n, ast.Call) and getattr(n.func, "id", "") in node_calls]
     assert nodes
     launched = set()
     for call in nodes:

@@ -17,9 +17,11 @@ caller passes every time (host monotonic nanoseconds) and writes the bytes it re
   are ADC counts the converter cannot produce. An MCU restart is recognised by a HELLO with
   a new boot id (or asked for when a SAMPLE says UNSYNCED), never by its clock going back.
 - After a link loss (the port session ended, an MCU restart, no SAMPLE for `sample_timeout`)
-  the session is latched: every command goes out as 0 V with enable=0 until `rearm()` (or at
-  once with `auto_rearm`). The MCU's own watchdog trip (no COMMAND for 50 ms: a stalled
-  controller, not a lost link) is counted but does not latch; the next COMMAND clears it there.
+  during a move (an enabled COMMAND went out within `sample_timeout` + `command_timeout`
+  before it) the session is latched: every command goes out as 0 V with enable=0 until
+  `rearm()` (or at once with `auto_rearm`). A loss while idle latches nothing: no move to
+  resume. The MCU's own watchdog trip (no COMMAND for 50 ms: a stalled controller, not a lost
+  link) is counted but does not latch; the next COMMAND clears it there.
 - MCU time: each SAMPLE's `t_us` is unwrapped and mapped onto the host clock by
   `ClockMapper`, so a sample's host time is when it was taken, not when its bytes were read.
 """
@@ -371,6 +373,7 @@ class SerialSession:
         self._t_last_tx = self._t_last_hello = self._t_handshake = self._t_last_sample = self._t_last_cmd = 0
         self._commanding = False  # a voltage with enable=1 went out and has not timed out
         self._latched = False
+        self._t_last_enabled: int | None = None  # [ns] the last COMMAND with enable=1
         self._new_session = True
         self._last_t_us: int | None = None  # MCU clock of the newest delivered SAMPLE
         self._mcu_hello: Hello | None = None
@@ -465,7 +468,7 @@ class SerialSession:
         if was_connected and lost:
             self._n["link_losses"] += 1
             self._backoff.reset()
-            self._trip()
+            self._trip(now)
         delay = self._backoff.next()
         self._open_at = now + round(delay * _NS)
         self._set_state(LinkState.DISCONNECTED, f"{why}; reopening {self._cfg.port} in {delay:.3g} s")
@@ -501,6 +504,8 @@ class SerialSession:
             cmd, result = Command(0.0, False), CommandResult.LATCHED
         out = self._send(cmd, now)
         self._t_last_cmd = now
+        if cmd.enable:
+            self._t_last_enabled = now
         self._commanding = cmd.enable
         n["commands_sent"] += 1
         return result, out
@@ -565,7 +570,7 @@ class SerialSession:
             self._mapper.reset()
             self._last_t_us = None
             self._new_session = True
-            self._trip()
+            self._trip(now)
         self._boot_id = hello.session_id
         cfg = self._cfg
         problems = []
@@ -671,7 +676,7 @@ class SerialSession:
                 return self._hello(now)
         elif state is LinkState.CONNECTED:
             if now - self._t_last_sample > cfg.sample_timeout * _NS:
-                self._trip()
+                self._trip(now)
                 self._commanding = False
                 self._start_handshake(now, f"no SAMPLE for sample_timeout={cfg.sample_timeout} s; handshake again")
                 return self._hello(now)
@@ -690,8 +695,12 @@ class SerialSession:
 
     # --- internals -----------------------------------------------------------------------------
 
-    def _trip(self) -> None:
-        if not self._latched:
+    def _trip(self, now: int) -> None:
+        """Latch, if a move was under way: an enabled COMMAND went out within sample_timeout + command_timeout."""
+        cfg = self._cfg
+        recent = self._t_last_enabled is not None and \
+            now - self._t_last_enabled <= (cfg.sample_timeout + cfg.command_timeout) * _NS
+        if recent and not self._latched:
             self._latched = True
             self._n["trips"] += 1
 

@@ -262,6 +262,8 @@ def test_mcu_restart_restarts_time_and_sequence_tracking(make_link: Any, mcu: Fa
     for k in range(3):
         mcu.send(Sample(50_000 + 1000 * k, k, k, 0.0))
     [ev.sample() for _ in range(3)]
+    assert link.send_command(0.5) is CommandResult.SENT  # a move under way
+    assert mcu.next_frame(Command).msg == Command(0.5, True)
     mcu.send(Sample(0, 9, 9, 0.0), seq=0)  # rebooted MCU: clock and numbering from 0, before its HELLO
     mcu.send(Hello(PROTOCOL_VERSION, 1000, mcu.boot_id + 1), seq=1)  # a new boot id
     mcu.send(Sample(1000, 10, 10, 0.0), seq=2)
@@ -382,6 +384,8 @@ def test_stop_sends_zero_volts(make_link: Any, mcu: FakeMcu) -> None:
 
 def test_lost_port_is_reopened_at_the_same_path(make_link: Any, mcu: FakeMcu) -> None:
     link, ev = connected(make_link, mcu)
+    assert link.send_command(0.5) is CommandResult.SENT  # a move under way
+    assert mcu.next_frame(Command).msg == Command(0.5, True)
     mcu.close()  # the adapter is unplugged: the path disappears too
     ev.wait_state(link, LinkState.DISCONNECTED)
     assert "port lost" in link.reason

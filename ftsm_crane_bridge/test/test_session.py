@@ -235,6 +235,7 @@ def test_restart_is_recognised_by_a_new_boot_id_and_latches() -> None:
 
 def test_auto_rearm_releases_the_latch_of_a_restart_at_its_hello() -> None:
     s, mcu = connected(auto_rearm=True)
+    s.command(1.0, 1 * MS)
     mcu.seq = 0
     s.receive(mcu.hello(boot=BOOT + 1), 2 * MS)
     c = s.counters
@@ -255,6 +256,7 @@ def test_silence_hands_over_to_a_new_handshake_latched_and_auto_rearm_resumes() 
     for auto in (False, True):
         s, mcu = connected(sample_timeout=0.25, auto_rearm=auto)
         s.receive(mcu.frame(sample(1)), 2 * MS)
+        s.command(1.0, 3 * MS)  # a move under way
         mcu.take(s.poll(252 * MS))
         assert s.state is LinkState.CONNECTED and not s.latched
         assert mcu.take(s.poll(253 * MS))[-1] == Hello(PROTOCOL_VERSION, 1000, 0x5E55, 10.0)
@@ -262,6 +264,18 @@ def test_silence_hands_over_to_a_new_handshake_latched_and_auto_rearm_resumes() 
         s.receive(mcu.hello(), 260 * MS)
         assert s.state is LinkState.CONNECTED and s.latched is not auto
         assert s.command(1.0, 261 * MS)[0] is (CommandResult.SENT if auto else CommandResult.LATCHED)
+
+
+def test_a_link_loss_while_idle_latches_nothing() -> None:
+    s, mcu = connected(sample_timeout=0.25, command_timeout=0.04)
+    s.command(1.0, 2 * MS)
+    s.receive(mcu.frame(sample(1)), 3 * MS)
+    s.poll(2 * MS + 300 * MS)  # the move ended long before (> sample_timeout + command_timeout)
+    s.receive(mcu.frame(sample(2)), 300 * MS)
+    s.poll(600 * MS)  # no SAMPLE for 0.3 s: handshake again, but no move was under way
+    assert s.state is LinkState.HANDSHAKE and not s.latched and s.counters.trips == 0
+    s.closed(700 * MS, "port lost")
+    assert not s.latched and s.counters.link_losses == 1
 
 
 def test_rearm_needs_a_connected_link() -> None:
