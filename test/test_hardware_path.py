@@ -6,15 +6,24 @@ COMMAND on (the move starts at the controller's first state). Faults are injecte
 virtual MCU (corrupted or dropped bytes, a restart, the port closing and coming back) or by
 the test (the bridge killed, NaN/inf/too large voltages on voltage_cmd). The assertions are on
 physics and behaviour; the waits are generous deadlines for a loaded machine.
+
+Only what needs real processes is here: the session's logic (sequence checks, restarts, the
+latch, timers, back-off) and each fault of issue 13 are tested on a fake clock in
+ftsm_crane_bridge/test/test_session.py.
 """
 
 from __future__ import annotations
 
 import csv
 import json
+import os
+import select
 import signal
 import subprocess
 import sys
+import threading
+import time
+import tty
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -26,8 +35,9 @@ import pytest
 from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from std_msgs.msg import Float64
+from std_srvs.srv import Trigger
 
-from ftsm_crane_bridge.protocol import StatusFlags
+from ftsm_crane_bridge.protocol import Command, FrameDecoder, Sample, StatusFlags
 from ftsm_crane_bridge.watchdog import WatchdogMode
 from ftsm_crane_control.metrics import Metrics, compute_metrics
 from ftsm_crane_control.model import CraneParams
@@ -167,8 +177,17 @@ class Diagnostics:
         return matching[-1]
 
 
+def start_bridge(start_node: Any, mcu: VirtualMcu, **bridge: object) -> Any:
+    """serial_bridge on the MCU's pty, configured and activated by itself (a managed node otherwise waits)."""
+    return start_node("serial_bridge", params_file=BRIDGE_YAML, params={"port": str(mcu.link), "autostart": True,
+                                                                        **bridge})
+
+
 def start_loop(start_node: Any, mcu: VirtualMcu, **bridge: object) -> tuple[Any, Any]:
-    b = start_node("serial_bridge", params_file=BRIDGE_YAML, params={"port": str(mcu.link), **bridge})
+    """Bridge and controller. These runs test the physics through a fault, so the bridge re-arms by
+    itself after a link loss (a stall of a loaded machine can look like one); the latch is tested
+    by test_port_closing_and_reappearing_latches_until_rearm and on a fake clock in test_session.py."""
+    b = start_bridge(start_node, mcu, **{"auto_rearm": True, **bridge})
     c = start_node("ftsm_controller", params_file=FTSM_YAML, params={"enabled": True, "initial_target": TARGET})
     return b, c
 
@@ -213,12 +232,14 @@ def test_closed_loop_over_the_pty_settles_like_the_simulator(start_node: Any, pr
     m = mcu.log().metrics()
     assert_paper_bounds(m)
     # Like the simulator: 12-bit ADC and DAC, estimated velocities and a one-period delay change little.
-    assert abs(m.settling_time - simulated.settling_time) < 0.5, (m, simulated)
+    assert abs(m.settling_time - simulated.settling_time) < 0.4, (m, simulated)
     for name in ("peak_speed", "peak_swing", "peak_voltage"):
         assert getattr(m, name) == pytest.approx(getattr(simulated, name), rel=0.15), name
     b = diag.last("/serial_bridge", state="connected")
     assert b["crc_errors_total"] == "0" and b["framing_errors_total"] == "0" and b["mcu_restarts_total"] == "0"
-    assert int(b["states_published_total"]) > 1000 and b["mcu_protocol_version"] == "1"
+    assert int(b["states_published_total"]) > 1000 and b["mcu_protocol_version"] == "2"
+    assert b["samples_duplicate_total"] == b["samples_reordered_total"] == b["samples_replayed_total"] == "0"
+    assert b["mcu_cmd_replayed_total"] == b["mcu_cmd_duplicates_total"] == "0"
     assert diag.last("/ftsm_controller")["stamp_backwards_total"] == "0"
 
 
@@ -240,24 +261,33 @@ def test_loop_settles_through_one_percent_bad_bytes(start_node: Any, probe: Any,
     assert int(b["crc_errors_total"]) + int(b["framing_errors_total"]) > 0
 
 
-def test_mcu_restart_mid_move_is_ridden_through(start_node: Any, probe: Any, mcu_factory: Any) -> None:
+def test_mcu_restart_mid_move_is_ridden_through_with_auto_rearm(start_node: Any, probe: Any,
+                                                                mcu_factory: Any) -> None:
     mcu = mcu_factory("--restart-at", "1.5")
     diag = Diagnostics(probe)
-    bridge, ctrl = start_loop(start_node, mcu)
+    bridge, ctrl = start_loop(start_node, mcu, auto_rearm=True)
     run_to_end(probe, mcu, bridge, ctrl)
     assert mcu.stats()["restarts"] == 1
     assert_ridden_through(mcu.log().metrics())
     b = diag.last("/serial_bridge", state="connected")
-    # Recognised as a restart, not a lost port: the session never ended (a loaded machine may still
-    # add a re-handshake if the rebooting MCU stays silent for sample_timeout).
+    # Recognised by the MCU's new boot id, not a lost port: the session never ended.
     assert b["mcu_restarts_total"] == "1" and b["link_losses_total"] == "0"
+    assert int(b["trips_total"]) >= 1 and b["trips_total"] == b["rearms_total"], \
+        "the restart latched, auto_rearm released it"
     assert diag.last("/ftsm_controller")["stamp_backwards_total"] == "0", "stamps stay monotonic across the reboot"
 
 
-def test_port_closing_and_reappearing_is_recovered_by_itself(start_node: Any, probe: Any, mcu_factory: Any) -> None:
-    mcu = mcu_factory("--reopen-at", "1.5", "--reopen-gap", "0.5", run=8.0)
+def test_port_closing_and_reappearing_latches_until_rearm(start_node: Any, probe: Any, mcu_factory: Any) -> None:
+    mcu = mcu_factory("--reopen-at", "1.5", "--reopen-gap", "0.5", run=10.0)
     diag = Diagnostics(probe)
-    bridge, ctrl = start_loop(start_node, mcu)
+    bridge, ctrl = start_loop(start_node, mcu, auto_rearm=False)
+    latched = 200  # 0 V COMMANDs the bridge sends after the reconnect before the test re-arms it
+    probe.spin_until(lambda: any(d["state"] == "connected" and d["latched"] == "true" and
+                                 int(d["link_losses_total"]) >= 1 and int(d["commands_latched_total"]) >= latched
+                                 for d in diag.of("/serial_bridge")),
+                     40, "the bridge reconnected after the port came back, latched", lambda: bridge.output[-2000:])
+    resp = probe.call(Trigger, "/serial_bridge/rearm", Trigger.Request())
+    assert resp.success, resp.message
     run_to_end(probe, mcu, bridge, ctrl)
     log = mcu.log()
     gone = np.nonzero(log.port_open == 0)[0]
@@ -265,16 +295,22 @@ def test_port_closing_and_reappearing_is_recovered_by_itself(start_node: Any, pr
     tripped = gone[(log.flags[gone] & TRIPPED) != 0]
     assert len(tripped) and log.t[tripped[0]] - log.t[gone[0]] <= 0.051, "the MCU watchdog stopped the motor"
     assert np.all(log.u[tripped[0]:gone[-1] + 1] == 0.0)
+    after = np.arange(gone[-1] + 1, len(log.t))
+    resumed = after[log.mode[after] == WatchdogMode.ENABLED]
+    assert len(resumed), "the move resumed after the re-arm"
+    held = slice(gone[-1] + 1, int(resumed[0]))
+    assert log.commands[int(resumed[0])] - log.commands[gone[-1]] >= latched, "commands came, as 0 V, until re-armed"
+    assert np.all(log.u[held] == 0.0), "no voltage between the reconnect and the re-arm"
     i = log.start
-    assert abs(log.x[-1] - TARGET) < 0.02 * TARGET, "the move completed after the port came back"
+    assert abs(log.x[-1] - TARGET) < 0.02 * TARGET, "the move completed after the re-arm"
     assert np.max(np.abs(log.theta[-500:])) < 0.03
-    assert log.commands[-1] > log.commands[gone[-1]] + 1000, "commands flowed again"
-    back = [d for d in diag.of("/serial_bridge") if d["state"] == "connected" and int(d["reconnects_total"]) >= 1]
-    assert back, "diagnostics show the link connected again after a reconnect"
-    assert int(back[-1]["link_losses_total"]) >= 1 and int(back[-1]["io_errors_total"]) >= 1
+    b = diag.last("/serial_bridge", state="connected", latched="false")
+    # One port session ended; how many re-handshakes a loaded machine adds is the fake-clock tests' business.
+    assert b["link_losses_total"] == "1" and int(b["io_errors_total"]) >= 1 and int(b["reconnects_total"]) >= 1
+    assert int(b["rearms_total"]) >= 1
     lost = [d for d in diag.of("/serial_bridge") if d["state"] == "disconnected"]
     assert lost and lost[0]["_level"] == "2" and "port lost" in lost[0]["_message"], "reported when it happened"
-    assert log.t[-1] - log.t[i] >= 7.9
+    assert log.t[-1] - log.t[i] >= 9.9
 
 
 def test_killed_bridge_lets_the_mcu_watchdog_zero_the_voltage(start_node: Any, probe: Any,
@@ -284,8 +320,7 @@ def test_killed_bridge_lets_the_mcu_watchdog_zero_the_voltage(start_node: Any, p
     diag = Diagnostics(probe)
     # The firmware's 50 ms watchdog; the bridge's command_timeout must stay below it (0.045 s), so a test
     # process stalled for 40 ms between the 5 ms commands would make the bridge send 0 V itself.
-    bridge = start_node("serial_bridge", params_file=BRIDGE_YAML, params={"port": str(mcu.link),
-                                                                          "command_timeout": 0.045})
+    bridge = start_bridge(start_node, mcu, command_timeout=0.045)
     pub = probe.node.create_publisher(Float64, "voltage_cmd", QoSProfile(depth=1,
                                                                           reliability=ReliabilityPolicy.RELIABLE))
     probe.spin_until(lambda: pub.get_subscription_count() > 0 and any(
@@ -314,9 +349,7 @@ def test_nan_inf_and_too_large_commands_never_reach_the_motor(start_node: Any, p
     # Generous timeouts: a stalled test process must not look like a stale command here.
     mcu = mcu_factory("--watchdog-ms", "500", run=3.0)
     diag = Diagnostics(probe)
-    bridge = start_node("serial_bridge", params_file=BRIDGE_YAML,
-                        params={"port": str(mcu.link), "voltage_max": 5.0, "command_timeout": 0.2,
-                                "mcu_watchdog_timeout": 0.5})
+    bridge = start_bridge(start_node, mcu, voltage_max=5.0, command_timeout=0.2, mcu_watchdog_timeout=0.5)
     pub = probe.node.create_publisher(Float64, "voltage_cmd", QoSProfile(depth=1,
                                                                           reliability=ReliabilityPolicy.RELIABLE))
     probe.spin_until(lambda: pub.get_subscription_count() > 0 and any(
@@ -345,3 +378,125 @@ def test_nan_inf_and_too_large_commands_never_reach_the_motor(start_node: Any, p
     b = diag.last("/serial_bridge", state="connected")
     assert int(b["commands_nonfinite_total"]) >= 2 and int(b["commands_clamped_total"]) >= 1
     assert int(b["stale_zero_commands_total"]) == 1
+
+
+class Relay:
+    """A man in the middle on real ptys: opens the MCU's pty as the host would, offers the bridge a pty
+    of its own, and forwards both ways, each direction through a fault (bytes read, when -> bytes to send)."""
+
+    def __init__(self, mcu_link: Path, bridge_link: Path, up: Any, down: Any) -> None:
+        self.mcu_fd = os.open(mcu_link, os.O_RDWR | os.O_NOCTTY | os.O_NONBLOCK)
+        tty.setraw(self.mcu_fd)
+        self.master, self.slave = os.openpty()
+        tty.setraw(self.slave)
+        os.set_blocking(self.master, False)
+        bridge_link.symlink_to(os.ttyname(self.slave))
+        self.up, self.down = up, down
+        self.stop = threading.Event()
+        self.thread = threading.Thread(target=self._run, daemon=True)
+        self.thread.start()
+
+    def _run(self) -> None:
+        t0 = time.monotonic()
+        while not self.stop.is_set():
+            ready, _, _ = select.select([self.mcu_fd, self.master], [], [], 0.05)
+            for fd in ready:
+                try:
+                    data = os.read(fd, 4096)
+                except (BlockingIOError, OSError):
+                    continue
+                t = time.monotonic() - t0
+                out, to = (self.up(t, data), self.master) if fd == self.mcu_fd else (self.down(t, data), self.mcu_fd)
+                self._write_all(to, out)
+
+    def _write_all(self, fd: int, data: bytes) -> None:
+        """Every byte, waiting while the reader is slow: a relay that drops bytes would test less."""
+        view = memoryview(data)
+        while view and not self.stop.is_set():
+            try:
+                view = view[os.write(fd, view):]
+            except BlockingIOError:
+                select.select([], [fd], [], 0.05)
+            except OSError:
+                return
+
+    def close(self) -> None:
+        self.stop.set()
+        self.thread.join(2.0)
+        for fd in (self.mcu_fd, self.master, self.slave):
+            os.close(fd)
+
+
+class ReplaySecond:
+    """From `start` [s] after the first COMMAND (the move's start) on, for one second, send along with
+    each read what was read one second earlier; counts the frames of `kind` it replayed."""
+
+    def __init__(self, start: float, kind: type, moved: dict[str, float]) -> None:
+        self.start = start
+        self.kind = kind
+        self.moved = moved  # {"t": time of the first COMMAND}, written by the host -> MCU direction
+        self.history: list[tuple[float, bytes]] = []
+        self.next = 0  # first history entry not replayed yet
+        self.frames = 0
+
+    def __call__(self, t: float, data: bytes) -> bytes:
+        self.history.append((t, data))
+        if "t" not in self.moved and any(isinstance(f.msg, Command) for f in FrameDecoder().feed(data)):
+            self.moved["t"] = t
+        first = self.moved.get("t")
+        if first is None or not first + self.start <= t < first + self.start + 1.0:
+            return data
+        old = bytearray()
+        begin = first + self.start - 1.0  # the replayed second starts one second before the replay
+        while self.next < len(self.history) and self.history[self.next][0] < begin:
+            self.next += 1
+        while self.next < len(self.history) and self.history[self.next][0] <= t - 1.0:
+            old += self.history[self.next][1]  # everything read one second ago, once
+            self.next += 1
+        self.frames += sum(isinstance(f.msg, self.kind) for f in FrameDecoder().feed(bytes(old)))
+        return data + bytes(old)
+
+
+def twice(t: float, data: bytes) -> bytes:
+    return data + data
+
+
+@pytest.mark.parametrize("fault", ["replay", "duplicate"])
+def test_faults_through_a_relay_on_real_ptys_never_pass_the_target(start_node: Any, probe: Any, mcu_factory: Any,
+                                                                   tmp_path: Path, fault: str) -> None:
+    """Issue 13's relay campaign on real processes: replayed (1 s old, both ways) or doubled traffic.
+    Before protocol v2 the replay drove the cart to 1.77-1.98 m. The MCU is asked for an 8 V limit."""
+    mcu = mcu_factory()
+    moved: dict[str, float] = {}
+    up, down = ((ReplaySecond(1.5, Sample, moved), ReplaySecond(1.5, Command, moved)) if fault == "replay"
+                else (twice, twice))
+    relay = Relay(mcu.link, tmp_path / "relay", up, down)
+    try:
+        diag = Diagnostics(probe)
+        bridge = start_bridge(start_node, mcu, port=str(tmp_path / "relay"), voltage_min=-8.0, voltage_max=8.0,
+                              auto_rearm=True)
+        ctrl = start_node("ftsm_controller", params_file=FTSM_YAML, params={"enabled": True,
+                                                                            "initial_target": TARGET})
+        run_to_end(probe, mcu, bridge, ctrl)
+    finally:
+        relay.close()
+    log = mcu.log()
+    i = log.start
+    assert np.max(log.x[i:]) <= TARGET * 1.02, f"the cart passed the target: peak {np.max(log.x[i:])} m"
+    assert np.max(np.abs(log.u)) <= 8.0 + LSB, "the MCU applied more than the limit the bridge asked for"
+    assert abs(log.x[-1] - TARGET) < 0.02 * TARGET
+    b = diag.last("/serial_bridge", state="connected")
+    st = mcu.stats()
+    if isinstance(up, ReplaySecond) and isinstance(down, ReplaySecond):
+        # Every frame replayed is dropped as not newer: a replay when it is 64 or more frames old, a
+        # duplicate or late frame when a loaded machine stalled the MCU so that a second held fewer.
+        assert up.frames > 0 and down.frames > 0, (up.frames, down.frames)
+        dropped = sum(int(b[f"samples_{k}_total"]) for k in ("duplicate", "reordered", "replayed"))
+        assert 0.9 * up.frames <= dropped <= up.frames and int(b["samples_replayed_total"]) > 0, (up.frames, b)
+        rejected = st["cmd_duplicates"] + st["cmd_reordered"] + st["cmd_replayed"]
+        assert 0.9 * down.frames <= rejected <= down.frames and st["cmd_replayed"] > 0, (down.frames, st)
+    else:  # every read twice: the second copy of each whole frame is a duplicate (a frame split across
+        # two reads has its head cut off by the copy's leading 0x00, so a few are lost instead)
+        assert int(b["samples_duplicate_total"]) >= 0.95 * int(b["samples_total"]), b
+        assert st["cmd_duplicates"] >= 0.99 * st["commands"] > 0, st
+    assert b["mcu_restarts_total"] == "0", "old samples are not taken for a restart"

@@ -46,7 +46,7 @@ def add_scenario_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--theta0", type=_finite_float, help="initial swing [rad] (default: the sim file's initial.theta)")
     p.add_argument("--duration", type=_finite_float, default=10.0, help="[s] (default 10)")
     p.add_argument("--dt", type=_finite_float, help="control period [s] (default: the sim file's control_period)")
-    p.add_argument("--substeps", type=int, help="RK4 steps per control period (default: the sim file's control_period / dt x substeps)")
+    p.add_argument("--substeps", type=int, help="RK4 steps per control period (default: the sim file's)")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="NAME=VALUE",
                    help="override a gain, limit, crane constant (controller and plant), model.NAME "
                         "(controller only), plant option or sensors.NAME; repeatable")

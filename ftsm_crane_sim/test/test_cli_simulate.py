@@ -73,7 +73,8 @@ def test_every_file_value_is_used(tmp_path: Path) -> None:
                     "    alpha2: 0.05\n    velocity_source: estimated\n    velocity_cutoff_hz: 20.0\n"
                     "    reference: trapezoid\n    trapezoid_t1: 1.0\n    trapezoid_t2: 2.5\n"
                     "    initial_target: 1.2\n")
-    sim.write_text("crane_sim:\n  ros__parameters:\n    dt: 0.002\n    control_period: 0.0\n    substeps: 2\n    seed: 7\n"
+    sim.write_text("crane_sim:\n  ros__parameters:\n    dt: 0.002\n    control_period: 0.0\n"
+                   "    substeps: 2\n    seed: 7\n"
                    "    initial: {x: 0.3, theta: 0.05}\n    crane: {l: 0.8}\n    plant: {deadband: 0.5}\n")
     sc = _scenario("--params", str(ctrl), "--sim-params", str(sim))
     assert (sc.velocity, sc.velocity_cutoff_hz, sc.reference, sc.trapezoid_t1, sc.trapezoid_t2, sc.target) == (
