@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import enum
 import math
+import signal
 import sys
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import MISSING, dataclass, fields
@@ -22,11 +23,13 @@ import rclpy
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
 from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
 from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
-from rclpy.executors import ExternalShutdownException
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.signals import SignalHandlerOptions
+from rclpy.task import Future
 
 from ftsm_crane_control.choices import as_enum
 from ftsm_crane_control.config import LIMIT_NAMES, MODEL_PREFIX, controller_config_from_params
@@ -54,6 +57,10 @@ __all__ = [
     "CONTROLLER_SPECS",
     "build_controller",
     "init_rclpy",
+    "install_stop_handlers",
+    "ignore_stop_signals",
+    "stop_requested",
+    "spin_until_stopped",
     "run_node",
 ]
 
@@ -405,13 +412,62 @@ def build_controller(values: Mapping[str, Any]) -> tuple[ControllerConfig, Contr
 
 
 def init_rclpy(args: list[str] | None, program: str) -> bool:
-    """rclpy.init, turning a bad command line (e.g. a missing --params-file) into one line on stderr."""
+    """rclpy.init without rclpy's signal handlers, turning a bad command line (e.g. a missing
+    --params-file) into one line on stderr."""
     try:
-        rclpy.init(args=args)
+        rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     except _rclpy.RCLError as exc:
         print(f"{program}: cannot start: {exc}".split(", at /")[0], file=sys.stderr)
         return False
     return True
+
+
+# Why not rclpy's own handlers: they shut the context down from the signal, so a thread still
+# publishing (the simulator's real-time loop, the bridge's serial reader) or a final diagnostic
+# fails with RCLError, and a second SIGINT (a terminal signals the whole process group of
+# `ros2 launch`, and launch signals its children again) raises KeyboardInterrupt inside
+# destroy_node. Here a signal only sets a flag; the spin loop sees it within STOP_POLL, and the
+# node is cleaned up with a valid context, whatever further signals arrive meanwhile.
+STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
+STOP_POLL = 0.1  # [s] longest an idle node waits before it looks at the flag
+_stop_signals: list[int] = []
+
+
+def _note_signal(signum: int, frame: object) -> None:
+    _stop_signals.append(signum)
+
+
+def install_stop_handlers() -> None:
+    """SIGINT and SIGTERM only ask the node to stop (see stop_requested)."""
+    for sig in STOP_SIGNALS:
+        signal.signal(sig, _note_signal)
+
+
+def ignore_stop_signals() -> None:
+    """After the cleanup: SIGINT and SIGTERM ignored until the process has exited.
+
+    Python's finalisation puts every signal it handles back to SIG_DFL (but leaves SIG_IGN), so
+    launch's second SIGINT arriving while DDS tears down would end the process with -2.
+    """
+    for sig in STOP_SIGNALS:
+        signal.signal(sig, signal.SIG_IGN)
+
+
+def stop_requested() -> bool:
+    """True once SIGINT or SIGTERM arrived; a custom spin loop must end soon after."""
+    return bool(_stop_signals)
+
+
+def spin_until_stopped(node: Node, until: Future | None = None) -> None:
+    """Spin the node until a stop signal, `until` completes, or its context is shut down."""
+    executor = SingleThreadedExecutor(context=node.context)
+    executor.add_node(node)
+    try:
+        while not _stop_signals and rclpy.ok(context=node.context) and (until is None or not until.done()):
+            executor.spin_once(timeout_sec=STOP_POLL)
+    finally:
+        executor.remove_node(node)
+        executor.shutdown(timeout_sec=0.0)
 
 
 NodeT = TypeVar("NodeT", bound=Node)
@@ -422,26 +478,31 @@ def run_node(
     make: Callable[[], NodeT],
     args: list[str] | None,
     *,
-    spin: Callable[[NodeT], None] = rclpy.spin,
+    spin: Callable[[NodeT], None] = spin_until_stopped,
     cleanup: Callable[[NodeT], None] | None = None,
 ) -> int:
-    """The Jazzy main() of every node: init, build (ValueError = refused parameters: exit 2 with
-    the reason), spin until Ctrl-C or shutdown, then `cleanup`, destroy and shut down."""
-    if not init_rclpy(args, name):
-        return 2
+    """The main() of every node: init, build (ValueError = refused parameters: exit 2 with the
+    reason), spin until SIGINT/SIGTERM or the node is done, then `cleanup` (the context still
+    valid), destroy and shut down. Exit 0 after a signal: a requested stop is a clean end."""
+    install_stop_handlers()
     try:
-        node = make()
-    except ValueError as exc:
-        rclpy.logging.get_logger(name).fatal(f"invalid parameters, not starting: {exc}")
-        rclpy.try_shutdown()
-        return 2
-    try:
-        spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
+        if not init_rclpy(args, name):
+            return 2
+        try:
+            node = make()
+        except ValueError as exc:
+            rclpy.logging.get_logger(name).fatal(f"invalid parameters, not starting: {exc}")
+            rclpy.try_shutdown()
+            return 2
+        try:
+            spin(node)
+        except (KeyboardInterrupt, ExternalShutdownException):
+            pass
+        finally:
+            if cleanup is not None:
+                cleanup(node)
+            node.destroy_node()  # type: ignore[no-untyped-call]
+            rclpy.try_shutdown()
+        return 0
     finally:
-        if cleanup is not None:
-            cleanup(node)
-        node.destroy_node()  # type: ignore[no-untyped-call]
-        rclpy.try_shutdown()
-    return 0
+        ignore_stop_signals()
