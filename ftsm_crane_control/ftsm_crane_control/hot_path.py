@@ -37,7 +37,12 @@ from rclpy.node import Node
 from rclpy.signals import SignalHandlerGuardCondition
 from rclpy.subscription import Subscription
 
+from ftsm_crane_control.ros_params import STOP_POLL, stop_requested
+
 __all__ = ["HotPathGroup", "HOT_PATH", "Waiter", "SideExecutor", "LoopStopped"]
+
+STOP_POLL_NS = int(STOP_POLL * 1e9)  # longest wait before a SIGINT/SIGTERM seen by run_node is noticed
+
 
 class LoopStopped(Exception):
     """The context was shut down, the waiter was stopped, or Ctrl-C arrived while waiting."""
@@ -82,8 +87,10 @@ class Waiter:
         Raises LoopStopped after `stop` or when the context is shut down; a pending Ctrl-C is raised
         as KeyboardInterrupt by Python once this returns.
         """
-        if self._stopped or not self._context.ok():
+        if self.stopped or not self._context.ok():
             raise LoopStopped
+        # run_node's signal handler only sets a flag (ros_params.stop_requested), seen when this returns.
+        timeout_ns = STOP_POLL_NS if timeout_ns < 0 else min(timeout_ns, STOP_POLL_NS)
         ws = self._ws
         with ExitStack() as stack:
             for h in self._handles:
@@ -96,7 +103,7 @@ class Waiter:
             ws.add_guard_condition(self._wake.handle)
             ws.add_guard_condition(self._sigint.handle)
             ws.wait(timeout_ns)
-        if self._stopped or not self._context.ok():
+        if self.stopped or not self._context.ok():
             raise LoopStopped
 
     @staticmethod
@@ -120,7 +127,7 @@ class Waiter:
 
     @property
     def stopped(self) -> bool:
-        return self._stopped
+        return self._stopped or stop_requested()
 
     def close(self) -> None:
         self.stop()

@@ -2,7 +2,7 @@
 
 The plant integrates at `dt` (RK4, `substeps` per dt) and is sampled every `control_period` T
 (0 = dt), a whole number of steps. Each step publishes sample k on joint_states (stamped
-t_k = k T) and /clock, then holds the command that answers it over [t_k, t_k + T) (zero-order
+t_k = k T) and clock, then holds the command that answers it over [t_k, t_k + T) (zero-order
 hold, the order of `simulate`):
 - realtime: the loop keeps wall-clock time (ftsm_crane_sim.realtime): sample k goes out at the
   absolute deadline t_start + k T with the latest voltage_cmd held, whether the controller has
@@ -15,11 +15,14 @@ hold, the order of `simulate`):
   is deterministic and as fast as the loop allows.
 The loop thread waits on voltage_cmd alone with a reused wait set (ftsm_crane_control.hot_path);
 services, parameters, diagnostics and the start-up check run on a second thread.
-The clock starts once `wait_for_subscribers` joint_states subscribers and a voltage_cmd publisher
-are matched (so no sample is lost to discovery), or at once with wait_for_subscribers = 0.
+The clock starts once both hold: `wait_for_subscribers` joint_states subscribers are matched
+(the controller, and a recorder if one should see sample 0) and a voltage_cmd publisher (a
+controller: without one a lockstep run cannot step and a real-time one would play an unpowered
+crane), then `start_delay` later, so no sample is lost to discovery. wait_for_subscribers = 0
+starts at once. While it waits, the log says every START_WAIT_REPORT s which condition is missing.
 
 Services: ~/reset (Trigger) puts the crane back to its initial state and restarts sim time at 0:
-/clock and the stamps jump back, as after a Gazebo world reset; call the controller's ~/reset
+the clock and the stamps jump back, as after a Gazebo world reset; call the controller's ~/reset
 too so it accepts the restarted stamps. ~/pause (SetBool) freezes the sim and its clock.
 """
 
@@ -79,6 +82,7 @@ NODE_NAME = "crane_sim"
 # published as measured positions, and 1 if that command arrived after this sample went out.
 TRACE_COLUMNS = ("t", "x", "theta", "x_dot", "theta_dot", "u", "x_measured", "theta_measured", "fresh")
 _TRACE_LIMIT = 3_600_000  # rows kept (an hour at 1 kHz); later steps are not traced
+START_WAIT_REPORT = 5.0  # [s] between "still waiting" log lines before the clock starts
 
 
 class SimMode(enum.Enum):
@@ -215,7 +219,7 @@ _NODE_TABLE: dict[str, Range | str] = {
     "start_delay": (0.0, 60.0, "wall time from the subscribers' match to the first sample, for the readers' "
                                "side of discovery to finish [s]"),
     "start_paused": "start paused (resume with ~/pause false)",
-    "publish_clock": "publish /clock with the sim time",
+    "publish_clock": "publish the sim time on clock (relative: /clock at the root, <namespace>/clock in a namespace)",
     **NODE_COMMON_TABLE,
     "trace_file": "CSV of every step (t, true state, applied command, measurements), written at exit; '' = none",
 }
@@ -305,11 +309,11 @@ class SimNode(Node):
         self._waiter = Waiter(self.context, [self._sub_u])
         self.create_timer(s.diagnostics_period, self._publish_diagnostics, clock=self._steady)
         self._live = LiveParameters(self, values, build_sim, self._apply)
+        self._wait_reported_ns = time.monotonic_ns()
         self._log.info(
             f"{s.mode.value}, sampled every {s.period * 1e3:g} ms, integrated at dt = {s.dt * 1e3:g} ms, "
             f"from x = {s.initial_x} m, theta = {s.initial_theta} rad"
-            f"{f', for {s.duration} s' if s.duration else ''}; waiting for {s.wait_for_subscribers} "
-            f"joint_states subscriber(s)")
+            f"{f', for {s.duration} s' if s.duration else ''}; {self._start_condition()}")
 
     # --- configuration -------------------------------------------------------------------------
 
@@ -401,10 +405,38 @@ class SimNode(Node):
 
     # --- starting, lockstep, real time ---------------------------------------------------------
 
+    def _start_condition(self) -> str:
+        n = self._cfg.settings.wait_for_subscribers
+        if not n:
+            return "starts at once (wait_for_subscribers 0)"
+        return (f"starts when {n} joint_states subscriber(s) and a voltage_cmd publisher (the controller) "
+                f"are matched")
+
+    def _waiting_for(self) -> str:
+        """What the start still waits for, '' when nothing."""
+        n = self._cfg.settings.wait_for_subscribers
+        if not n:
+            return ""
+        readers, writers = self._pub_js.get_subscription_count(), self._sub_u.get_publisher_count()
+        missing = []
+        if readers < n:
+            missing.append(f"joint_states subscribers {readers} of {n}")
+        if writers < 1:
+            missing.append("voltage_cmd publishers 0 of 1 (no controller)")
+        return ", ".join(missing)
+
     def _try_start(self) -> None:
         s = self._cfg.settings
-        if s.wait_for_subscribers and (self._pub_js.get_subscription_count() < s.wait_for_subscribers
-                                       or self._sub_u.get_publisher_count() < 1):
+        missing = self._waiting_for()
+        if missing:
+            self._matched_ns = None
+            now = time.monotonic_ns()
+            if now - self._wait_reported_ns >= START_WAIT_REPORT * 1e9:
+                self._wait_reported_ns = now
+                ns = self.get_namespace()
+                self._log.info(
+                    f"still waiting to start: {missing}; start ftsm_controller"
+                    f"{f' in namespace {ns}' if ns != '/' else ''}, or set wait_for_subscribers:=0 to start now")
             return
         # The writer has matched its readers; a reader may match the writer a moment later, and a
         # volatile reader drops what was written before that. Give discovery start_delay to finish.
@@ -525,7 +557,7 @@ class SimNode(Node):
             else:
                 self._reset_requested = True  # the realtime thread publishes sample 0 at its next deadline
         resp.success = True
-        resp.message = ("initial state restored, sim time restarts at 0 (/clock jumps back); "
+        resp.message = ("initial state restored, sim time restarts at 0 (clock jumps back); "
                         "reset the controller too (its ~/reset) so it accepts the new stamps")
         self._log.info(f"reset: {resp.message}")
         return resp
@@ -559,7 +591,7 @@ class SimNode(Node):
             values: dict[str, object] = {
                 "mode": self._cfg.settings.mode,
                 "state": ("finished" if self._finished else "paused" if self._paused
-                          else "running" if self._started.is_set() else "waiting for subscribers"),
+                          else "running" if self._started.is_set() else "waiting to start"),
                 "sim_time_s": t_sim,
                 "x_m": st.x,
                 "theta_rad": st.theta,
@@ -589,8 +621,8 @@ class SimNode(Node):
             self._win_sim_start = t_sim
             self._win_steps = 0
             state = values["state"]
-        if state == "waiting for subscribers":
-            level, message = Level.WARN, str(state)
+        if state == "waiting to start":
+            level, message = Level.WARN, f"waiting to start: {self._waiting_for() or 'start_delay'}"
         elif c["overruns"]:
             level, message = Level.ERROR, (f"NOT REAL TIME: {c['overruns']} samples went out a whole period or "
                                            f"more after their deadline; {state}, missed {c['missed']}")
