@@ -20,7 +20,10 @@ CONTROL_PERIOD = 0.005
 JOINT_STATES = "joint_states"  # sensor_msgs/JointState: position [m, rad], velocity [m/s, rad/s]
 VOLTAGE_CMD = "voltage_cmd"  # std_msgs/Float64 [V]
 CONTROLLER_STATE = "controller_state"  # std_msgs/Float64MultiArray, layout below
-CLOCK = "/clock"  # rosgraph_msgs/Clock from the simulator (absolute, as use_sim_time expects)
+# rosgraph_msgs/Clock from the simulator. Relative: /clock at the root namespace, /crane1/clock in
+# /crane1, so two simulated cranes (each its own time) never publish one /clock; a use_sim_time
+# node beside a namespaced simulator remaps it: --ros-args -r /clock:=/crane1/clock.
+CLOCK = "clock"
 DIAGNOSTICS = "/diagnostics"  # diagnostic_msgs/DiagnosticArray (absolute, as ROS tools expect)
 TARGET_STEP = "target/step"  # std_msgs/Float64: new step move to this cart position [m]
 TARGET_TRAPEZOID = "target/trapezoid"  # std_msgs/Float64: trapezoidal move to this position [m]
