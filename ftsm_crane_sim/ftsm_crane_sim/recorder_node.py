@@ -40,6 +40,7 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from rclpy.signals import SignalHandlerOptions
 
 from ftsm_crane_control.hot_path import HOT_PATH, LoopStopped, SideExecutor, Waiter
+from ftsm_crane_control.ros_params import ignore_stop_signals
 from ftsm_crane_sim.bag import (
     DEFAULT_TOPICS,
     BagWriter,
@@ -187,6 +188,7 @@ def main(args: list[str] | None = None) -> None:
         node.close()
         node.destroy_node()  # type: ignore[no-untyped-call]
         rclpy.try_shutdown()
+        ignore_stop_signals()  # launch's second SIGINT must not end the finalisation with -2
 
 
 if __name__ == "__main__":
