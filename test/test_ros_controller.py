@@ -88,7 +88,7 @@ def _start(start_node: Any, **params: object) -> Any:
 
 def _bad_file(tmp_path: Path, **changes: object) -> Path:
     doc = yaml.safe_load(FTSM_YAML.read_text())
-    section = doc["ftsm_controller"]["ros__parameters"]
+    section = doc["/**"]["ros__parameters"]
     for key, value in changes.items():
         if key.startswith("model."):
             section["model"][key[len("model."):]] = value

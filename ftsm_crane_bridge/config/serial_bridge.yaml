@@ -1,7 +1,7 @@
 # The serial bridge to the crane's microcontroller (docs/protocol.md). Units: SI, voltages in V.
 # Calibration defaults match the simulator's potentiometers (crane_sim.yaml sensors.*), so the
 # virtual MCU works out of the box; for a real crane run `ftsm-crane calibrate` and use its file.
-serial_bridge:
+/**:  # the node given this file, whatever its namespace or name (-r __ns:=/crane1, launch namespace:=crane1)
   ros__parameters:
     port: /dev/ttyACM0        # serial device or pyserial URL; the virtual MCU prints its pty (or --link PATH)
     baud: 921600              # 8N1; a 1 kHz loop uses 22 % of it (docs/protocol.md sec. 4)

@@ -1,27 +1,32 @@
-"""The real crane: serial bridge to its microcontroller + controller (+ recorder). Needs a full ROS 2 install.
+"""The real crane: serial bridge to its microcontroller + controller (+ recorder).
 
     ros2 launch ftsm_crane_bridge bridge_controller.launch.py port:=/dev/ttyACM0
     ros2 launch ftsm_crane_bridge bridge_controller.launch.py port:=/dev/ttyACM0 bridge_params:=calib.yaml \\
         record:=true bag:=out/crane_run1
 
+Needs the `ros2` command line (a full ROS 2 install, or the upstream CLI kit in the venv: README).
 The controller starts disabled (0 V) on hardware: enable it and start a move by hand,
     ros2 service call /ftsm_controller/enable std_srvs/srv/SetBool "{data: true}"
     ros2 topic pub --once target/step std_msgs/msg/Float64 "{data: 1.5}"
 or pass enabled:=true initial_target:=1.5 to move at the first sample.
-Arguments: see ARGUMENTS below or `ros2 launch ftsm_crane_bridge bridge_controller.launch.py --show-args`.
+Arguments: see ARGUMENTS below or `ros2 launch ftsm_crane_bridge bridge_controller.launch.py --show-args`;
+an argument left at '' keeps the parameter file's value. Parameter files follow the node as in
+sim_controller.launch.py; one that cannot be read stops the launch before any node starts.
 """
 
 from __future__ import annotations
 
-import math
 import os
 from typing import Any
 
 from ament_index_python.packages import get_package_share_directory
 from launch import LaunchContext, LaunchDescription
-from launch.actions import DeclareLaunchArgument, OpaqueFunction
+from launch.actions import DeclareLaunchArgument, EmitEvent, OpaqueFunction, RegisterEventHandler
+from launch.event_handlers import OnProcessExit
+from launch.events import Shutdown
 from launch_ros.actions import Node
 
+from ftsm_crane_control.launch_support import choice, flag, fully_qualified, node_parameters, number, parameter_file
 from ftsm_crane_sim.rsp import robot_state_publisher
 from ftsm_crane_sim.urdf import urdf_from_controller_file
 
@@ -39,9 +44,9 @@ ARGUMENTS = (
     ("bridge_params", "", "serial bridge parameter file (calibration); default: the shipped serial_bridge.yaml"),
     ("port", "", "serial device or pyserial URL; '' = the one in the bridge parameter file"),
     ("namespace", "", "namespace of every node, e.g. crane1 (topics are relative)"),
-    ("enabled", "false", "start the controller enabled (otherwise 0 V until ~/enable)"),
-    ("initial_target", ".nan", "cart target of a move started at the first sample [m]; .nan = hold"),
-    ("reference", "step", "profile of that move: step | trapezoid"),
+    ("enabled", "", "true: start the controller enabled (otherwise 0 V until ~/enable); '' = the file's (false)"),
+    ("initial_target", "", "cart target of a move started at the first sample [m]; .nan = hold; '' = the file's"),
+    ("reference", "", "profile of that move: step | trapezoid; '' = the file's"),
     ("record", "false", "also run crane_recorder (a rosbag2 MCAP bag of the crane topics)"),
     ("bag", "", "bag directory for the recorder; '' = crane_<timestamp>"),
     ("rsp", "false", "also run robot_state_publisher with the crane's URDF (for RViz/Foxglove), if installed"),
@@ -52,42 +57,42 @@ def _config(package: str, name: str) -> str:
     return os.path.join(get_package_share_directory(package), "config", name)
 
 
-def _flag(name: str, text: str) -> bool:
-    value = text.strip().lower()
-    if value not in ("true", "false"):
-        raise ValueError(f"launch argument {name} must be true or false, got {text!r}")
-    return value == "true"
-
-
 def _nodes(context: LaunchContext, *args: Any, **kwargs: Any) -> list[Any]:
     arg = {name: context.launch_configurations[name] for name, _, _ in ARGUMENTS}
-    if arg["controller"] not in CONTROLLER_FILES:
-        raise ValueError(f"controller must be one of {', '.join(CONTROLLER_FILES)}, got {arg['controller']!r}")
-    controller_params = arg["controller_params"] or _config(*CONTROLLER_FILES[arg["controller"]])
-    bridge_params = arg["bridge_params"] or _config(*BRIDGE_FILE)
-    try:
-        target = float(arg["initial_target"])
-    except ValueError:
-        raise ValueError(f"launch argument initial_target must be a number, got {arg['initial_target']!r}") from None
-    bridge_overrides: dict[str, Any] = {"port": arg["port"]} if arg["port"] else {}
-    controller_overrides: dict[str, Any] = {
-        "enabled": _flag("enabled", arg["enabled"]),
-        "initial_target": target if math.isfinite(target) else math.nan,
-        "reference": arg["reference"],
-    }
+    ns = arg["namespace"]
+    controller = choice("controller", arg["controller"], tuple(CONTROLLER_FILES))
+    record = flag("record", arg["record"])
+
+    ctrl_fqn = fully_qualified(ns, "ftsm_controller")
+    ctrl_file = arg["controller_params"] or _config(*CONTROLLER_FILES[controller])
+    ctrl = node_parameters(ctrl_file, ctrl_fqn, "controller_params" if arg["controller_params"] else "controller")
+    bridge_fqn = fully_qualified(ns, "serial_bridge")
+    bridge = node_parameters(arg["bridge_params"] or _config(*BRIDGE_FILE), bridge_fqn, "bridge_params")
+    if arg["port"]:
+        bridge["port"] = arg["port"]
+    if arg["enabled"]:
+        ctrl["enabled"] = flag("enabled", arg["enabled"])
+    if arg["initial_target"]:
+        ctrl["initial_target"] = number("initial_target", arg["initial_target"])
+    if arg["reference"]:
+        ctrl["reference"] = choice("reference", arg["reference"], ("step", "trapezoid"))
+
     nodes = [
-        Node(package="ftsm_crane_bridge", executable="serial_bridge", name="serial_bridge",
-             namespace=arg["namespace"], parameters=[bridge_params, bridge_overrides], output="screen"),
+        Node(package="ftsm_crane_bridge", executable="serial_bridge", name="serial_bridge", namespace=ns,
+             parameters=[parameter_file(bridge, bridge_fqn)], output="screen"),
         Node(package="ftsm_crane_control", executable="ftsm_controller", name="ftsm_controller",
-             namespace=arg["namespace"], parameters=[controller_params, controller_overrides], output="screen"),
+             namespace=ns, parameters=[parameter_file(ctrl, ctrl_fqn)], output="screen"),
     ]
-    if _flag("record", arg["record"]):
+    if record:
         nodes.append(Node(package="ftsm_crane_sim", executable="crane_recorder", name="crane_recorder",
-                          namespace=arg["namespace"], parameters=[{"bag": arg["bag"]}], output="screen"))
-    if _flag("rsp", arg["rsp"]):
-        nodes += robot_state_publisher(namespace=arg["namespace"],
-                                       robot_description=urdf_from_controller_file(controller_params))
-    return nodes
+                          namespace=ns, parameters=[parameter_file({"bag": arg["bag"]}, "crane_recorder")],
+                          output="screen"))
+    extra: list[Any] = []
+    if flag("rsp", arg["rsp"]):
+        extra = robot_state_publisher(namespace=ns, robot_description=urdf_from_controller_file(ctrl_file))
+    # A node that ends (e.g. refusing its parameters with exit 2) takes the others down with it.
+    return nodes + extra + [RegisterEventHandler(OnProcessExit(target_action=node, on_exit=[
+        EmitEvent(event=Shutdown(reason=f"{node.node_executable} ended"))])) for node in nodes]
 
 
 def generate_launch_description() -> LaunchDescription:

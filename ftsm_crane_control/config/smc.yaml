@@ -1,5 +1,5 @@
 # SMC controller with the paper's Table 2 gains (Singh & Ha). Units: SI, voltages in V.
-ftsm_controller:
+/**:  # the node given this file, whatever its namespace or name (-r __ns:=/crane1, launch namespace:=crane1)
   ros__parameters:
     law: smc             # ftsm | tsm | smc
     switching: sgn       # sgn (paper) | sat (boundary layer of width phi)

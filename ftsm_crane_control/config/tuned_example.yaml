@@ -4,7 +4,7 @@
 # Tuning run: step 0 -> 1.5 m, 10 s at 0.001 s. Fitness (ITSE + penalties): start 0.750083, tuned 0.427256.
 # Voltage limit 9 V.
 # Chattering weight 0.0001 per volt of total variation of u.
-ftsm_controller:
+/**:  # the node given this file, whatever its namespace or name (-r __ns:=/crane1, launch namespace:=crane1)
   ros__parameters:
     law: ftsm
     alpha1: 0.1987135037101266

@@ -1,5 +1,5 @@
 # The simulated crane. Defaults reproduce the paper's simulation: ideal sensors, no friction.
-crane_sim:
+/**:  # the node given this file, whatever its namespace or name (-r __ns:=/crane1, launch namespace:=crane1)
   ros__parameters:
     crane:                  # the plant; may differ from the controller's model (robustness cases)
       mp: 2.24              # payload [kg]
@@ -52,7 +52,7 @@ crane_sim:
     wait_for_subscribers: 1 # the clock starts when this many joint_states subscribers are matched
     start_delay: 0.25       # then wait this long [s], so late-matching readers miss no sample
     start_paused: false     # resume with `ros2 service call ~/pause std_srvs/srv/SetBool "{data: false}"`
-    publish_clock: true     # /clock with the sim time (for use_sim_time)
+    publish_clock: true     # sim time on clock: /clock at the root, /crane1/clock in /crane1 (use_sim_time)
     cart_joint: cart
     swing_joint: swing
     qos_reliability: reliable  # reliable | best_effort (joint_states, voltage_cmd)

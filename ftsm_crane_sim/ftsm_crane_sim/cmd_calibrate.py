@@ -137,14 +137,16 @@ def calibrate(readings: dict[str, tuple[list[float], list[float]]], *, max_rms: 
 def bridge_yaml(fits: list[JointFit], base: dict[str, Any] | None = None, node: str = BRIDGE_NODE) -> dict[str, Any]:
     """The parameter file's content: `base` (if any) with the calibration keys replaced."""
     doc: dict[str, Any] = dict(base) if base else {}
-    section = doc.get(node) if base else None
+    # The node's section, under its name or the `/**` wildcard the shipped file uses (it follows the node).
+    key = next((k for k in (node, f"/{node}", "/**", "**") if k in doc), node)
+    section = doc.get(key) if base else None
     if base is not None and not (isinstance(section, dict) and isinstance(section.get("ros__parameters"), dict)):
-        raise ValueError(f"the base parameter file has no '{node}: ros__parameters:' section")
+        raise ValueError(f"the base parameter file has no '{node}: ros__parameters:' section (nor a '/**:' one)")
     params: dict[str, Any] = dict(section["ros__parameters"]) if isinstance(section, dict) else {}
     for f in fits:
         params[f"{f.joint}_gain"] = round(f.fit.gain, 6)
         params[f"{f.joint}_offset"] = round(f.fit.offset, 4)
-    doc[node] = {"ros__parameters": params}
+    doc[key] = {"ros__parameters": params}
     return doc
 
 

@@ -1,16 +1,19 @@
-"""Simulated crane + controller (+ recorder), with the shipped parameter files. Needs a full ROS 2 install.
+"""Simulated crane + controller (+ recorder), with the shipped parameter files.
 
     ros2 launch ftsm_crane_sim sim_controller.launch.py
-    ros2 launch ftsm_crane_sim sim_controller.launch.py controller:=tsm namespace:=crane1 \\
+    ros2 launch ftsm_crane_sim sim_controller.launch.py controller:=smc namespace:=crane1 \\
         enabled:=true initial_target:=1.5 mode:=lockstep duration:=10 record:=true bag:=out/run1
 
-`ftsm-crane demo` runs the same three nodes without `launch` (which is not on PyPI).
-Arguments: see ARGUMENTS below or `ros2 launch ftsm_crane_sim sim_controller.launch.py --show-args`.
+Needs the `ros2` command line (a full ROS 2 install, or the upstream CLI kit in the venv: README).
+`ftsm-crane demo` runs the same three nodes without `launch`.
+Arguments: see ARGUMENTS below or `ros2 launch ftsm_crane_sim sim_controller.launch.py --show-args`;
+an argument left at '' keeps the parameter file's value. A parameter file's section keyed
+`/**:`, by the node's name or by its full name applies, whatever the namespace. A file that
+cannot be read or has no section for the node stops the launch before any node starts.
 """
 
 from __future__ import annotations
 
-import math
 import os
 from typing import Any
 
@@ -21,6 +24,7 @@ from launch.event_handlers import OnProcessExit
 from launch.events import Shutdown
 from launch_ros.actions import Node
 
+from ftsm_crane_control.launch_support import choice, flag, fully_qualified, node_parameters, number, parameter_file
 from ftsm_crane_sim.rsp import robot_state_publisher
 from ftsm_crane_sim.urdf import urdf_from_files
 
@@ -40,11 +44,11 @@ ARGUMENTS = (
     ("controller_params", "", "controller parameter file (ROS 2 YAML); overrides `controller`"),
     ("sim_params", "", "simulator parameter file; default: the shipped crane_sim.yaml"),
     ("namespace", "", "namespace of every node, e.g. crane1 (topics are relative)"),
-    ("mode", "realtime", "simulator: realtime (1 kHz wall clock) | lockstep (one step per command)"),
-    ("duration", "0.0", "simulated time after which the simulator stops [s]; 0 = run until stopped"),
-    ("enabled", "false", "start the controller enabled (otherwise 0 V until ~/enable)"),
-    ("initial_target", ".nan", "cart target of a move started at the first state [m]; .nan = hold"),
-    ("reference", "step", "profile of that move: step | trapezoid"),
+    ("mode", "", "simulator: realtime (1 kHz wall clock) | lockstep (one step per command); '' = the file's"),
+    ("duration", "", "simulated time after which the simulator stops [s]; 0 = run until stopped; '' = the file's"),
+    ("enabled", "", "true: start the controller enabled (otherwise 0 V until ~/enable); '' = the file's (false)"),
+    ("initial_target", "", "cart target of a move started at the first state [m]; .nan = hold; '' = the file's"),
+    ("reference", "", "profile of that move: step | trapezoid; '' = the file's"),
     ("record", "false", "also run crane_recorder (a rosbag2 MCAP bag of the crane topics)"),
     ("bag", "", "bag directory for the recorder; '' = crane_<timestamp>"),
     ("rsp", "false", "also run robot_state_publisher with the crane's URDF (for RViz/Foxglove), if installed"),
@@ -55,59 +59,51 @@ def _config(package: str, name: str) -> str:
     return os.path.join(get_package_share_directory(package), "config", name)
 
 
-def _flag(name: str, text: str) -> bool:
-    value = text.strip().lower()
-    if value not in ("true", "false"):
-        raise ValueError(f"launch argument {name} must be true or false, got {text!r}")
-    return value == "true"
-
-
-def _number(name: str, text: str) -> float:
-    try:
-        return float(text)
-    except ValueError:
-        raise ValueError(f"launch argument {name} must be a number, got {text!r}") from None
-
-
 def _nodes(context: LaunchContext, *args: Any, **kwargs: Any) -> list[Any]:
     arg = {name: context.launch_configurations[name] for name, _, _ in ARGUMENTS}
-    if arg["controller"] not in CONTROLLER_FILES:
-        raise ValueError(f"controller must be one of {', '.join(CONTROLLER_FILES)}, got {arg['controller']!r}")
-    if arg["mode"] not in ("realtime", "lockstep"):
-        raise ValueError(f"mode must be realtime or lockstep, got {arg['mode']!r}")
-    controller_params = arg["controller_params"] or _config(*CONTROLLER_FILES[arg["controller"]])
-    sim_params = arg["sim_params"] or _config(*SIM_FILE)
-    record = _flag("record", arg["record"])
-    target = _number("initial_target", arg["initial_target"])
+    ns = arg["namespace"]
+    controller = choice("controller", arg["controller"], tuple(CONTROLLER_FILES))
+    record = flag("record", arg["record"])
 
-    controller_overrides: dict[str, Any] = {
-        "enabled": _flag("enabled", arg["enabled"]),
-        "initial_target": target if math.isfinite(target) else math.nan,
-        "reference": arg["reference"],
-    }
-    if arg["mode"] == "lockstep":
-        controller_overrides["state_timeout"] = LOCKSTEP_STATE_TIMEOUT
-    sim_overrides: dict[str, Any] = {"mode": arg["mode"], "duration": _number("duration", arg["duration"])}
-    if record:
-        sim_overrides["wait_for_subscribers"] = 2  # the controller and the recorder see sample 0
+    ctrl_fqn = fully_qualified(ns, "ftsm_controller")
+    ctrl_file = arg["controller_params"] or _config(*CONTROLLER_FILES[controller])
+    ctrl = node_parameters(ctrl_file, ctrl_fqn, "controller_params" if arg["controller_params"] else "controller")
+    sim_fqn = fully_qualified(ns, "crane_sim")
+    sim_file = arg["sim_params"] or _config(*SIM_FILE)
+    sim = node_parameters(sim_file, sim_fqn, "sim_params")
+    if arg["enabled"]:
+        ctrl["enabled"] = flag("enabled", arg["enabled"])
+    if arg["initial_target"]:
+        ctrl["initial_target"] = number("initial_target", arg["initial_target"])
+    if arg["reference"]:
+        ctrl["reference"] = choice("reference", arg["reference"], ("step", "trapezoid"))
+    if arg["mode"]:
+        sim["mode"] = choice("mode", arg["mode"], ("realtime", "lockstep"))
+    if arg["duration"]:
+        sim["duration"] = number("duration", arg["duration"])
+    if sim.get("mode") == "lockstep":
+        ctrl["state_timeout"] = max(float(ctrl.get("state_timeout", 0.0)), LOCKSTEP_STATE_TIMEOUT)
+    if record and int(sim.get("wait_for_subscribers", 1)) > 0:
+        sim["wait_for_subscribers"] = int(sim.get("wait_for_subscribers", 1)) + 1  # the recorder sees sample 0
 
-    sim = Node(package="ftsm_crane_sim", executable="crane_sim", name="crane_sim", namespace=arg["namespace"],
-               parameters=[sim_params, sim_overrides], output="screen")
-    actions: list[Any] = [
-        sim,
+    nodes = [
+        Node(package="ftsm_crane_sim", executable="crane_sim", name="crane_sim", namespace=ns,
+             parameters=[parameter_file(sim, sim_fqn)], output="screen"),
         Node(package="ftsm_crane_control", executable="ftsm_controller", name="ftsm_controller",
-             namespace=arg["namespace"], parameters=[controller_params, controller_overrides], output="screen"),
-        # A run with a duration ends when the simulator does: the others get SIGINT (the bag is closed).
-        RegisterEventHandler(OnProcessExit(target_action=sim, on_exit=[
-            EmitEvent(event=Shutdown(reason="crane_sim finished"))])),
+             namespace=ns, parameters=[parameter_file(ctrl, ctrl_fqn)], output="screen"),
     ]
     if record:
-        actions.append(Node(package="ftsm_crane_sim", executable="crane_recorder", name="crane_recorder",
-                            namespace=arg["namespace"], parameters=[{"bag": arg["bag"]}], output="screen"))
-    if _flag("rsp", arg["rsp"]):
-        actions += robot_state_publisher(namespace=arg["namespace"], use_sim_time=True,
-                                         robot_description=urdf_from_files(sim_params, controller_params))
-    return actions
+        nodes.append(Node(package="ftsm_crane_sim", executable="crane_recorder", name="crane_recorder",
+                          namespace=ns, parameters=[parameter_file({"bag": arg["bag"]}, "crane_recorder")],
+                          output="screen"))
+    extra: list[Any] = []
+    if flag("rsp", arg["rsp"]):  # on sim time: the simulator's joint_states carry its clock's time
+        extra = robot_state_publisher(namespace=ns, use_sim_time=True,
+                                      robot_description=urdf_from_files(sim_file, ctrl_file))
+    # One crane: when any node ends (the simulator after `duration`, or a node refusing its
+    # parameters with exit 2) the others get SIGINT, so the bag is closed and nothing waits forever.
+    return nodes + extra + [RegisterEventHandler(OnProcessExit(target_action=node, on_exit=[
+        EmitEvent(event=Shutdown(reason=f"{node.node_executable} ended"))])) for node in nodes]
 
 
 def generate_launch_description() -> LaunchDescription:
