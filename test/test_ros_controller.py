@@ -15,7 +15,7 @@ import yaml
 from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray
 from rcl_interfaces.msg import Parameter as ParameterMsg
-from rcl_interfaces.srv import GetParameters, SetParametersAtomically
+from rcl_interfaces.srv import GetParameters, SetParameters, SetParametersAtomically
 from rclpy.parameter import Parameter
 from rclpy.qos import QoSProfile
 from sensor_msgs.msg import JointState
@@ -161,6 +161,40 @@ def test_runtime_parameter_changes_are_validated_and_take_effect(start_node: Any
         {**load_ros_params(FTSM_YAML), "law": "smc", "k1": 4.2, "k2": 2.9, "alpha1": 1.45, "alpha2": 0.05}))
     row = loop.send(0.003, 0.01, 0.02, 0.1, 0.05)
     assert row[COL["u"]] == pytest.approx(smc.compute(0.01, 0.02, 0.1, 0.05, 1.5).u, rel=1e-12)
+
+
+def _set_one(probe: Any, name: str, value: Any) -> Any:
+    """`ros2 param set`: one parameter per request, not atomic."""
+    req = SetParameters.Request()
+    req.parameters = [Parameter(name, value=value).to_parameter_msg()]
+    return probe.call(SetParameters, f"{NODE}/set_parameters", req).results[0]
+
+
+@pytest.mark.timeout(60)
+def test_a_law_switch_must_bring_the_new_laws_gains(start_node: Any, probe: Any) -> None:
+    ctrl = _start(start_node, enabled=True, initial_target=1.5)
+    loop = Loop(probe, ctrl)
+    ftsm = _law()
+    state = (0.01, 0.02, 0.1, 0.05)
+    # law alone (`ros2 param set /ftsm_controller law smc`): SMC would run on FTSM's Table 1 gains
+    result = _set_one(probe, "law", "smc")
+    assert not result.successful and "set law together with alpha1, alpha2, k1, k2" in result.reason, result
+    assert _get(probe, "law") == "ftsm"
+    row = loop.send(0.0, *state)
+    assert row[COL["u"]] == pytest.approx(ftsm.compute(*state, 1.5).u, rel=1e-12)
+    # atomically, but without every gain the new law reads
+    result = _set(probe, law="tsm", beta1=0.7, beta2=0.03, k1=9.5, k2=4.4)
+    assert not result.successful and "q1, p1, q2, p2" in result.reason, result
+    assert _get(probe, "law") == "ftsm" and _get(probe, "k1") == 6.8
+    # law with all its gains, from smc.yaml, in one request: SMC with Table 2 gains
+    smc_file = load_ros_params(config_path("ftsm_crane_control", "smc.yaml"))
+    gains = {k: smc_file[k] for k in ("law", "alpha1", "alpha2", "k1", "k2")}
+    assert _set(probe, **gains).successful
+    smc = SlidingModeController(controller_config_from_params({**load_ros_params(FTSM_YAML), **gains}))
+    row = loop.send(0.001, *state)
+    assert row[COL["u"]] == pytest.approx(smc.compute(*state, 1.5).u, rel=1e-12)
+    assert row[COL["u"]] != pytest.approx(ftsm.compute(*state, 1.5).u, rel=1e-3)
+    assert _set_one(probe, "eta", 0.6).successful  # other changes still go one by one
 
 
 @pytest.mark.timeout(60)

@@ -21,12 +21,14 @@ import math
 import sys
 import threading
 import time
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from typing import Any
 
 from diagnostic_msgs.msg import DiagnosticArray
+from rcl_interfaces.msg import SetParametersResult
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
+from rclpy.parameter import Parameter
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64, Float64MultiArray, MultiArrayDimension
 from std_srvs.srv import SetBool, Trigger
@@ -35,7 +37,7 @@ from ftsm_crane_control import interface as itf
 from ftsm_crane_control.diagnostics import LatencyHistogram, Level, make_array, make_status
 from ftsm_crane_control.estimation import VelocityEstimator, VelocitySource
 from ftsm_crane_control.hot_path import HOT_PATH, LoopStopped, SideExecutor, Waiter
-from ftsm_crane_control.law import ControllerConfig, Guard, SlidingModeController
+from ftsm_crane_control.law import ControllerConfig, Guard, Law, SlidingModeController
 from ftsm_crane_control.reference import Reference, ReferenceKind, StepReference, make_reference
 from ftsm_crane_control.ros_params import (
     CONTROLLER_SPECS,
@@ -52,6 +54,14 @@ from ftsm_crane_control.ros_params import (
 __all__ = ["ControllerNode", "main"]
 
 NODE_NAME = "ftsm_controller"
+# The gains each law reads besides the reaching law all three share (eta, K, switching, phi). A
+# run-time change of `law` must set them in the same atomic request: each law's gains are tuned
+# for it (Tables 1 and 2), so the new law must never run on the old law's values.
+LAW_GAINS: Mapping[Law, tuple[str, ...]] = {
+    Law.FTSM: ("alpha1", "alpha2", "beta1", "beta2", "q1", "p1", "q2", "p2", "k1", "k2"),
+    Law.TSM: ("beta1", "beta2", "q1", "p1", "q2", "p2", "k1", "k2"),
+    Law.SMC: ("alpha1", "alpha2", "k1", "k2"),
+}
 _HOLD = "hold"  # pending move: hold the position of the next state
 _LOG_THROTTLE = 1.0  # [s] between repeated warnings
 
@@ -111,6 +121,7 @@ class ControllerNode(Node):
                                                 size=len(itf.CONTROLLER_STATE_LAYOUT),
                                                 stride=len(itf.CONTROLLER_STATE_LAYOUT))]
         self._live = LiveParameters(self, values, build_controller, self._apply)
+        self.add_on_set_parameters_callback(self._check_law_change)  # runs before LiveParameters' check
         g = config.gains
         self._log.info(
             f"{g.law.value} law, {g.switching.value} switching, u_max {config.u_max} V, "
@@ -133,6 +144,24 @@ class ControllerNode(Node):
                 settings.dt, settings.velocity_cutoff_hz, settings.velocity_source):
             self._est_x, self._est_th = self._make_estimators(settings)
         self._log.info("parameters changed; controller rebuilt")
+
+    def _check_law_change(self, params: list[Parameter]) -> SetParametersResult:
+        """Refuse a new `law` unless the same request sets every gain it reads (LAW_GAINS)."""
+        given = {p.name: p.value for p in params}
+        current = self._cfg.gains.law
+        if "law" not in given or given["law"] == current.value:
+            return SetParametersResult(successful=True)
+        try:
+            new = Law(given["law"])
+        except ValueError:
+            return SetParametersResult(successful=True)  # LiveParameters refuses it with the valid names
+        missing = [g for g in LAW_GAINS[new] if g not in given]
+        if not missing:
+            return SetParametersResult(successful=True)
+        return SetParametersResult(successful=False, reason=(
+            f"law {current.value} -> {new.value} refused: the gains in effect are tuned for {current.value}; "
+            f"set law together with {', '.join(missing)} in one atomic request "
+            f"(service ~/set_parameters_atomically), or restart with the {new.value} parameter file"))
 
     def _describe_pending(self) -> str:
         p = self._pending
