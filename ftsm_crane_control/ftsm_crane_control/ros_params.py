@@ -12,6 +12,7 @@ configuration and refuses it with the ValueError text, keeping the old value.
 from __future__ import annotations
 
 import enum
+import faulthandler
 import math
 import signal
 import sys
@@ -430,6 +431,10 @@ def init_rclpy(args: list[str] | None, program: str) -> bool:
 # node is cleaned up with a valid context, whatever further signals arrive meanwhile.
 STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
 STOP_POLL = 0.1  # [s] longest an idle node waits before it looks at the flag
+# [s] from the end of the spin to the end of the process. ros2 launch escalates to SIGTERM 5 s after
+# its SIGINT; a teardown stuck in the middleware (seen once under heavy load) is ended here with
+# the Python stacks on stderr and exit code 1, instead of being killed silently 10 s later.
+STOP_DEADLINE = 4.5
 _stop_signals: list[int] = []
 
 
@@ -499,6 +504,8 @@ def run_node(
         except (KeyboardInterrupt, ExternalShutdownException):
             pass
         finally:
+            # faulthandler's watchdog is a C thread: it fires even if the main thread is stuck holding the GIL.
+            faulthandler.dump_traceback_later(STOP_DEADLINE, exit=True)
             if cleanup is not None:
                 cleanup(node)
             node.destroy_node()  # type: ignore[no-untyped-call]
