@@ -3,7 +3,10 @@
 #   ./dev.sh demo    the main job on the simulator
 #   ./dev.sh test    lint, type checks and every test
 #   ./dev.sh bench   the benchmarks (timing figures; never run as tests)
-#   ./dev.sh setup   only (re)create .venv from requirements.txt
+#   ./dev.sh setup   only (re)create .venv from requirements.txt (+ the upstream ros2 CLI, see below)
+# The upstream ROS 2 command line (ros2 run/launch/param/topic/service/...) goes into .venv too when
+# its kit is beside the clone (../shared/ros2-cli/install.sh, or $FTSM_ROS2_CLI_KIT); the tests
+# marked ros_cli use it, or a `ros2` already on PATH (a full ROS 2 install), and skip otherwise.
 set -euo pipefail
 cd "$(dirname "${BASH_SOURCE[0]}")"
 ROOT=$PWD
@@ -26,23 +29,34 @@ setup() {
     cp requirements.txt "$stamp"
 }
 
+setup_ros2_cli() {
+    local kit=${FTSM_ROS2_CLI_KIT:-$ROOT/../shared/ros2-cli/install.sh} stamp=$VENV/.ros2-cli
+    [[ -f $kit ]] || return 0
+    [[ -f $stamp ]] && cmp -s requirements.txt "$stamp" && return 0
+    echo "== installing the upstream ros2 command line into $VENV from $kit" >&2
+    bash "$kit" "$VENV" >&2
+    cp requirements.txt "$stamp"
+}
+
 ros_env() {
     # Keep DDS traffic on this machine and away from other runs: one domain per invocation.
     export ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST
     export RMW_IMPLEMENTATION=${RMW_IMPLEMENTATION:-rmw_fastrtps_cpp}
     export ROS_DOMAIN_ID=${ROS_DOMAIN_ID:-$(( ($$ % 100) + 1 ))}
     export PATH=$VENV/bin:$PATH
+    # The message packages from PyPI live in the venv's ament index (ros2 interface show std_msgs/msg/Float64).
+    export AMENT_PREFIX_PATH=$VENV${AMENT_PREFIX_PATH:+:$AMENT_PREFIX_PATH}
 }
 
 cmd=${1:-help}
 shift || true
 case $cmd in
-    setup) setup ;;
+    setup) setup; setup_ros2_cli ;;
     demo)
         setup; ros_env
         exec "$VENV/bin/ftsm-crane" demo "$@" ;;
     test)
-        setup; ros_env
+        setup; setup_ros2_cli; ros_env
         "$VENV/bin/ruff" check .
         "$VENV/bin/mypy"
         set +e

@@ -8,6 +8,11 @@
   SIGINT, then SIGKILL after a grace period. `NodeProcess.output` gives its log for assertion messages.
 - `probe`: an rclpy node in this process on the same domain, with helpers to spin until a
   condition holds, collect messages and call services.
+- `colcon_install`: one `colcon build` of the three packages per session (a temp dir), and
+  `installed_env`: the environment after `source install/setup.bash`, with the venv in
+  AMENT_PREFIX_PATH (its message packages) and on PATH, on this test's domain.
+- `ros2_cli`: the upstream `ros2` command (installed into .venv by ./dev.sh setup, or on PATH from
+  a full ROS 2 install); the test is skipped, with the reason, when there is none.
 """
 
 from __future__ import annotations
@@ -15,6 +20,7 @@ from __future__ import annotations
 import itertools
 import math
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -220,3 +226,47 @@ def probe(ros_env: dict[str, str]) -> Iterator[Probe]:
         executor.shutdown()
         node.destroy_node()
         rclpy.try_shutdown(context=context)
+
+
+REPO = Path(__file__).resolve().parents[1]
+PACKAGES = ("ftsm_crane_control", "ftsm_crane_sim", "ftsm_crane_bridge")
+
+
+@pytest.fixture(scope="session")
+def colcon_install(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """`colcon build` of the three packages (copies, isolated install) into a temp dir; its install/."""
+    tmp = tmp_path_factory.mktemp("colcon")
+    env = dict(os.environ, PATH=f"{BIN}{os.pathsep}{os.environ.get('PATH', '')}")
+    proc = subprocess.run(
+        [str(BIN / "colcon"), "--log-base", str(tmp / "log"), "build", "--base-paths", str(REPO),
+         "--build-base", str(tmp / "build"), "--install-base", str(tmp / "install"),
+         "--packages-select", *PACKAGES],
+        cwd=tmp, env=env, capture_output=True, text=True, timeout=240)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    assert "3 packages finished" in proc.stdout, proc.stdout
+    return tmp / "install"
+
+
+@pytest.fixture
+def installed_env(colcon_install: Path, ros_env: dict[str, str]) -> dict[str, str]:
+    """The environment after `source install/setup.bash` (+ the venv), on this test's DDS domain."""
+    base = dict(ros_env)
+    base["PATH"] = f"{BIN}{os.pathsep}{base.get('PATH', '')}"
+    venv = str(BIN.parent)
+    base["AMENT_PREFIX_PATH"] = venv + (os.pathsep + base["AMENT_PREFIX_PATH"] if base.get("AMENT_PREFIX_PATH") else "")
+    out = subprocess.run(["bash", "-c", f"source {colcon_install / 'setup.bash'} && env -0"], env=base,
+                         capture_output=True, check=True, timeout=60).stdout
+    return dict(item.split("=", 1) for item in out.decode().split("\0") if "=" in item)
+
+
+@pytest.fixture(scope="session")
+def ros2_cli() -> str:
+    """Path of the upstream `ros2` command with `launch` (the venv's first, then PATH)."""
+    found = shutil.which("ros2", path=f"{BIN}{os.pathsep}{os.environ.get('PATH', '')}")
+    if found is None:
+        pytest.skip("no `ros2` command line: ./dev.sh setup installs it from ../shared/ros2-cli/install.sh "
+                    "when that kit is beside the clone; or source a full ROS 2 Jazzy install")
+    probe = subprocess.run([found, "launch", "--help"], capture_output=True, text=True, timeout=120)
+    if probe.returncode != 0:
+        pytest.skip(f"`{found} launch` is not available: {(probe.stderr or probe.stdout).strip()[-300:]}")
+    return found

@@ -2,8 +2,8 @@
 
 One build (colcon from PyPI, default isolated install, copies not symlinks) into a temporary
 directory; the nodes are then started with the environment `install/setup.bash` sets, nothing else.
-The launch files cannot run here (`launch` is not on PyPI): they are parsed, and every executable
-and parameter file they name must exist in the installed layout.
+Here the launch files are parsed, and every executable and parameter file they name must exist in
+the installed layout; test_ros_cli.py runs them with the upstream `ros2 launch`.
 """
 
 from __future__ import annotations
@@ -42,26 +42,9 @@ def console_scripts(package: str) -> list[str]:
     raise AssertionError(f"{package}/setup.py declares no console_scripts")
 
 
-@pytest.fixture(scope="module")
-def install(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    tmp = tmp_path_factory.mktemp("colcon")
-    env = dict(os.environ, PATH=f"{VENV_BIN}{os.pathsep}{os.environ.get('PATH', '')}")
-    proc = subprocess.run(
-        [str(VENV_BIN / "colcon"), "--log-base", str(tmp / "log"), "build", "--base-paths", str(REPO),
-         "--build-base", str(tmp / "build"), "--install-base", str(tmp / "install"),
-         "--packages-select", *PACKAGES],
-        cwd=tmp, env=env, capture_output=True, text=True, timeout=240)
-    assert proc.returncode == 0, proc.stdout + proc.stderr
-    assert "3 packages finished" in proc.stdout, proc.stdout
-    return tmp / "install"
-
-
 @pytest.fixture
-def installed_env(install: Path, ros_env: dict[str, str]) -> dict[str, str]:
-    """The environment after `source install/setup.bash`, on this test's DDS domain."""
-    out = subprocess.run(["bash", "-c", f"source {install / 'setup.bash'} && env -0"], env=ros_env,
-                         capture_output=True, check=True, timeout=60).stdout
-    return dict(item.split("=", 1) for item in out.decode().split("\0") if "=" in item)
+def install(colcon_install: Path) -> Path:
+    return colcon_install  # one build per session (conftest), shared with test_ros_cli.py
 
 
 @pytest.mark.timeout(300)
