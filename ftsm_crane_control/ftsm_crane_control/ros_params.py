@@ -14,6 +14,7 @@ from __future__ import annotations
 import enum
 import faulthandler
 import math
+import os
 import signal
 import sys
 from collections.abc import Callable, Mapping, Sequence
@@ -431,10 +432,9 @@ def init_rclpy(args: list[str] | None, program: str) -> bool:
 # node is cleaned up with a valid context, whatever further signals arrive meanwhile.
 STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
 STOP_POLL = 0.1  # [s] longest an idle node waits before it looks at the flag
-# [s] from the end of the spin to the end of the process. ros2 launch escalates to SIGTERM 5 s after
-# its SIGINT; a teardown stuck in the middleware (seen once under heavy load) is ended here with
-# the Python stacks on stderr and exit code 1, instead of being killed silently 10 s later.
-STOP_DEADLINE = 4.5
+# [s] from the end of the spin to the end of the process: a cleanup that hangs is ended with the
+# Python stacks on stderr and exit code 1, before ros2 launch's SIGKILL (15 s after its SIGINT).
+STOP_DEADLINE = 12.0
 _stop_signals: list[int] = []
 
 
@@ -488,28 +488,44 @@ def run_node(
 ) -> int:
     """The main() of every node: init, build (ValueError = refused parameters: exit 2 with the
     reason), spin until SIGINT/SIGTERM or the node is done, then `cleanup` (the context still
-    valid), destroy and shut down. Exit 0 after a signal: a requested stop is a clean end."""
+    valid), destroy and shut down. Exit 0 after a signal: a requested stop is a clean end.
+
+    Never returns: the process ends with that code, without Python's finalisation. Everything is
+    closed by then; what is left is the middleware's participant teardown in C++ destructors,
+    which under load took over 4 s (seen once never to end), while launch escalates at 5 s.
+    """
     install_stop_handlers()
+    rc = _run_node(name, make, args, spin, cleanup)
+    ignore_stop_signals()
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(rc)
+
+
+def _run_node(
+    name: str,
+    make: Callable[[], NodeT],
+    args: list[str] | None,
+    spin: Callable[[NodeT], None],
+    cleanup: Callable[[NodeT], None] | None,
+) -> int:
+    if not init_rclpy(args, name):
+        return 2
     try:
-        if not init_rclpy(args, name):
-            return 2
-        try:
-            node = make()
-        except ValueError as exc:
-            rclpy.logging.get_logger(name).fatal(f"invalid parameters, not starting: {exc}")
-            rclpy.try_shutdown()
-            return 2
-        try:
-            spin(node)
-        except (KeyboardInterrupt, ExternalShutdownException):
-            pass
-        finally:
-            # faulthandler's watchdog is a C thread: it fires even if the main thread is stuck holding the GIL.
-            faulthandler.dump_traceback_later(STOP_DEADLINE, exit=True)
-            if cleanup is not None:
-                cleanup(node)
-            node.destroy_node()  # type: ignore[no-untyped-call]
-            rclpy.try_shutdown()
-        return 0
+        node = make()
+    except ValueError as exc:
+        rclpy.logging.get_logger(name).fatal(f"invalid parameters, not starting: {exc}")
+        rclpy.try_shutdown()
+        return 2
+    try:
+        spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
     finally:
-        ignore_stop_signals()
+        # faulthandler's watchdog is a C thread: it fires even if the main thread is stuck holding the GIL.
+        faulthandler.dump_traceback_later(STOP_DEADLINE, exit=True)
+        if cleanup is not None:
+            cleanup(node)
+        node.destroy_node()  # type: ignore[no-untyped-call]
+        rclpy.try_shutdown()
+    return 0
