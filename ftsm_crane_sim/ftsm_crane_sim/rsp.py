@@ -33,5 +33,7 @@ def robot_state_publisher(*, namespace: str, robot_description: str, use_sim_tim
     node = importlib.import_module("launch_ros.actions").Node(
         package=PACKAGE, executable=PACKAGE, name=PACKAGE, namespace=namespace, output="screen",
         parameters=[{"robot_description": robot_description, "frame_prefix": f"{ns}/" if ns else "",
-                     "use_sim_time": use_sim_time}])
+                     "use_sim_time": use_sim_time}],
+        # a namespaced simulator publishes its time on <namespace>/clock (ftsm_crane_control.interface.CLOCK)
+        remappings=[("/clock", f"/{ns}/clock")] if use_sim_time and ns else [])
     return [node]
