@@ -490,16 +490,20 @@ def run_node(
     reason), spin until SIGINT/SIGTERM or the node is done, then `cleanup` (the context still
     valid), destroy and shut down. Exit 0 after a signal: a requested stop is a clean end.
 
-    Never returns: the process ends with that code, without Python's finalisation. Everything is
-    closed by then; what is left is the middleware's participant teardown in C++ destructors,
-    which under load took over 4 s (seen once never to end), while launch escalates at 5 s.
+    After a stop signal the process ends here, without Python's finalisation: everything is closed
+    by then, and what is left, the middleware's participant teardown in C++ destructors, took over
+    4 s under load while launch escalates to SIGTERM at 5 s. A node that ended by itself (the
+    simulator's `duration`) returns and finalises normally, which gives its last reliable samples
+    time to reach slow readers.
     """
     install_stop_handlers()
     rc = _run_node(name, make, args, spin, cleanup)
     ignore_stop_signals()
-    sys.stdout.flush()
-    sys.stderr.flush()
-    os._exit(rc)
+    if stop_requested():
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(rc)
+    return rc
 
 
 def _run_node(
