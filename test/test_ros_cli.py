@@ -123,6 +123,12 @@ def cli(ros2_cli: str, installed_env: dict[str, str], tmp_path: Path) -> Iterato
         s.kill()
 
 
+def _share_of(cli: Cli, package: str, name: str) -> Path:
+    """A shipped parameter file in the colcon install the test runs."""
+    prefix = next(p for p in cli.env["AMENT_PREFIX_PATH"].split(os.pathsep) if p.endswith(f"/{package}"))
+    return Path(prefix) / "share" / package / "config" / name
+
+
 def _share(install: Path, package: str, *parts: str) -> Path:
     return install / package / "share" / package / Path(*parts)
 
@@ -159,7 +165,9 @@ def test_sim_launch_readme_example_in_a_namespace(cli: Cli) -> None:
     assert "move (step) from 0.0000 m to 1.5 m" in out and "duration 10.0 s reached" in out, out[-3000:]
     meta = yaml.safe_load((cli.tmp / "out" / "run1" / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
     counts = {t["topic_metadata"]["name"]: t["message_count"] for t in meta["topics_with_message_count"]}
-    assert counts["/crane1/joint_states"] == 10001, counts  # samples 0..10000, the recorder saw sample 0
+    sim = yaml.safe_load(Path(_share_of(cli, "ftsm_crane_sim", "crane_sim.yaml")).read_text())["/**"]["ros__parameters"]
+    period = sim.get("control_period") or sim["dt"]
+    assert counts["/crane1/joint_states"] == round(10.0 / period) + 1, counts  # samples 0..N: the recorder saw 0
 
 
 @pytest.mark.timeout(240)
