@@ -14,6 +14,7 @@ import pytest
 import yaml
 from numpy.testing import assert_allclose
 
+from ftsm_crane_control.config import load_ros_params
 from ftsm_crane_control.resources import config_path
 from ftsm_crane_sim.bag import read_trace
 from ftsm_crane_sim.simulator import Scenario, simulate
@@ -24,8 +25,7 @@ FTSM_CRANE = Path(sys.executable).parent / "ftsm-crane"
 NODES = ("crane_sim", "ftsm_controller", "crane_recorder")
 
 def _shipped_control_period() -> float:
-    data = yaml.safe_load(config_path("ftsm_crane_sim", "crane_sim.yaml").read_text())
-    return float(data["crane_sim"]["ros__parameters"]["control_period"])
+    return float(load_ros_params(config_path("ftsm_crane_sim", "crane_sim.yaml"), "crane_sim")["control_period"])
 
 
 def _leftovers(domain: str) -> list[str]:

@@ -11,13 +11,13 @@ from typing import Any
 
 import numpy as np
 import pytest
-import yaml
 from numpy.testing import assert_allclose
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 
 from ftsm_crane_control import interface as itf
+from ftsm_crane_control.config import load_ros_params
 from ftsm_crane_control.estimation import VelocitySource
 from ftsm_crane_control.metrics import compute_metrics
 from ftsm_crane_control.resources import config_path
@@ -30,7 +30,7 @@ CTRL_YAML = config_path("ftsm_crane_control", "ftsm.yaml")
 SIM_YAML = config_path("ftsm_crane_sim", "crane_sim.yaml")
 COL = {name: i for i, name in enumerate(itf.CONTROLLER_STATE_LAYOUT)}
 # The shipped sample period, integrated at the shipped dt: what simulate must be given to match.
-_SIM_PARAMS = yaml.safe_load(SIM_YAML.read_text())["crane_sim"]["ros__parameters"]
+_SIM_PARAMS = load_ros_params(SIM_YAML, "crane_sim")
 PERIOD = float(_SIM_PARAMS["control_period"])
 SUBSTEPS = round(PERIOD / float(_SIM_PARAMS["dt"])) * int(_SIM_PARAMS["substeps"])
 DEEP = QoSProfile(depth=10000, reliability=ReliabilityPolicy.RELIABLE)

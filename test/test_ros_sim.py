@@ -7,7 +7,6 @@ from typing import Any
 
 import numpy as np
 import pytest
-import yaml
 from diagnostic_msgs.msg import DiagnosticArray
 from numpy.testing import assert_allclose, assert_array_equal
 from rclpy.qos import QoSProfile, ReliabilityPolicy
@@ -17,6 +16,7 @@ from std_msgs.msg import Float64
 from std_srvs.srv import SetBool, Trigger
 
 from ftsm_crane_control import interface as itf
+from ftsm_crane_control.config import load_ros_params
 from ftsm_crane_control.model import CraneParams
 from ftsm_crane_control.resources import config_path
 from ftsm_crane_sim.config import plant_from_params, sensors_from_params
@@ -60,7 +60,7 @@ class Driver:
         return {kv.key: kv.value for kv in last[-1].values} if last else {}
 
 
-PERIOD = float(yaml.safe_load(SIM_YAML.read_text())["crane_sim"]["ros__parameters"]["control_period"])
+PERIOD = float(load_ros_params(SIM_YAML, "crane_sim")["control_period"])
 PLANT = {"crane.l": 0.8, "crane.mp": 1.2, "plant.deadband": 0.5, "plant.dac_bits": 12, "plant.friction": True,
          "sensors.enabled": True, "sensors.noise_counts": 2.0, "seed": 7, "initial.x": 0.3, "initial.theta": 0.05,
          "substeps": 2, "control_period": 0.002}  # integrated at 0.5 ms (dt 1 ms, 2 RK4 steps), sampled at 2 ms

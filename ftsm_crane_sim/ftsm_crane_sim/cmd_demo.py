@@ -29,6 +29,7 @@ from typing import IO, Any
 
 import numpy as np
 
+from ftsm_crane_control.config import load_ros_params
 from ftsm_crane_control.interface import CONTROLLER_STATE, DIAGNOSTICS, JOINT_STATES, VOLTAGE_CMD
 from ftsm_crane_control.law import Law
 from ftsm_crane_control.metrics import Metrics
@@ -266,10 +267,7 @@ def _wait(cond: Callable[[], bool], procs: Sequence[NodeProcess], timeout: float
 
 
 def _shipped_control_period() -> float:
-    import yaml
-
-    data = yaml.safe_load(config_path("ftsm_crane_sim", "crane_sim.yaml").read_text())
-    return float(data["crane_sim"]["ros__parameters"]["control_period"])
+    return float(load_ros_params(config_path("ftsm_crane_sim", "crane_sim.yaml"), "crane_sim")["control_period"])
 
 
 def run(args: argparse.Namespace) -> int:
