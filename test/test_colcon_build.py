@@ -24,6 +24,8 @@ from diagnostic_msgs.msg import DiagnosticArray
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64
 
+from ftsm_crane_control.config import load_ros_params
+
 pytestmark = [pytest.mark.ros]
 
 REPO = Path(__file__).resolve().parents[1]
@@ -165,7 +167,8 @@ def test_nodes_run_from_the_installed_layout(install: Path, installed_env: dict[
         probe_states = graph.create_publisher(JointState, "/probe/joint_states", 10)
         end = time.monotonic() + 30.0
         want = {"/ftsm_controller", "/serial_bridge"}
-        while not (want <= diag and commands and len(samples) > 1000):  # the sim ran its second at 1 kHz
+        period = float(load_ros_params(share("ftsm_crane_sim", "crane_sim.yaml"), "crane_sim")["control_period"])
+        while not (want <= diag and commands and len(samples) >= round(1.0 / period) + 1):  # all of its second
             for name, p in procs.items():
                 if name != "crane_sim":
                     assert p.poll() is None, f"{name} exited {p.returncode}:\n{output(name)}"
