@@ -2,8 +2,8 @@
 
 One build (colcon from PyPI, default isolated install, copies not symlinks) into a temporary
 directory; the nodes are then started with the environment `install/setup.bash` sets, nothing else.
-The launch files cannot run here (`launch` is not on PyPI): they are parsed, and every executable
-and parameter file they name must exist in the installed layout.
+Here the launch files are parsed, and every executable and parameter file they name must exist in
+the installed layout; test_ros_cli.py runs them with the upstream `ros2 launch`.
 """
 
 from __future__ import annotations
@@ -24,6 +24,8 @@ from diagnostic_msgs.msg import DiagnosticArray
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64
 
+from ftsm_crane_control.config import load_ros_params
+
 pytestmark = [pytest.mark.ros]
 
 REPO = Path(__file__).resolve().parents[1]
@@ -42,26 +44,9 @@ def console_scripts(package: str) -> list[str]:
     raise AssertionError(f"{package}/setup.py declares no console_scripts")
 
 
-@pytest.fixture(scope="module")
-def install(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    tmp = tmp_path_factory.mktemp("colcon")
-    env = dict(os.environ, PATH=f"{VENV_BIN}{os.pathsep}{os.environ.get('PATH', '')}")
-    proc = subprocess.run(
-        [str(VENV_BIN / "colcon"), "--log-base", str(tmp / "log"), "build", "--base-paths", str(REPO),
-         "--build-base", str(tmp / "build"), "--install-base", str(tmp / "install"),
-         "--packages-select", *PACKAGES],
-        cwd=tmp, env=env, capture_output=True, text=True, timeout=240)
-    assert proc.returncode == 0, proc.stdout + proc.stderr
-    assert "3 packages finished" in proc.stdout, proc.stdout
-    return tmp / "install"
-
-
 @pytest.fixture
-def installed_env(install: Path, ros_env: dict[str, str]) -> dict[str, str]:
-    """The environment after `source install/setup.bash`, on this test's DDS domain."""
-    out = subprocess.run(["bash", "-c", f"source {install / 'setup.bash'} && env -0"], env=ros_env,
-                         capture_output=True, check=True, timeout=60).stdout
-    return dict(item.split("=", 1) for item in out.decode().split("\0") if "=" in item)
+def install(colcon_install: Path) -> Path:
+    return colcon_install  # one build per session (conftest), shared with test_ros_cli.py
 
 
 @pytest.mark.timeout(300)
@@ -183,7 +168,8 @@ def test_nodes_run_from_the_installed_layout(install: Path, installed_env: dict[
         probe_states = graph.create_publisher(JointState, "/probe/joint_states", 10)
         end = time.monotonic() + 30.0
         want = {"/ftsm_controller", "/serial_bridge"}
-        while not (want <= diag and commands and len(samples) > 1000):  # the sim ran its second at 1 kHz
+        period = float(load_ros_params(share("ftsm_crane_sim", "crane_sim.yaml"), "crane_sim")["control_period"])
+        while not (want <= diag and commands and len(samples) >= round(1.0 / period) + 1):  # all of its second
             for name, p in procs.items():
                 if name != "crane_sim":
                     assert p.poll() is None, f"{name} exited {p.returncode}:\n{output(name)}"

@@ -11,6 +11,9 @@ by rebuilding the configuration and refuses it with the ControlError text, keepi
 
 from __future__ import annotations
 
+import faulthandler
+import os
+import signal
 import sys
 import weakref
 from collections.abc import Callable, Mapping, Sequence
@@ -21,10 +24,12 @@ from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescri
 from rclpy.context import Context
 from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
 from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
-from rclpy.executors import ExternalShutdownException
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.signals import SignalHandlerOptions
+from rclpy.task import Future
 from rclpy.utilities import get_default_context
 
 from ftsm_crane_control.config import (
@@ -68,6 +73,10 @@ __all__ = [
     "CONTROLLER_SCHEMA",
     "build_controller",
     "init_rclpy",
+    "install_stop_handlers",
+    "ignore_stop_signals",
+    "stop_requested",
+    "spin_until_stopped",
     "run_node",
 ]
 
@@ -204,16 +213,69 @@ def side_sub_events() -> SubscriptionEventCallbacks:
 
 def init_rclpy(args: list[str] | None, program: str, **init_options: Any) -> bool:
     """rclpy.init after checking the command line's --ros-args with the project's parser, so a bad
-    one (unknown option, missing or invalid --params-file) is one line on stderr, not a traceback."""
+    one (unknown option, missing or invalid --params-file) is one line on stderr, not a traceback.
+    Without rclpy's signal handlers unless asked for (see install_stop_handlers)."""
     argv = list(sys.argv if args is None else args)
     try:
         parse_ros_args(argv)  # what rcl would refuse with a traceback, refused here in one line
     except ControlError as exc:
         print(f"{program}: error: {exc}", file=sys.stderr)
         return False
+    init_options.setdefault("signal_handler_options", SignalHandlerOptions.NO)
     rclpy.init(args=args, **init_options)
     _ARGS[init_options.get("context") or get_default_context()] = argv
     return True
+
+
+# Why not rclpy's own handlers: they shut the context down from the signal, so a thread still
+# publishing (the simulator's real-time loop, the bridge's serial reader) or a final diagnostic
+# fails with RCLError, and a second SIGINT (a terminal signals the whole process group of
+# `ros2 launch`, and launch signals its children again) raises KeyboardInterrupt inside
+# destroy_node. Here a signal only sets a flag; the spin loop sees it within STOP_POLL, and the
+# node is cleaned up with a valid context, whatever further signals arrive meanwhile.
+STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
+STOP_POLL = 0.1  # [s] longest an idle node waits before it looks at the flag
+# [s] from the end of the spin to the end of the process: a cleanup that hangs is ended with the
+# Python stacks on stderr and exit code 1, before ros2 launch's SIGKILL (15 s after its SIGINT).
+STOP_DEADLINE = 12.0
+_stop_signals: list[int] = []
+
+
+def _note_signal(signum: int, frame: object) -> None:
+    _stop_signals.append(signum)
+
+
+def install_stop_handlers() -> None:
+    """SIGINT and SIGTERM only ask the node to stop (see stop_requested)."""
+    for sig in STOP_SIGNALS:
+        signal.signal(sig, _note_signal)
+
+
+def ignore_stop_signals() -> None:
+    """After the cleanup: SIGINT and SIGTERM ignored until the process has exited.
+
+    Python's finalisation puts every signal it handles back to SIG_DFL (but leaves SIG_IGN), so
+    launch's second SIGINT arriving while DDS tears down would end the process with -2.
+    """
+    for sig in STOP_SIGNALS:
+        signal.signal(sig, signal.SIG_IGN)
+
+
+def stop_requested() -> bool:
+    """True once SIGINT or SIGTERM arrived; a custom spin loop must end soon after."""
+    return bool(_stop_signals)
+
+
+def spin_until_stopped(node: Node, until: Future | None = None) -> None:
+    """Spin the node until a stop signal, `until` completes, or its context is shut down."""
+    executor = SingleThreadedExecutor(context=node.context)
+    executor.add_node(node)
+    try:
+        while not _stop_signals and rclpy.ok(context=node.context) and (until is None or not until.done()):
+            executor.spin_once(timeout_sec=STOP_POLL)
+    finally:
+        executor.remove_node(node)
+        executor.shutdown(timeout_sec=0.0)
 
 
 NodeT = TypeVar("NodeT", bound=Node)
@@ -224,11 +286,36 @@ def run_node(
     make: Callable[[], NodeT],
     args: list[str] | None,
     *,
-    spin: Callable[[NodeT], None] = rclpy.spin,
+    spin: Callable[[NodeT], None] = spin_until_stopped,
     cleanup: Callable[[NodeT], None] | None = None,
 ) -> int:
-    """The Jazzy main() of every node: init, build (ValueError = refused parameters: exit 2 with
-    the reason), spin until Ctrl-C or shutdown, then `cleanup`, destroy and shut down."""
+    """The main() of every node: init, build (ValueError = refused parameters: exit 2 with the
+    reason), spin until SIGINT/SIGTERM or the node is done, then `cleanup` (the context still
+    valid), destroy and shut down. Exit 0 after a signal: a requested stop is a clean end.
+
+    After a stop signal the process ends here, without Python's finalisation: everything is closed
+    by then, and what is left, the middleware's participant teardown in C++ destructors, took over
+    4 s under load while launch escalates to SIGTERM at 5 s. A node that ended by itself (the
+    simulator's `duration`) returns and finalises normally, which gives its last reliable samples
+    time to reach slow readers.
+    """
+    install_stop_handlers()
+    rc = _run_node(name, make, args, spin, cleanup)
+    ignore_stop_signals()
+    if stop_requested():
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(rc)
+    return rc
+
+
+def _run_node(
+    name: str,
+    make: Callable[[], NodeT],
+    args: list[str] | None,
+    spin: Callable[[NodeT], None],
+    cleanup: Callable[[NodeT], None] | None,
+) -> int:
     if not init_rclpy(args, name):
         return 2
     try:
@@ -242,6 +329,8 @@ def run_node(
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
+        # faulthandler's watchdog is a C thread: it fires even if the main thread is stuck holding the GIL.
+        faulthandler.dump_traceback_later(STOP_DEADLINE, exit=True)
         if cleanup is not None:
             cleanup(node)
         node.destroy_node()  # type: ignore[no-untyped-call]

@@ -230,7 +230,7 @@ _NODE_TABLE: dict[str, Range | str] = {
     "start_delay": (0.0, 60.0, "wall time from the subscribers' match to the first sample, for the readers' "
                                "side of discovery to finish [s]"),
     "start_paused": "start paused (resume with ~/pause false)",
-    "publish_clock": "publish /clock with the sim time",
+    "publish_clock": "publish the sim time on clock (relative: /clock at the root, <namespace>/clock in a namespace)",
     **NODE_COMMON_TABLE,
     "trace_file": "CSV of every step (t, true state, applied command, measurements), written at exit; '' = none",
 }

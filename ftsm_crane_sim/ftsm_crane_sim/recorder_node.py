@@ -44,7 +44,7 @@ from rclpy.signals import SignalHandlerOptions
 from ftsm_crane_control.choices import as_enum
 from ftsm_crane_control.errors import ControlError
 from ftsm_crane_control.hot_path import HOT_PATH, LoopStopped, SideExecutor, Waiter
-from ftsm_crane_control.ros_params import declare_parameters, init_rclpy
+from ftsm_crane_control.ros_params import declare_parameters, ignore_stop_signals, init_rclpy
 from ftsm_crane_control.schema import Range, Reliability, Schema, specs_from_dataclass
 from ftsm_crane_sim.bag import (
     DEFAULT_TOPICS,
@@ -226,6 +226,7 @@ def main(args: list[str] | None = None) -> None:
         node.close()
         node.destroy_node()  # type: ignore[no-untyped-call]
         rclpy.try_shutdown()
+        ignore_stop_signals()  # launch's second SIGINT must not end the finalisation with -2
 
 
 if __name__ == "__main__":
