@@ -184,11 +184,12 @@ def test_param_get_shows_the_law_asked_for_and_a_law_switch_needs_its_gains(cli:
 
 @pytest.mark.timeout(240)
 def test_bridge_launch_defaults_and_readme_example(cli: Cli, colcon_install: Path) -> None:
-    """Defaults (no crane on /dev/ttyACM0: the bridge keeps retrying) and the README example on the
-    virtual MCU, with a calibration file keyed by the node's name, in a namespace, recorded."""
+    """Defaults (no crane on /dev/ttyACM0: the managed bridge's configure fails and it stays
+    unconfigured) and the README example on the virtual MCU, with a calibration file keyed by the
+    node's name, in a namespace, recorded."""
     launch = cli.start("launch", "ftsm_crane_bridge", "bridge_controller.launch.py")
     launch.wait_for(r"\[ftsm_controller\]: ftsm law", 90.0)
-    launch.wait_for(r"\[serial_bridge\]", 30.0)
+    launch.wait_for(r"\[serial_bridge\]: configure failed", 60.0)
     launch.assert_clean(launch.interrupt())
 
     link = cli.tmp / "crane_mcu"
@@ -244,7 +245,7 @@ def test_ros2_run_of_every_executable_starts_and_stops_cleanly(cli: Cli, colcon_
         "crane_sim": (("--ros-args", "-r", "__ns:=/crane2"), r"starts when 1 joint_states subscriber"),
         "crane_recorder": (("--ros-args", "-r", "__ns:=/crane2", "-p", "bag:=bag"), r"recording /crane2/joint_states"),
         "virtual_mcu": (("--link", str(link)), r"virtual_mcu: serial port"),
-        "serial_bridge": (("--ros-args", "-p", f"port:={link}", "-r", "__ns:=/crane9"),
+        "serial_bridge": (("--ros-args", "-p", f"port:={link}", "-p", "autostart:=true", "-r", "__ns:=/crane9"),
                           r"\[crane9\.serial_bridge\]: connected"),
     }
     run: dict[str, Session] = {}

@@ -17,7 +17,6 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 
 from ftsm_crane_control import interface as itf
-from ftsm_crane_control.config import load_ros_params
 from ftsm_crane_control.estimation import VelocitySource
 from ftsm_crane_control.metrics import compute_metrics
 from ftsm_crane_control.paper import PAPER

@@ -16,7 +16,6 @@ from std_msgs.msg import Float64
 from std_srvs.srv import SetBool, Trigger
 
 from ftsm_crane_control import interface as itf
-from ftsm_crane_control.config import load_ros_params
 from ftsm_crane_control.model import CraneParams
 from ftsm_crane_control.resources import config_path
 from ftsm_crane_sim.config import SIM_SCHEMA, plant_from_params, sensors_from_params

@@ -109,8 +109,19 @@ def _nodes(context: LaunchContext, *args: Any, **kwargs: Any) -> list[Any]:
     if flag("rsp", arg["rsp"]):
         extra += robot_state_publisher(namespace=ns, robot_description=urdf_from_controller_file(ctrl_file))
     # A node that ends (e.g. refusing its parameters with exit 2) takes the others down with it.
-    return nodes + extra + [RegisterEventHandler(OnProcessExit(target_action=node, on_exit=[
-        EmitEvent(event=Shutdown(reason=f"{node.node_executable} ended"))])) for node in nodes]
+    return nodes + extra + [RegisterEventHandler(OnProcessExit(target_action=node, on_exit=_shut_down_with(node)))
+                            for node in nodes]
+
+
+def _shut_down_with(node: Node) -> Any:
+    """On that node's exit, shut the launch down, unless it is already shutting down: a second
+    Shutdown event makes launch_ros shut its ROS adapter (used for lifecycle events) down twice."""
+    def on_exit(event: Any, context: LaunchContext) -> list[Any]:
+        if context.is_shutdown:
+            return []
+        return [EmitEvent(event=Shutdown(reason=f"{node.node_executable} ended"))]
+
+    return on_exit
 
 
 def generate_launch_description() -> LaunchDescription:

@@ -239,8 +239,11 @@ class HardwarePath:
                "cart_offset": params.get("sensors.cart_offset", 200.0),
                "swing_gain": params.get("sensors.swing_gain", 869.0),
                "swing_offset": params.get("sensors.swing_offset", 2048.0)}
+        # A managed node: it configures and activates itself here (autostart), and after a stall that
+        # looks like a link loss it re-arms by itself, as the hardware-path tests run it.
         return [str(self.bin / "serial_bridge"), "--ros-args", "--params-file", str(self.bridge_params),
-                "-p", f"port:={port}", *[a for k, v in cal.items() for a in ("-p", f"{k}:={float(v)!r}")]]
+                "-p", f"port:={port}", "-p", "autostart:=true", "-p", "auto_rearm:=true",
+                *[a for k, v in cal.items() for a in ("-p", f"{k}:={float(v)!r}")]]
 
     def controller(self, law: str) -> list[str]:
         """Enabled, holding where the cart is until a target arrives."""

@@ -102,8 +102,19 @@ def _nodes(context: LaunchContext, *args: Any, **kwargs: Any) -> list[Any]:
                                       robot_description=urdf_from_files(sim_file, ctrl_file))
     # One crane: when any node ends (the simulator after `duration`, or a node refusing its
     # parameters with exit 2) the others get SIGINT, so the bag is closed and nothing waits forever.
-    return nodes + extra + [RegisterEventHandler(OnProcessExit(target_action=node, on_exit=[
-        EmitEvent(event=Shutdown(reason=f"{node.node_executable} ended"))])) for node in nodes]
+    return nodes + extra + [RegisterEventHandler(OnProcessExit(target_action=node, on_exit=_shut_down_with(node)))
+                            for node in nodes]
+
+
+def _shut_down_with(node: Node) -> Any:
+    """On that node's exit, shut the launch down, unless it is already shutting down: a second
+    Shutdown event makes launch_ros shut its ROS adapter (used for lifecycle events) down twice."""
+    def on_exit(event: Any, context: LaunchContext) -> list[Any]:
+        if context.is_shutdown:
+            return []
+        return [EmitEvent(event=Shutdown(reason=f"{node.node_executable} ended"))]
+
+    return on_exit
 
 
 def generate_launch_description() -> LaunchDescription:
