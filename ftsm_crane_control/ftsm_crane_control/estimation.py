@@ -5,6 +5,9 @@ from __future__ import annotations
 import enum
 import math
 
+import numpy as np
+
+from ftsm_crane_control import kernel
 from ftsm_crane_control.errors import ControlError
 
 __all__ = ["VelocityEstimator", "VelocitySource"]
@@ -27,23 +30,12 @@ class VelocityEstimator:
             raise ControlError(f"velocity filter cutoff must be > 0 Hz, got {cutoff_hz!r}")
         self.ts = ts
         self._tau = 1.0 / (2.0 * math.pi * cutoff_hz)  # filter time constant [s]
-        self._last: float | None = None
-        self._rate = 0.0
+        self._st = np.zeros(3)  # have last, last q, filtered rate (kernel.estimator_update)
 
     def reset(self) -> None:
-        self._last = None
-        self._rate = 0.0
+        self._st[:] = 0.0
 
     def update(self, q: float, dt: float | None = None) -> float:
         """Feed one sample; dt overrides Ts when samples are irregular. Returns the filtered rate."""
-        if not math.isfinite(q):
-            return self._rate
-        if self._last is None:
-            self._last = q
-            return 0.0
         h = self.ts if dt is None or not dt > 0.0 else dt
-        raw = (q - self._last) / h
-        self._last = q
-        # Backward-Euler discretisation of tau y' + y = raw: stable for any cutoff and step.
-        self._rate += h / (self._tau + h) * (raw - self._rate)
-        return self._rate
+        return float(kernel.estimator_update(self._st, 0, float(q), float(h), self._tau))

@@ -23,11 +23,16 @@ from collections.abc import Mapping
 from dataclasses import dataclass, fields
 from typing import Any, NamedTuple
 
+import numpy as np
+import numpy.typing as npt
+
+from ftsm_crane_control import kernel as _k
 from ftsm_crane_control.choices import as_enum
 from ftsm_crane_control.errors import ControlError
-from ftsm_crane_control.model import CraneParams, terms_function
+from ftsm_crane_control.model import CraneParams
 
-__all__ = ["Law", "Switching", "Guard", "Gains", "ControllerConfig", "ControlOutput", "SlidingModeController"]
+__all__ = ["Law", "Switching", "Guard", "Gains", "ControllerConfig", "ControlOutput", "SlidingModeController",
+           "pack_law"]
 
 
 class Law(enum.Enum):
@@ -42,13 +47,22 @@ class Switching(enum.Enum):
 
 
 class Guard(enum.IntFlag):
-    """Why the output is not the plain control law. NONE means the law was applied as is."""
+    """Why the output is not the plain control law (the status bits of every controller output,
+    defined here once). NONE means the law was applied as is; every other bit but SATURATED means 0 V."""
 
     NONE = 0
     SATURATED = 1  # |u| clipped to u_max
     NONFINITE_INPUT = 2  # NaN or inf in state or reference: u = 0
     SINGULAR = 4  # |k1 b1 + k2 b2| below its margin (condition 14): u = 0
     NONFINITE_OUTPUT = 8  # arithmetic overflow: u = 0
+    # bits of the control loop (loop.ControlLoop) around the law
+    DISABLED = 16  # controller disabled: 0 V
+    STALE = 32  # no state within state_timeout (wall clock): 0 V
+    TRACK_LIMIT = 64  # cart outside the soft track limits: 0 V
+    BAD_STATE = 128  # stamp not newer than the previous one (or not finite), or joints missing: 0 V
+    STAMP_JUMP = 256  # stamp further ahead of the previous one than stamp_jump_limit: refused, 0 V
+    SWING_RANGE = 512  # |theta| beyond the working range (a broken potentiometer?): 0 V
+    VELOCITY_RANGE = 1024  # |x_dot| or |theta_dot| beyond what the crane can do: 0 V
 
     def names(self) -> list[str]:
         """Lower-case names of the guards set, in bit order."""
@@ -58,7 +72,7 @@ class Guard(enum.IntFlag):
         return "|".join(self.names()) or "ok"
 
 
-_SINGLE_GUARDS = (Guard.SATURATED, Guard.NONFINITE_INPUT, Guard.SINGULAR, Guard.NONFINITE_OUTPUT)
+_SINGLE_GUARDS = tuple(Guard(1 << i) for i in range(11))
 
 
 def _is_odd_positive_int(v: float) -> bool:
@@ -170,29 +184,33 @@ class ControlOutput(NamedTuple):
     guard: Guard
 
 
-_ZERO_NONFINITE = ControlOutput(0.0, 0.0, 0.0, 0.0, Guard.NONFINITE_INPUT)
+def pack_law(config: ControllerConfig) -> npt.NDArray[np.float64]:
+    """The law's constants as the compiled kernel takes them (kernel.L_* indices)."""
+    g = config.gains
+    m = config.model
+    L = np.zeros(_k.LAW_SIZE)
+    L[_k.L_A1] = g.alpha1 if g.law is not Law.TSM else 0.0
+    L[_k.L_A2] = g.alpha2 if g.law is not Law.TSM else 0.0
+    L[_k.L_B1] = g.beta1 if g.law is not Law.SMC else 0.0
+    L[_k.L_B2] = g.beta2 if g.law is not Law.SMC else 0.0
+    L[_k.L_R1] = g.q1 / g.p1
+    L[_k.L_R2] = g.q2 / g.p2
+    L[_k.L_K1], L[_k.L_K2], L[_k.L_ETA], L[_k.L_KS], L[_k.L_PHI] = g.k1, g.k2, g.eta, g.K, g.phi
+    L[_k.L_SAT] = 1.0 if g.switching is Switching.SAT else 0.0
+    L[_k.L_K1L] = g.k1 * m.l
+    L[_k.L_DEN_MIN] = config.singularity_margin * (g.k1 * m.l)
+    L[_k.L_E_FLOOR] = config.e_floor
+    L[_k.L_U_MAX] = config.u_max
+    L[_k.L_MP], L[_k.L_MC], L[_k.L_L], L[_k.L_G], L[_k.L_A], L[_k.L_C] = m.mp, m.mc, m.l, m.g, m.a, m.c
+    return L
 
 
 class SlidingModeController:
-    """Stateless evaluation of the hierarchical sliding-mode law for one sample."""
+    """Stateless evaluation of the hierarchical sliding-mode law for one sample (kernel.law_eval)."""
 
     def __init__(self, config: ControllerConfig) -> None:
         self.config = config
-        g = config.gains
-        self._law = g.law
-        self._r1 = g.q1 / g.p1
-        self._r2 = g.q2 / g.p2
-        self._a1 = g.alpha1 if g.law is not Law.TSM else 0.0
-        self._a2 = g.alpha2 if g.law is not Law.TSM else 0.0
-        self._b1 = g.beta1 if g.law is not Law.SMC else 0.0
-        self._b2 = g.beta2 if g.law is not Law.SMC else 0.0
-        self._sat = g.switching is Switching.SAT
-        self._k1, self._k2, self._eta, self._K, self._phi = g.k1, g.k2, g.eta, g.K, g.phi
-        self._k1l = g.k1 * config.model.l
-        self._den_min = config.singularity_margin * self._k1l
-        self._e_floor = config.e_floor
-        self._u_max = config.u_max
-        self._terms = terms_function(config.model)
+        self.packed = pack_law(config)
 
     def compute(
         self,
@@ -205,42 +223,6 @@ class SlidingModeController:
         x_ref_ddot: float = 0.0,
     ) -> ControlOutput:
         """Voltage for the measured state and the cart reference (position, velocity, acceleration)."""
-        # One check for all inputs: a sum is finite only if every term is (sums beyond 1e308 count too).
-        if not math.isfinite(x + theta + x_dot + theta_dot + x_ref + x_ref_dot + x_ref_ddot):
-            return _ZERO_NONFINITE
-        k1, k2 = self._k1, self._k2
-        e1 = x - x_ref
-        de1 = x_dot - x_ref_dot
-        e2 = theta
-        de2 = theta_dot
-        s1 = de1 + self._a1 * e1
-        s2 = de2 + self._a2 * e2
-        d1 = self._a1 * de1
-        d2 = self._a2 * de2
-        if self._b1:
-            ae1 = abs(e1)
-            ae2 = abs(e2)
-            s1 += self._b1 * math.copysign(ae1**self._r1, e1)
-            s2 += self._b2 * math.copysign(ae2**self._r2, e2)
-            floor = self._e_floor
-            d1 += self._b1 * self._r1 * max(ae1, floor) ** (self._r1 - 1.0) * de1
-            d2 += self._b2 * self._r2 * max(ae2, floor) ** (self._r2 - 1.0) * de2
-        S = k1 * s1 + k2 * s2
-        # k1 b1 + k2 b2 = a mp l (k1 l - k2 cos theta) / D with a positive factor: guard the bracket.
-        if abs(self._k1l - k2 * math.cos(theta)) < self._den_min:
-            return ControlOutput(0.0, s1, s2, S, Guard.SINGULAR)
-        f1, f2, b1, b2 = self._terms(theta, x_dot, theta_dot)
-        if self._sat:
-            sw = S / self._phi
-            sw = 1.0 if sw > 1.0 else (-1.0 if sw < -1.0 else sw)
-        else:
-            sw = 1.0 if S > 0.0 else (-1.0 if S < 0.0 else 0.0)
-        u = -(k1 * (f1 + d1 - x_ref_ddot) + k2 * (f2 + d2) + self._eta * sw + self._K * S) / (k1 * b1 + k2 * b2)
-        if not math.isfinite(u + S):
-            return ControlOutput(0.0, 0.0, 0.0, 0.0, Guard.NONFINITE_OUTPUT)
-        u_max = self._u_max
-        if u > u_max:
-            return ControlOutput(u_max, s1, s2, S, Guard.SATURATED)
-        if u < -u_max:
-            return ControlOutput(-u_max, s1, s2, S, Guard.SATURATED)
-        return ControlOutput(u, s1, s2, S, Guard.NONE)
+        u, s1, s2, S, guard = _k.law_eval(self.packed, float(x), float(theta), float(x_dot), float(theta_dot),
+                                          float(x_ref), float(x_ref_dot), float(x_ref_ddot))
+        return ControlOutput(u, s1, s2, S, Guard(guard))

@@ -24,6 +24,7 @@ from collections.abc import Callable, Mapping
 from dataclasses import dataclass, fields
 from typing import Any
 
+from ftsm_crane_control import kernel
 from ftsm_crane_control.errors import ControlError
 
 __all__ = ["CraneParams", "crane_terms", "terms_function", "accelerations"]
@@ -82,18 +83,11 @@ class CraneParams:
 
 def terms_function(p: CraneParams) -> Callable[[float, float, float], tuple[float, float, float, float]]:
     """`crane_terms` with the constants of `p` bound once, for per-sample use in control loops."""
-    mp, mc, l, g = p.mp, p.mc, p.l, p.g
-    a, c = p.a, p.c
-    mpl, mpl2, mt = mp * l, mp * l * l, mp + mc
-    sin, cos = math.sin, math.cos
+    mp, mc, l, g, a, c = p.mp, p.mc, p.l, p.g, p.a, p.c  # noqa: E741
+    terms_k = kernel.crane_terms_k
 
     def terms(theta: float, x_dot: float, theta_dot: float) -> tuple[float, float, float, float]:
-        s = sin(theta)
-        co = cos(theta)
-        D = mpl2 * (mc + mp * s * s)
-        f1 = (-mpl2 * c * x_dot + mp * mpl2 * s * (l * theta_dot * theta_dot + g * co)) / D
-        f2 = (mpl * c * x_dot * co - mpl * s * (mt * g + mpl * co * theta_dot * theta_dot)) / D
-        return f1, f2, mpl2 * a / D, -mpl * a * co / D
+        return terms_k(mp, mc, l, g, a, c, float(theta), float(x_dot), float(theta_dot))
 
     return terms
 
@@ -109,10 +103,6 @@ def accelerations(
     p: CraneParams, theta: float, x_dot: float, theta_dot: float, force: float, torque: float = 0.0
 ) -> tuple[float, float]:
     """(x'', theta'') for a net cart force [N] and a generalised swing torque [N m], motor excluded."""
-    mp, mc, l, g = p.mp, p.mc, p.l, p.g  # noqa: E741
-    s = math.sin(theta)
-    co = math.cos(theta)
-    D = mp * l * l * (mc + mp * s * s)
-    r1 = force + mp * l * s * theta_dot * theta_dot  # cart row: force + centripetal reaction
-    r2 = torque - mp * g * l * s  # swing row: torque + gravity
-    return (mp * l * l * r1 - mp * l * co * r2) / D, (-mp * l * co * r1 + (mc + mp) * r2) / D
+    th = float(theta)
+    return kernel.crane_accel(p.mp, p.mc, p.l, p.g, math.sin(th), math.cos(th), float(theta_dot), float(force),
+                              float(torque))

@@ -10,6 +10,7 @@ import enum
 import math
 from dataclasses import dataclass
 
+from ftsm_crane_control import kernel
 from ftsm_crane_control.choices import as_enum
 from ftsm_crane_control.errors import ControlError
 
@@ -27,8 +28,10 @@ class StepReference:
     target: float  # position from t0 on [m]
     t0: float = 0.0  # time of the step [s]
 
+    kind = ReferenceKind.STEP
+
     def __call__(self, t: float) -> tuple[float, float, float]:
-        return (self.target if t >= self.t0 else self.start), 0.0, 0.0
+        return kernel.reference_eval(kernel.REF_STEP, self.start, self.target, self.t0, 1.0, 1.0, float(t))
 
     @property
     def end_time(self) -> float:
@@ -61,21 +64,11 @@ class TrapezoidReference:
     def end_time(self) -> float:
         return self.t0 + self.t2 + self.t1
 
+    kind = ReferenceKind.TRAPEZOID
+
     def __call__(self, t: float) -> tuple[float, float, float]:
-        a, t1, t2 = self.accel, self.t1, self.t2
-        tau = t - self.t0
-        if tau <= 0.0:
-            return self.start, 0.0, 0.0
-        if tau <= t1:
-            return self.start + 0.5 * a * tau * tau, a * tau, a
-        if tau <= t2:
-            return self.start + 0.5 * a * t1 * t1 + a * t1 * (tau - t1), a * t1, 0.0
-        tf = t2 + t1
-        if tau <= tf:
-            d = tau - t2
-            x = self.start + 0.5 * a * t1 * t1 + a * t1 * (t2 - t1) + a * t1 * d - 0.5 * a * d * d
-            return x, a * (t1 - d), -a
-        return self.target, 0.0, 0.0
+        return kernel.reference_eval(kernel.REF_TRAPEZOID, self.start, self.target, self.t0, self.t1, self.t2,
+                                     float(t))
 
 
 Reference = StepReference | TrapezoidReference

@@ -29,7 +29,6 @@ from typing import IO, Any
 
 import numpy as np
 
-from ftsm_crane_control.config import load_ros_params
 from ftsm_crane_control.interface import CONTROLLER_STATE, DIAGNOSTICS, JOINT_STATES, VOLTAGE_CMD
 from ftsm_crane_control.law import Law
 from ftsm_crane_control.metrics import Metrics

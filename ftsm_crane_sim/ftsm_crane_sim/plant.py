@@ -8,6 +8,7 @@ Input chain, in order: commanded voltage u [V] -> DAC quantisation -> saturation
 Other cart forces: LuGre friction (eq. 2 with Stribeck curve), a disturbance pulse.
 The payload may see a horizontal disturbance pulse and pivot damping.
 
+The arithmetic is ftsm_crane_sim.kernel (compiled, shared with the simulator and the batch).
 Integration: fixed-step RK4 over each control period with the input held (zero-order hold),
 `substeps` RK4 steps per period. The bristle state z is stiff (time constant g(v)/(sigma0 |v|),
 tens of microseconds); it is advanced by its exact solution for the velocity frozen over a
@@ -17,14 +18,18 @@ substep and its force held over that substep, which is stable for any step.
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Mapping
+from collections.abc import Mapping
 from dataclasses import dataclass, fields
 from typing import Any
 
+import numpy as np
+import numpy.typing as npt
+
 from ftsm_crane_control.model import CraneParams
+from ftsm_crane_sim import kernel
 from ftsm_crane_sim.errors import SimError
 
-__all__ = ["PlantOptions", "Plant", "PlantState"]
+__all__ = ["PlantOptions", "Plant", "PlantState", "pack_plant"]
 
 
 @dataclass(frozen=True)
@@ -93,8 +98,30 @@ class PlantState:
     z: float = 0.0  # LuGre bristle deflection [m]
 
 
+def pack_plant(crane: CraneParams, options: PlantOptions, dt: float, substeps: int) -> npt.NDArray[np.float64]:
+    """The plant's constants as the compiled kernel takes them (kernel.P_* indices)."""
+    o = options
+    P = np.zeros(kernel.PLANT_SIZE)
+    P[kernel.P_MP], P[kernel.P_MC], P[kernel.P_L], P[kernel.P_G] = crane.mp, crane.mc, crane.l, crane.g
+    P[kernel.P_A] = crane.a
+    P[kernel.P_C] = crane.c if o.back_emf else 0.0
+    P[kernel.P_BTH] = o.swing_damping
+    P[kernel.P_USAT] = o.u_sat
+    P[kernel.P_DAC_BITS] = o.dac_bits
+    P[kernel.P_DB], P[kernel.P_DB_POS], P[kernel.P_DB_NEG] = o.deadband, o.deadband_gain_pos, o.deadband_gain_neg
+    P[kernel.P_FRICTION] = 1.0 if o.friction else 0.0
+    P[kernel.P_FC], P[kernel.P_FS], P[kernel.P_VS] = o.friction_fc, o.friction_fs, o.friction_vs
+    P[kernel.P_SIGMA0], P[kernel.P_SIGMA1], P[kernel.P_SIGMA2] = o.friction_sigma0, o.friction_sigma1, o.friction_sigma2
+    P[kernel.P_DIST_ON] = 1.0 if o.disturbance_duration > 0.0 else 0.0
+    P[kernel.P_DIST_START] = o.disturbance_start
+    P[kernel.P_DIST_END] = o.disturbance_start + o.disturbance_duration
+    P[kernel.P_DIST_CART], P[kernel.P_DIST_PAY] = o.cart_disturbance, o.payload_disturbance
+    P[kernel.P_DT], P[kernel.P_SUBSTEPS] = dt, substeps
+    return P
+
+
 class Plant:
-    """Crane integrated one control period at a time."""
+    """Crane integrated one control period at a time (kernel.plant_step)."""
 
     def __init__(
         self,
@@ -113,33 +140,33 @@ class Plant:
         self.options = options = options if options is not None else PlantOptions()
         self.dt = dt
         self.substeps = substeps
+        self.packed = pack_plant(crane, options, dt, substeps)
+        self._X = np.zeros(kernel.STATE_SIZE)  # x, theta, x_dot, theta_dot, z, t
         self.state = state if state is not None else PlantState()
-        self.t = 0.0
         self.applied_voltage = 0.0  # voltage reaching the motor after DAC, saturation, deadband [V]
-        self._acc = self._make_accelerations()
-        self._a = crane.a
-        self._ideal_input = not options.dac_bits and options.deadband <= 0.0
-        self._disturbed = options.disturbance_duration > 0.0
 
-    def _make_accelerations(self) -> Callable[[float, float, float, float, float], tuple[float, float]]:
-        """(x'', theta'') for a held cart force and payload force: the model's equations with the
-        back-EMF and pivot damping added, constants bound once (this is the simulator's hot path)."""
-        p, o = self.crane, self.options
-        mp, mc, l, g = p.mp, p.mc, p.l, p.g
-        c = p.c if o.back_emf else 0.0
-        bth = o.swing_damping
-        mpl, mpl2, mpgl, mt = mp * l, mp * l * l, mp * g * l, mc + mp
-        sin, cos = math.sin, math.cos
+    @property
+    def state(self) -> PlantState:
+        X = self._X
+        return PlantState(float(X[0]), float(X[1]), float(X[2]), float(X[3]), float(X[4]))
 
-        def acc(th: float, xd: float, thd: float, force: float, f_pay: float) -> tuple[float, float]:
-            s = sin(th)
-            co = cos(th)
-            D = mpl2 * (mc + mp * s * s)
-            r1 = force - c * xd + mpl * s * thd * thd
-            r2 = f_pay * l * co - bth * thd - mpgl * s
-            return (mpl2 * r1 - mpl * co * r2) / D, (-mpl * co * r1 + mt * r2) / D
+    @state.setter
+    def state(self, st: PlantState) -> None:
+        self._X[:5] = (st.x, st.theta, st.x_dot, st.theta_dot, st.z)
 
-        return acc
+    @property
+    def t(self) -> float:
+        """The plant's clock: accumulated substeps [s]."""
+        return float(self._X[kernel.X_T])
+
+    @t.setter
+    def t(self, value: float) -> None:
+        self._X[kernel.X_T] = value
+
+    @property
+    def raw_state(self) -> npt.NDArray[np.float64]:
+        """The kernel's state array (x, theta, x_dot, theta_dot, z, t), shared, not a copy."""
+        return self._X
 
     def reset(self, state: PlantState | None = None, t: float = 0.0) -> None:
         self.state = state if state is not None else PlantState()
@@ -148,78 +175,12 @@ class Plant:
 
     def motor_voltage(self, u: float) -> float:
         """The voltage the motor really sees for a command u [V]; non-finite commands give 0 V."""
-        o = self.options
-        if not math.isfinite(u):
-            return 0.0
-        if self._ideal_input:
-            return u_sat if u > (u_sat := o.u_sat) else (-u_sat if u < -u_sat else u)
-        if o.dac_bits:
-            lsb = 2.0 * o.u_sat / (1 << o.dac_bits)
-            code = round(u / lsb)
-            half = 1 << (o.dac_bits - 1)
-            u = max(-half, min(half - 1, code)) * lsb
-        u = max(-o.u_sat, min(o.u_sat, u))
-        if o.deadband > 0.0:
-            if u >= o.deadband:
-                u = o.deadband_gain_pos * u
-            elif u <= -o.deadband:
-                u = o.deadband_gain_neg * u
-            else:
-                u = 0.0
-        return u
+        return float(kernel.motor_voltage(self.packed, float(u)))
 
     def step(self, u: float) -> PlantState:
         """Advance one control period with command u held constant; returns the new state."""
-        o = self.options
-        v_motor = self.motor_voltage(u)
-        self.applied_voltage = v_motor
-        f_motor = self._a * v_motor
-        friction = o.friction
-        h = self.dt / self.substeps
-        st = self.state
-        x, th, xd, thd, z = st.x, st.theta, st.x_dot, st.theta_dot, st.z
-        t = self.t
-        acc = self._acc
-        for _ in range(self.substeps):
-            f_ext = f_motor
-            f_pay = 0.0
-            if self._disturbed and o.disturbance_start <= t < o.disturbance_start + o.disturbance_duration:
-                f_ext += o.cart_disturbance
-                f_pay = o.payload_disturbance
-            if friction:
-                z, f_fric = self._lugre(z, xd, h)
-                f_ext -= f_fric
-            f_ext += f_pay  # a horizontal payload force also acts on the x coordinate
-            # RK4 on (x, th, xd, thd) with f_ext held; back-EMF and pivot damping depend on the state.
-            a1, b1 = acc(th, xd, thd, f_ext, f_pay)
-            xd2, thd2 = xd + 0.5 * h * a1, thd + 0.5 * h * b1
-            a2, b2 = acc(th + 0.5 * h * thd, xd2, thd2, f_ext, f_pay)
-            xd3, thd3 = xd + 0.5 * h * a2, thd + 0.5 * h * b2
-            a3, b3 = acc(th + 0.5 * h * thd2, xd3, thd3, f_ext, f_pay)
-            xd4, thd4 = xd + h * a3, thd + h * b3
-            a4, b4 = acc(th + h * thd3, xd4, thd4, f_ext, f_pay)
-            k = h / 6.0
-            x += k * (xd + 2.0 * xd2 + 2.0 * xd3 + xd4)
-            th += k * (thd + 2.0 * thd2 + 2.0 * thd3 + thd4)
-            xd += k * (a1 + 2.0 * a2 + 2.0 * a3 + a4)
-            thd += k * (b1 + 2.0 * b2 + 2.0 * b3 + b4)
-            t += h
-        self.t = t
-        self.state = PlantState(x, th, xd, thd, z)
+        self.applied_voltage = kernel.plant_step(self.packed, self._X, float(u))
         return self.state
-
-    def _lugre(self, z: float, v: float, h: float) -> tuple[float, float]:
-        """Exact bristle update over h at frozen velocity v; returns (z_new, mean friction force [N])."""
-        o = self.options
-        gv = o.friction_fc + (o.friction_fs - o.friction_fc) * math.exp(-((v / o.friction_vs) ** 2))
-        lam = o.friction_sigma0 * abs(v) / gv  # z' = v - lam z
-        if lam * h > 1e-12:
-            z_ss = v / lam
-            z_new = z_ss + (z - z_ss) * math.exp(-lam * h)
-        else:
-            z_new = z + v * h
-        z_dot = (z_new - z) / h
-        return z_new, o.friction_sigma0 * 0.5 * (z + z_new) + o.friction_sigma1 * z_dot + o.friction_sigma2 * v
 
     def energy(self) -> float:
         """Mechanical energy [J], zero with the payload hanging at rest (for invariance checks)."""

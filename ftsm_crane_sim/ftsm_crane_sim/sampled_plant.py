@@ -10,17 +10,13 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-import numpy as np
-
 from ftsm_crane_control.model import CraneParams
+from ftsm_crane_sim import kernel
 from ftsm_crane_sim.errors import SimError
 from ftsm_crane_sim.plant import Plant, PlantOptions, PlantState
-from ftsm_crane_sim.sensors import SensorOptions
+from ftsm_crane_sim.sensors import SensorNoise, SensorOptions
 
 __all__ = ["Sample", "SampledPlant"]
-
-_NOISE_BLOCK = 1024  # noise drawn in blocks; numpy's Generator gives the same stream as one big draw
-
 
 @dataclass(frozen=True)
 class Sample:
@@ -54,10 +50,10 @@ class SampledPlant:
         self.theta0 = theta0
         self.seed = seed
         self.sensors = sensors
+        self._packed_sensors = sensors.packed()
         self.plant = Plant(crane, options, dt=dt, substeps=substeps, state=PlantState(x=x0, theta=theta0))
         self.k = 0
-        self._rng = np.random.default_rng(seed)
-        self._noise: list[list[float]] = []
+        self._noise = SensorNoise(seed, sensors.noise_counts)
 
     @property
     def t(self) -> float:
@@ -70,16 +66,13 @@ class SampledPlant:
 
     def sample(self) -> Sample:
         """Measure sample k (draws its sensor noise: call once per k)."""
-        st = self.plant.state
+        X = self.plant.raw_state
+        x, theta = float(X[kernel.X_X]), float(X[kernel.X_TH])
         sens = self.sensors
         if sens.enabled:
-            i = self.k % _NOISE_BLOCK
-            if i == 0 or not self._noise:
-                self._noise = self._rng.normal(0.0, sens.noise_counts, size=(_NOISE_BLOCK, 2)).tolist()
-            xm, thm = sens.measure(st.x, st.theta, *self._noise[i])
-        else:
-            xm, thm = st.x, st.theta
-        return Sample(self.k, self.k * self.dt_ns, xm, thm, st.x_dot, st.theta_dot)
+            nx, nt = self._noise.next() if sens.noise_counts > 0.0 else (0.0, 0.0)
+            x, theta = kernel.measure(self._packed_sensors, x, theta, nx, nt)
+        return Sample(self.k, self.k * self.dt_ns, x, theta, float(X[kernel.X_XD]), float(X[kernel.X_THD]))
 
     def step(self, u: float) -> None:
         """Hold u [V] over [t_k, t_k + dt); the next sample is k + 1."""
@@ -90,8 +83,7 @@ class SampledPlant:
         """Back to the initial state at k = 0, with the noise stream restarted from the seed."""
         self.plant.reset(PlantState(x=self.x0, theta=self.theta0))
         self.k = 0
-        self._rng = np.random.default_rng(self.seed)
-        self._noise = []
+        self._noise.reset()
 
     def reconfigure(self, crane: CraneParams, options: PlantOptions, sensors: SensorOptions) -> None:
         """New plant constants and options from the current state and time on."""
@@ -99,3 +91,6 @@ class SampledPlant:
         self.plant = Plant(crane, options, dt=self.dt, substeps=old.substeps, state=old.state)
         self.plant.t = old.t
         self.sensors = sensors
+        self._packed_sensors = sensors.packed()
+        if sensors.noise_counts != self._noise.sigma:
+            self._noise.sigma = sensors.noise_counts

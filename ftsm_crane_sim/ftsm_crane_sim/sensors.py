@@ -12,9 +12,10 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
+from ftsm_crane_sim import kernel
 from ftsm_crane_sim.errors import SimError
 
-__all__ = ["Potentiometer", "SensorOptions", "Fit", "fit_potentiometer"]
+__all__ = ["Potentiometer", "SensorOptions", "SensorNoise", "Fit", "fit_potentiometer"]
 
 
 @dataclass(frozen=True)
@@ -37,10 +38,7 @@ class Potentiometer:
 
     def to_raw(self, q: float, noise: float = 0.0) -> int:
         """ADC count for a true position q, with additive noise in counts, rounded and clipped."""
-        raw = self.gain * q + self.offset + noise
-        if not math.isfinite(raw):
-            return 0
-        return max(0, min(self.full_scale, round(raw)))
+        return int(kernel.to_raw(self.gain, self.offset, float(self.full_scale), float(q), float(noise)))
 
     def from_raw(self, raw: float) -> float:
         return (raw - self.offset) / self.gain
@@ -66,8 +64,50 @@ class SensorOptions:
 
     def measure(self, x: float, theta: float, noise_x: float, noise_theta: float) -> tuple[float, float]:
         """Positions as the host reads them: through each potentiometer's ADC count and back."""
-        return (self.cart.from_raw(self.cart.to_raw(x, noise_x)),
-                self.swing.from_raw(self.swing.to_raw(theta, noise_theta)))
+        return kernel.measure(self.packed(), float(x), float(theta), float(noise_x), float(noise_theta))
+
+    def packed(self) -> npt.NDArray[np.float64]:
+        """The sensor constants as the compiled kernel takes them (kernel.Q_* indices)."""
+        Q = np.zeros(kernel.SENSOR_SIZE)
+        Q[kernel.Q_ENABLED] = 1.0 if self.enabled else 0.0
+        Q[kernel.Q_CART_GAIN], Q[kernel.Q_CART_OFF] = self.cart.gain, self.cart.offset
+        Q[kernel.Q_CART_FS] = self.cart.full_scale
+        Q[kernel.Q_SWING_GAIN], Q[kernel.Q_SWING_OFF] = self.swing.gain, self.swing.offset
+        Q[kernel.Q_SWING_FS] = self.swing.full_scale
+        return Q
+
+
+NOISE_BLOCK = 1024  # draws per block; numpy's Generator gives the same stream as one big draw
+
+
+class SensorNoise:
+    """The one source of ADC noise [counts]: pairs (cart, swing) from numpy's default_rng(seed),
+    drawn in this order by `simulate`, `simulate_batch`, `SampledPlant` and the virtual MCU alike,
+    so a noisy run replays sample for sample through any of them."""
+
+    def __init__(self, seed: int, sigma: float) -> None:
+        self.seed = seed
+        self.sigma = sigma
+        self.reset()
+
+    def reset(self) -> None:
+        self._rng = np.random.default_rng(self.seed)
+        self._block = np.zeros((0, 2))
+        self._i = 0
+
+    def next(self) -> tuple[float, float]:
+        """The pair of the next sample."""
+        if self._i >= len(self._block):
+            self._block = self._rng.normal(0.0, self.sigma, size=(NOISE_BLOCK, 2))
+            self._i = 0
+        nx, nt = self._block[self._i]
+        self._i += 1
+        return float(nx), float(nt)
+
+    @staticmethod
+    def block(seed: int, sigma: float, samples: int) -> npt.NDArray[np.float64]:
+        """The first `samples` pairs at once, (samples, 2): the same numbers `next` returns."""
+        return np.random.default_rng(seed).normal(0.0, sigma, size=(samples, 2))
 
 
 @dataclass(frozen=True)

@@ -1,4 +1,4 @@
-"""The batch simulator against the scalar one: every member's trajectory, guards and figures."""
+"""The batch simulator against the scalar one: every member's trajectory, guards and figures, exactly."""
 
 from __future__ import annotations
 
@@ -15,7 +15,7 @@ from ftsm_crane_control.reference import ReferenceKind
 from ftsm_crane_sim.batch import simulate_batch
 from ftsm_crane_sim.plant import PlantOptions
 from ftsm_crane_sim.sensors import SensorOptions
-from ftsm_crane_sim.simulator import CSV_COLUMNS, Scenario, simulate
+from ftsm_crane_sim.simulator import CSV_COLUMNS, Scenario, SimResult, simulate
 
 TSM = ControllerConfig(gains=Gains(law=Law.TSM, beta1=0.7, k1=9.5, beta2=0.03, k2=4.4))
 SMC = ControllerConfig(gains=Gains(law=Law.SMC, alpha1=1.45, alpha2=0.05, k1=4.2, k2=2.9))
@@ -60,10 +60,14 @@ def _scenarios(case: str, ref: str) -> list[Scenario]:
     return [replace(base, **changes) for changes in CASES[case]]
 
 
-def _assert_same(batch_member: object, scalar: object) -> None:
+def _assert_same(batch_member: SimResult, scalar: SimResult) -> None:
+    """Bit for bit: the batch runs the scalar kernel per member, so nothing may differ."""
     for name in CSV_COLUMNS:
-        np.testing.assert_allclose(getattr(batch_member, name), getattr(scalar, name), rtol=0.0, atol=1e-9,
-                                   err_msg=name)
+        a, b = getattr(batch_member, name), getattr(scalar, name)
+        assert a.dtype == b.dtype and a.shape == b.shape, name
+        assert np.array_equal(a.view(np.int64), b.view(np.int64)), name  # also NaN payloads and -0.0
+    assert batch_member.guards == scalar.guards
+    assert batch_member.counters == scalar.counters
 
 
 @pytest.mark.parametrize("ref", sorted(REFERENCES))
@@ -73,17 +77,14 @@ def test_every_member_reproduces_the_scalar_simulator(case: str, ref: str) -> No
     batch = simulate_batch(scs)
     assert len(batch) == len(scs)
     for i, sc in enumerate(scs):
-        scalar = simulate(sc)
-        member = batch.member(i)
-        _assert_same(member, scalar)
-        assert member.guards == scalar.guards
+        _assert_same(batch.member(i), simulate(sc))
 
 
 def test_the_guard_cases_really_fire_each_guard() -> None:
     batch = simulate_batch(_scenarios("guards", "step") + _scenarios("deadband, DAC, saturation", "step")[3:4])
     fired = [batch.guards(i) for i in range(len(batch))]
     assert fired[0].get("singular", 0) > 0
-    assert fired[1] == {"nonfinite_input": batch.t.size}
+    assert fired[1] == {"nonfinite_input": batch.t.size}  # (x, target) = 1e308 m: the track is unlimited
     assert fired[2] == {"nonfinite_output": batch.t.size}
     assert fired[3] == {} or set(fired[3]) == {"saturated"}
     assert fired[4].get("saturated", 0) > 0  # u_max = 4 V
@@ -119,13 +120,24 @@ def test_recorded_summary_equals_the_metrics_too() -> None:
         assert batch.summary.chattering[i] == pytest.approx(m.chattering, rel=1e-12)
 
 
-def test_members_must_share_the_time_grid_and_sensor_switch() -> None:
+def test_members_must_share_the_time_grid() -> None:
     with pytest.raises(ValueError, match="share dt"):
         simulate_batch([Scenario(duration=1.0), Scenario(duration=1.0, dt=2e-3)])
-    with pytest.raises(ValueError, match="sensors enabled"):
-        simulate_batch([Scenario(duration=1.0), Scenario(duration=1.0, sensors=SensorOptions(enabled=True))])
+    with pytest.raises(ValueError, match="share steps"):
+        simulate_batch([Scenario(duration=1.0), Scenario(duration=2.0)])
     with pytest.raises(ValueError, match="at least one"):
         simulate_batch([])
+
+
+def test_members_may_differ_in_sensors_reference_and_velocity_source() -> None:
+    base = Scenario(duration=1.5, dt=2e-3, substeps=2)
+    scs = [base, replace(base, sensors=SensorOptions(enabled=True, noise_counts=2.0), seed=3),
+           replace(base, reference=ReferenceKind.TRAPEZOID, velocity=VelocitySource.ESTIMATED),
+           replace(base, theta0=1.2)]  # beyond the working swing range: the loop refuses it
+    batch = simulate_batch(scs)
+    for i, sc in enumerate(scs):
+        _assert_same(batch.member(i), simulate(sc))
+    assert batch.member(3).counters["swing_range"] > 0
 
 
 def test_trajectories_need_record() -> None:
