@@ -66,9 +66,10 @@ from ftsm_crane_control.errors import ControlError
 from ftsm_crane_control.model import CraneParams
 from ftsm_crane_control.resources import config_path
 from ftsm_crane_control.schema import nearest
+from ftsm_crane_sim import kernel
 from ftsm_crane_sim.config import CRANE_PREFIX, PLANT_OPTION_NAMES, PLANT_PREFIX, SIM_SCHEMA
 from ftsm_crane_sim.plant import Plant, PlantOptions, PlantState
-from ftsm_crane_sim.sensors import SensorOptions
+from ftsm_crane_sim.sensors import SensorNoise, SensorOptions
 from ftsm_crane_sim.setup_run import parse_assignment
 
 __all__ = ["McuOptions", "TickRecord", "VirtualMcu", "McuSetup", "load_setup", "Pty", "run", "main", "LOG_COLUMNS"]
@@ -161,11 +162,12 @@ class VirtualMcu:
         self.sensors = sensors
         self._dt = options.period_us * 1e-6
         self._u_sat = plant.u_sat
-        self._lsb = 2.0 * plant.u_sat / (1 << options.dac_bits)
-        self._half = 1 << (options.dac_bits - 1)
         # The DAC is the MCU's: the plant sees its output (saturation and deadband stay in the plant).
+        kernel.warm_up()  # load the compiled plant now, not inside the first tick
         self.plant = Plant(crane, plant.replace(dac_bits=0), dt=self._dt, substeps=substeps, state=state)
-        self._noise = random.Random(options.seed)
+        self._dac_bits = float(options.dac_bits)
+        # The simulator's noise stream: same seed, same readings as `simulate` and crane_sim.
+        self._noise = SensorNoise(options.seed, sensors.noise_counts)
         self._faults = random.Random(options.seed + 1)
         self.counters = McuCounters()
         self.k = 0  # ticks since power-on
@@ -214,8 +216,7 @@ class VirtualMcu:
 
     def dac(self, volts: float) -> float:
         """The DAC's output for a set point: nearest code of `dac_bits` over [-u_sat, u_sat)."""
-        code = max(-self._half, min(self._half - 1, round(volts / self._lsb)))
-        return code * self._lsb
+        return kernel.dac_quantise(float(volts), self._u_sat, self._dac_bits)
 
     def receive(self, data: bytes) -> None:
         """Bytes from the host; decoded at the next tick, as the firmware drains its RX ring."""
@@ -301,9 +302,9 @@ class VirtualMcu:
             self._rx_errors_seen = dropped
         st = self.plant.state
         sens = self.sensors
-        noise = sens.noise_counts
-        cart = sens.cart.to_raw(st.x, self._noise.gauss(0.0, noise) if noise else 0.0)
-        swing = sens.swing.to_raw(st.theta, self._noise.gauss(0.0, noise) if noise else 0.0)
+        nx, nt = self._noise.next() if sens.noise_counts else (0.0, 0.0)
+        cart = sens.cart.to_raw(st.x, nx)
+        swing = sens.swing.to_raw(st.theta, nt)
         out_bytes = encode(Sample(now_us, cart, swing, volts, flags), self._tx_seq)
         self._tx_seq = next_seq(self._tx_seq)
         c.tx_frames += 1
@@ -656,8 +657,7 @@ def run(mcu: VirtualMcu, opts: RunOptions) -> dict[str, Any]:
 
 def write_calibration_readings(path: Path, sensors: SensorOptions, seed: int, repeats: int = 5) -> int:
     """Raw readings at known positions and angles, as measured on a bench (`ftsm-crane calibrate` input)."""
-    rng = random.Random(seed)
-    noise = sensors.noise_counts
+    noise = SensorNoise(seed, sensors.noise_counts)
     rows = 0
     with open(path, "w", newline="") as fh:
         w = csv.writer(fh)
@@ -666,7 +666,8 @@ def write_calibration_readings(path: Path, sensors: SensorOptions, seed: int, re
                                    ("swing", sensors.swing, [-0.6 + 0.1 * i for i in range(13)])):
             for q in points:
                 for _ in range(repeats):
-                    w.writerow((joint, f"{q:.6g}", pot.to_raw(q, rng.gauss(0.0, noise) if noise else 0.0)))
+                    n = noise.next()[0] if sensors.noise_counts else 0.0
+                    w.writerow((joint, f"{q:.6g}", pot.to_raw(q, n)))
                     rows += 1
     return rows
 

@@ -1,10 +1,13 @@
 """`ftsm_controller`: the sliding-mode law as an event-driven ROS 2 node.
 
-One `SlidingModeController.compute` per received JointState; the voltage is published inside that
-callback. Time for the reference is the JointState stamp (sample time), so the node runs the same
-in real time and in lockstep with the simulator. Safety guards (each gives 0 V and a diagnostic):
-no state for `state_timeout` of wall-clock time, a stamp that is not newer than the previous one,
-missing joints, NaN/inf, the cart outside the soft track limits. Parameters: ros_params.py.
+One `ControlLoop.step` (loop.py: estimator, move start, reference, law, guards, counters) per
+received JointState; the voltage is published inside that callback. Time for the reference is the
+JointState stamp (sample time), so the node runs the same in real time and in lockstep with the
+simulator, and as `ftsm_crane_sim.simulate`, which runs the same compiled step. Safety guards (each
+gives 0 V and a diagnostic): no state for `state_timeout` of wall-clock time, missing joints, and
+the loop's own (stamp order and jumps, implausible swing or velocities, NaN/inf, condition (14),
+track limits, disabled). The compiled kernel is loaded before the first sample (no compile inside
+a control period). Parameters: ros_params.py.
 
 Topics (relative): sub joint_states, target/step, target/trapezoid; pub voltage_cmd,
 controller_state; pub /diagnostics. Services: ~/enable (SetBool), ~/reset (Trigger).
@@ -21,7 +24,7 @@ import math
 import sys
 import threading
 import time
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from typing import Any
 
 from diagnostic_msgs.msg import DiagnosticArray
@@ -36,10 +39,11 @@ from std_srvs.srv import SetBool, Trigger
 from ftsm_crane_control import interface as itf
 from ftsm_crane_control.diagnostics import LatencyHistogram, Level, make_array, make_status
 from ftsm_crane_control.errors import ControlError
-from ftsm_crane_control.estimation import VelocityEstimator, VelocitySource
+from ftsm_crane_control.estimation import VelocitySource
 from ftsm_crane_control.hot_path import HOT_PATH, LoopStopped, SideExecutor, Waiter
-from ftsm_crane_control.law import ControllerConfig, Guard, Law, SlidingModeController
-from ftsm_crane_control.reference import Reference, ReferenceKind, StepReference, make_reference
+from ftsm_crane_control.law import ControllerConfig, Guard, Law
+from ftsm_crane_control.loop import ControlLoop, LoopConfig, LoopOutput, warm_up
+from ftsm_crane_control.reference import ReferenceKind
 from ftsm_crane_control.ros_params import (
     CONTROLLER_SCHEMA,
     ControllerNodeSettings,
@@ -63,8 +67,20 @@ LAW_GAINS: Mapping[Law, tuple[str, ...]] = {
     Law.TSM: ("beta1", "beta2", "q1", "p1", "q2", "p2", "k1", "k2"),
     Law.SMC: ("alpha1", "alpha2", "k1", "k2"),
 }
-_HOLD = "hold"  # pending move: hold the position of the next state
-_LOG_THROTTLE = 1.0  # [s] between repeated warnings
+_LOG_THROTTLE = 1.0  # [s] between repeated warnings of one kind
+# Guards that make the diagnostics an ERROR (SATURATED is a WARN, DISABLED is OK).
+_ERROR_GUARDS = (Guard.TRACK_LIMIT | Guard.BAD_STATE | Guard.NONFINITE_INPUT | Guard.NONFINITE_OUTPUT | Guard.SINGULAR
+                 | Guard.STAMP_JUMP | Guard.SWING_RANGE | Guard.VELOCITY_RANGE)
+
+_REFUSED = Guard.BAD_STATE | Guard.STAMP_JUMP  # samples the loop did not take
+_WARNED = _ERROR_GUARDS  # guards worth a (throttled) warning
+
+
+def loop_config(s: ControllerNodeSettings) -> LoopConfig:
+    """The control loop's settings from the node's."""
+    return LoopConfig(dt=s.dt, velocity=s.velocity_source, velocity_cutoff_hz=s.velocity_cutoff_hz,
+                      track_min=s.track_min, track_max=s.track_max, trapezoid_t1=s.trapezoid_t1,
+                      trapezoid_t2=s.trapezoid_t2)
 
 
 class ControllerNode(Node):
@@ -79,21 +95,18 @@ class ControllerNode(Node):
             raise
         self._cfg = config
         self._set = settings
-        self._ctrl = SlidingModeController(config)
-        self._enabled = settings.enabled
-        self._est_x, self._est_th = self._make_estimators(settings)
-        self._ref: Reference | None = None
-        self._pending: tuple[ReferenceKind, float] | str | None = (
-            (settings.reference, settings.initial_target) if math.isfinite(settings.initial_target) else _HOLD
-        )
+        t_warm = time.monotonic()
+        warm_up()  # load the compiled kernel now, not inside the first control period
+        self.warm_up_s = time.monotonic() - t_warm
+        move = (settings.reference, settings.initial_target) if math.isfinite(settings.initial_target) else None
+        self._loop = ControlLoop(config, loop_config(settings), enabled=settings.enabled, move=move)
+        self._moves_seen = 0
+        self._measured = settings.velocity_source is VelocitySource.MEASURED
         self._joint_names: tuple[str, ...] = ()
         self._joint_idx: tuple[int, int] | None = None
-        self._last_stamp: float | None = None
         self._last_receipt: int | None = None  # time.monotonic_ns() of the last state
         self._stale = False
-        self._counts = dict.fromkeys(
-            ("samples", "late", "missed", "saturated", "singular", "nonfinite", "stale", "track_limit",
-             "bad_state", "stamp_backwards", "moves"), 0)
+        self._warned: dict[object, float] = {}  # time.monotonic() of the last warning of each kind
         self._latency = LatencyHistogram()  # state receipt -> voltage published, this period
         self._window_samples = 0
         self._window_start = time.monotonic_ns()
@@ -126,24 +139,18 @@ class ControllerNode(Node):
         g = config.gains
         self._log.info(
             f"{g.law.value} law, {g.switching.value} switching, u_max {config.u_max} V, "
-            f"{'enabled' if self._enabled else 'disabled (0 V until ~/enable)'}, "
-            f"initial move: {self._describe_pending()}"
+            f"{'enabled' if self._loop.enabled else 'disabled (0 V until ~/enable)'}, "
+            f"initial move: {self._describe_pending()}, kernel loaded in {self.warm_up_s * 1e3:.0f} ms"
         )
 
     # --- configuration -------------------------------------------------------------------------
 
-    @staticmethod
-    def _make_estimators(s: ControllerNodeSettings) -> tuple[VelocityEstimator, VelocityEstimator]:
-        return VelocityEstimator(s.dt, s.velocity_cutoff_hz), VelocityEstimator(s.dt, s.velocity_cutoff_hz)
 
     def _apply(self, built: tuple[ControllerConfig, ControllerNodeSettings]) -> None:
         config, settings = built
-        old = self._set
         self._cfg, self._set = config, settings
-        self._ctrl = SlidingModeController(config)
-        if (old.dt, old.velocity_cutoff_hz, old.velocity_source) != (
-                settings.dt, settings.velocity_cutoff_hz, settings.velocity_source):
-            self._est_x, self._est_th = self._make_estimators(settings)
+        self._loop.reconfigure(config, loop_config(settings))
+        self._measured = settings.velocity_source is VelocitySource.MEASURED
         self._log.info("parameters changed; controller rebuilt")
 
     def _check_law_change(self, params: list[Parameter]) -> SetParametersResult:
@@ -165,10 +172,9 @@ class ControllerNode(Node):
             f"(service ~/set_parameters_atomically), or restart with the {new.value} parameter file"))
 
     def _describe_pending(self) -> str:
-        p = self._pending
-        if p == _HOLD or p is None:
+        p = self._loop.pending
+        if p is None or not math.isfinite(p[1]):
             return "hold the first position"
-        assert isinstance(p, tuple)
         return f"{p[0].value} to {p[1]} m"
 
     # --- the loop ----------------------------------------------------------------------------------
@@ -209,79 +215,76 @@ class ControllerNode(Node):
         if self._stale:
             self._stale = False
             self._log.info("states resumed")
-        s = self._set
         stamp = msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
         idx = self._indices(msg.name)
-        if idx is None or len(msg.position) <= max(idx) or (
-                s.velocity_source is VelocitySource.MEASURED and len(msg.velocity) <= max(idx)):
-            self._counts["bad_state"] += 1
-            self._warn(f"JointState lacks joints {s.cart_joint!r}/{s.swing_joint!r} with positions"
-                       f"{' and velocities' if s.velocity_source is VelocitySource.MEASURED else ''} "
-                       f"(got names {list(msg.name)}); set cart_joint/swing_joint or velocity_source: estimated")
-            self._output(stamp, math.nan, 0.0, 0.0, 0.0, 0.0, itf.GUARD_BAD_STATE, t_in)
-            return
-        last = self._last_stamp
-        if last is not None and not stamp > last:
-            self._counts["stamp_backwards"] += 1
-            self._warn(f"state stamped {stamp:.6f} s is not newer than the previous {last:.6f} s: 0 V; "
-                       f"after resetting the simulator, call ~/reset on the controller")
-            self._output(stamp, math.nan, 0.0, 0.0, 0.0, 0.0, itf.GUARD_BAD_STATE, t_in)
+        if idx is None or len(msg.position) <= max(idx) or (self._measured and len(msg.velocity) <= max(idx)):
+            self._output(stamp, self._loop.bad_state(), t_in)
+            self._warn("joints", self._joints_missing, msg)
             return
         ic, it = idx
-        x = msg.position[ic]
-        theta = msg.position[it]
-        h: float | None = None
-        if last is not None:
-            h = stamp - last
-            if h > 1.5 * s.dt:
-                self._counts["late"] += 1
-                self._counts["missed"] += max(int(round(h / s.dt)) - 1, 0)
-        self._last_stamp = stamp
-        self._counts["samples"] += 1
-        self._window_samples += 1
-        if s.velocity_source is VelocitySource.ESTIMATED:
-            x_dot = self._est_x.update(x, h)
-            theta_dot = self._est_th.update(theta, h)
+        if self._measured:
+            out = self._loop.step(stamp, msg.position[ic], msg.position[it], msg.velocity[ic], msg.velocity[it])
         else:
-            x_dot = msg.velocity[ic]
-            theta_dot = msg.velocity[it]
-        if self._pending is not None and math.isfinite(x):
-            self._start_move(x, stamp)
-        ref = self._ref
-        xr, vr, ar = ref(stamp) if ref is not None else (math.nan, 0.0, 0.0)
-        out = self._ctrl.compute(x, theta, x_dot, theta_dot, xr, vr, ar)
-        guard = int(out.guard)
-        u = out.u
-        if out.guard & Guard.SATURATED:
-            self._counts["saturated"] += 1
-        if out.guard & Guard.SINGULAR:
-            self._counts["singular"] += 1
-            self._warn("k1 b1 + k2 b2 near zero (condition 14): 0 V")
-        if out.guard & (Guard.NONFINITE_INPUT | Guard.NONFINITE_OUTPUT):
-            self._counts["nonfinite"] += 1
-            self._warn(f"non-finite state or result (x={x}, theta={theta}, x_dot={x_dot}, "
-                       f"theta_dot={theta_dot}): 0 V")
-        if math.isfinite(x) and not s.track_min <= x <= s.track_max:
-            self._counts["track_limit"] += 1
-            self._warn(f"cart at {x:.4f} m is outside the soft track limits [{s.track_min}, {s.track_max}] m: 0 V")
-            u = 0.0
-            guard |= itf.GUARD_TRACK_LIMIT
-        if not self._enabled:
-            u = 0.0
-            guard |= itf.GUARD_DISABLED
-        self._output(stamp, xr, vr, out.s1, out.s2, out.S, guard, t_in, u)
+            out = self._loop.step(stamp, msg.position[ic], msg.position[it])
+        self._output(stamp, out, t_in)
+        if not out.guard & _REFUSED:
+            self._window_samples += 1
+        if out.guard & _WARNED:
+            self._warn_guard(out.guard, stamp, msg, ic, it)
+        if self._loop.moves != self._moves_seen:
+            self._moves_seen = self._loop.moves
+            start, target = self._loop.reference
+            self._log.info(f"move from {start:.4f} m to {target} m at t = {stamp:.3f} s")
 
-    def _output(self, stamp: float, xr: float, vr: float, s1: float, s2: float, S: float, guard: int,
-                t_in: int | None, u: float = 0.0) -> None:
+    def _output(self, stamp: float, out: LoopOutput, t_in: int | None) -> None:
         """Publish the voltage first (latency matters), then the controller state."""
+        u = out.u
         self._pub_u.publish(Float64(data=u))
         if t_in is not None:
             self._latency.add((time.monotonic_ns() - t_in) * 1e-9)
+        guard = int(out.guard)
         self._window_guards |= guard
-        self._last_out = (xr, u, stamp)
-        st = Float64MultiArray(data=[stamp, xr, vr, s1, s2, S, u, float(guard)])
+        self._last_out = (out.x_ref, u, stamp)
+        st = Float64MultiArray(data=[stamp, out.x_ref, out.x_ref_dot, out.s1, out.s2, out.S, u, float(guard)])
         st.layout.dim = self._layout_dim
         self._pub_state.publish(st)
+
+    def _warn(self, kind: object, text: Callable[..., str], *args: Any) -> None:
+        """A warning at most once per _LOG_THROTTLE per kind; the text is only built when it is logged,
+        so a flood of bad states costs no more than good ones (rclpy's own throttle inspects frames)."""
+        now = time.monotonic()
+        if now - self._warned.get(kind, -math.inf) >= _LOG_THROTTLE:
+            self._warned[kind] = now
+            self._log.warning(text(*args))
+
+    def _joints_missing(self, msg: JointState) -> str:
+        s = self._set
+        return (f"JointState lacks joints {s.cart_joint!r}/{s.swing_joint!r} with positions"
+                f"{' and velocities' if self._measured else ''} (got names {list(msg.name)}); "
+                f"set cart_joint/swing_joint or velocity_source: estimated")
+
+    def _warn_guard(self, guard: Guard, stamp: float, msg: JointState, ic: int, it: int) -> None:
+        self._warn(int(guard), self._guard_text, guard, stamp, msg.position[ic], msg.position[it])
+
+    def _guard_text(self, guard: Guard, stamp: float, x: float, theta: float) -> str:
+        s = self._set
+        ls = self._loop.settings
+        last = self._loop.last_stamp
+        texts = {
+            Guard.BAD_STATE: (f"state stamped {stamp:.6f} s is not newer than the previous {last:.6f} s; "
+                              "after resetting the simulator, call ~/reset on the controller"),
+            Guard.STAMP_JUMP: (f"state stamped {stamp:.6f} s is more than {ls.stamp_jump_limit} s ahead of the "
+                               f"previous {last:.6f} s: refused"),
+            Guard.SWING_RANGE: f"swing {theta:.4f} rad is beyond the working range +-{ls.swing_limit} rad (sensor?)",
+            Guard.VELOCITY_RANGE: (f"velocities beyond what the crane can do (|x_dot| > {ls.x_dot_limit} m/s or "
+                                   f"|theta_dot| > {ls.theta_dot_limit} rad/s; sensor?)"),
+            Guard.SINGULAR: "k1 b1 + k2 b2 near zero (condition 14)",
+            Guard.NONFINITE_INPUT: f"non-finite state (x={x}, theta={theta})",
+            Guard.NONFINITE_OUTPUT: f"non-finite result (x={x}, theta={theta})",
+            Guard.TRACK_LIMIT: f"cart at {x:.4f} m is outside the soft track limits [{s.track_min}, {s.track_max}] m",
+            Guard.DISABLED: "disabled",
+        }
+        return "; ".join(t for bit, t in texts.items() if guard & bit) + ": 0 V"
 
     def _indices(self, names: Sequence[str]) -> tuple[int, int] | None:
         key = tuple(names)
@@ -293,19 +296,6 @@ class ControllerNode(Node):
                 self._joint_idx = None
         return self._joint_idx
 
-    def _start_move(self, x: float, stamp: float) -> None:
-        p = self._pending
-        self._pending = None
-        if p == _HOLD or p is None:
-            self._ref = StepReference(x, x, stamp)
-            return
-        assert isinstance(p, tuple)
-        kind, target = p
-        s = self._set
-        self._ref = make_reference(kind, x, target, stamp, t1=s.trapezoid_t1, t2=s.trapezoid_t2)
-        self._counts["moves"] += 1
-        self._log.info(f"move ({kind.value}) from {x:.4f} m to {target} m at t = {stamp:.3f} s")
-
     # --- commands ------------------------------------------------------------------------------
 
     def _on_target(self, kind: ReferenceKind, msg: Float64) -> None:
@@ -316,21 +306,18 @@ class ControllerNode(Node):
                 f"target {target} m refused: it must be finite and within the soft track limits "
                 f"[{s.track_min}, {s.track_max}] m")
             return
-        self._pending = (kind, target)
+        self._loop.move(kind, target)
         self._log.info(f"target {target} m ({kind.value}) accepted: the move starts at the next state")
 
     def _on_enable(self, req: SetBool.Request, resp: SetBool.Response) -> SetBool.Response:
-        self._enabled = bool(req.data)
+        self._loop.enabled = bool(req.data)
         resp.success = True
-        resp.message = "enabled" if self._enabled else "disabled: 0 V"
+        resp.message = "enabled" if self._loop.enabled else "disabled: 0 V"
         self._log.info(f"controller {resp.message}")
         return resp
 
     def _on_reset(self, req: Trigger.Request, resp: Trigger.Response) -> Trigger.Response:
-        self._est_x.reset()
-        self._est_th.reset()
-        self._pending = _HOLD
-        self._last_stamp = None  # accept a restarted clock (simulator reset)
+        self._loop.reset()  # estimator cleared, a restarted clock accepted (simulator reset), hold
         resp.success = True
         resp.message = "estimator cleared; the reference holds the position of the next state"
         self._log.info(f"reset: {resp.message}")
@@ -345,36 +332,30 @@ class ControllerNode(Node):
         age = (time.monotonic_ns() - last) * 1e-9
         if age > self._set.state_timeout:
             self._stale = True
-            self._counts["stale"] += 1
             self._log.warning(
                 f"no joint_states for {age * 1e3:.0f} ms (state_timeout {self._set.state_timeout * 1e3:.0f} ms): 0 V")
-            stamp = self._last_stamp if self._last_stamp is not None else math.nan
-            self._output(stamp, math.nan, 0.0, 0.0, 0.0, 0.0, itf.GUARD_STALE, None)
-
-    def _warn(self, text: str) -> None:
-        self._log.warning(text, throttle_duration_sec=_LOG_THROTTLE)
+            self._output(self._loop.last_stamp, self._loop.stale(), None)
 
     def _publish_diagnostics(self) -> None:
         now = time.monotonic_ns()
         elapsed = max((now - self._window_start) * 1e-9, 1e-9)
         rate = self._window_samples / elapsed
-        c = self._counts
+        c = self._loop.counters
         wg = self._window_guards
         lat = self._latency
         if self._last_receipt is None:
             level, message = Level.WARN, "waiting for joint_states"
         elif self._stale:
             level, message = Level.ERROR, "stale state: 0 V"
-        elif wg & (itf.GUARD_TRACK_LIMIT | itf.GUARD_BAD_STATE | int(Guard.NONFINITE_INPUT)
-                   | int(Guard.NONFINITE_OUTPUT) | int(Guard.SINGULAR)):
+        elif wg & _ERROR_GUARDS:
             level, message = Level.ERROR, f"guards fired: {self._describe_guards(wg)}"
         elif wg & int(Guard.SATURATED):
             level, message = Level.WARN, "output saturated"
         else:
-            level, message = Level.OK, "running" if self._enabled else "disabled: 0 V"
+            level, message = Level.OK, "running" if self._loop.enabled else "disabled: 0 V"
         xr, u, stamp = self._last_out
         values: dict[str, object] = {
-            "enabled": self._enabled,
+            "enabled": self._loop.enabled,
             "law": self._cfg.gains.law,
             "state_rate_hz": rate,
             "compute_latency_p50_us": lat.percentile(50) * 1e6 if lat.count else math.nan,
@@ -394,11 +375,7 @@ class ControllerNode(Node):
 
     @staticmethod
     def _describe_guards(bits: int) -> str:
-        names = Guard(bits).names()  # the law's own bits; the node's extra bits follow
-        extra = {itf.GUARD_DISABLED: "disabled", itf.GUARD_STALE: "stale", itf.GUARD_TRACK_LIMIT: "track_limit",
-                 itf.GUARD_BAD_STATE: "bad_state"}
-        names += [n for bit, n in extra.items() if bits & bit]
-        return "|".join(names) or "none"
+        return "|".join(Guard(bits).names()) or "none"
 
 
 def main(args: list[str] | None = None) -> int:

@@ -5,6 +5,8 @@ Topics are relative, so `--ros-args -r __ns:=/crane1` moves a whole crane into i
 
 from __future__ import annotations
 
+from ftsm_crane_control.law import Guard
+
 __all__ = [
     "JOINT_STATES", "VOLTAGE_CMD", "CONTROLLER_STATE", "DIAGNOSTICS", "TARGET_STEP", "TARGET_TRAPEZOID",
     "CART_JOINT", "SWING_JOINT", "CONTROLLER_STATE_LAYOUT", "CONTROLLER_STATE_LABEL", "CLOCK",
@@ -40,12 +42,12 @@ CONTROLLER_STATE_LAYOUT = (
     "s2",
     "S",
     "u",  # published voltage [V]
-    "guard",  # ftsm_crane_control.law.Guard flags as a number, plus 16 = disabled, 32 = stale state
+    "guard",  # ftsm_crane_control.law.Guard flags as a number (16 = disabled, 32 = stale state, ...)
 )
 CONTROLLER_STATE_LABEL = ",".join(CONTROLLER_STATE_LAYOUT)  # layout.dim[0].label; size = stride = 8
 
-# Guard bits of the controller node beyond ftsm_crane_control.law.Guard (which uses 1, 2, 4, 8).
-GUARD_DISABLED = 16  # controller disabled: 0 V
-GUARD_STALE = 32  # no state within state_timeout (wall clock): 0 V
-GUARD_TRACK_LIMIT = 64  # cart outside the soft track limits: 0 V
-GUARD_BAD_STATE = 128  # stamp not newer than the previous one, or joints missing: 0 V
+# Guard bits of the control loop around the law; every bit is defined once, in law.Guard.
+GUARD_DISABLED = int(Guard.DISABLED)  # controller disabled: 0 V
+GUARD_STALE = int(Guard.STALE)  # no state within state_timeout (wall clock): 0 V
+GUARD_TRACK_LIMIT = int(Guard.TRACK_LIMIT)  # cart outside the soft track limits: 0 V
+GUARD_BAD_STATE = int(Guard.BAD_STATE)  # stamp not newer than the previous one, or joints missing: 0 V

@@ -180,6 +180,18 @@ class ControlLoop:
         return kind, float(st[_k.S_PEND_TARGET])
 
     @property
+    def moves(self) -> int:
+        """Moves started so far (holds not counted)."""
+        return int(self._counts[_k.N_MOVES])
+
+    @property
+    def reference(self) -> tuple[float, float]:
+        """(start, target) [m] of the active reference, NaN before the first one starts."""
+        if not self._st[_k.S_REF]:
+            return math.nan, math.nan
+        return float(self._st[_k.S_REF_START]), float(self._st[_k.S_REF_TARGET])
+
+    @property
     def last_stamp(self) -> float:
         """The last accepted stamp [s], NaN before the first."""
         return float(self._st[_k.S_LAST]) if self._st[_k.S_HAVE] else math.nan

@@ -49,6 +49,7 @@ class SampledPlant:
         self.x0 = x0
         self.theta0 = theta0
         self.seed = seed
+        kernel.warm_up()  # load the compiled plant now, not inside the first sample period
         self.sensors = sensors
         self._packed_sensors = sensors.packed()
         self.plant = Plant(crane, options, dt=dt, substeps=substeps, state=PlantState(x=x0, theta=theta0))

@@ -1,4 +1,5 @@
-"""SampledPlant (what crane_sim plays) closed with the law reproduces simulate() exactly."""
+"""SampledPlant (what crane_sim plays) closed with the control loop (what the controller node runs)
+reproduces simulate() exactly."""
 
 from __future__ import annotations
 
@@ -6,9 +7,8 @@ import numpy as np
 import pytest
 from numpy.testing import assert_array_equal
 
-from ftsm_crane_control.estimation import VelocityEstimator, VelocitySource
-from ftsm_crane_control.law import SlidingModeController
-from ftsm_crane_control.reference import make_reference
+from ftsm_crane_control.estimation import VelocitySource
+from ftsm_crane_control.loop import ControlLoop
 from ftsm_crane_sim.plant import PlantOptions
 from ftsm_crane_sim.sampled_plant import SampledPlant
 from ftsm_crane_sim.sensors import SensorOptions
@@ -25,25 +25,23 @@ def test_the_sample_then_hold_loop_is_simulate(scenario: Scenario) -> None:
     sc = scenario
     run = SampledPlant(sc.plant_crane, sc.plant, sc.sensors, dt=sc.dt, substeps=sc.substeps, x0=sc.x0,
                        theta0=sc.theta0, seed=sc.seed)
-    law = SlidingModeController(sc.controller)
-    ref = make_reference(sc.reference, sc.x0, sc.target, 0.0, t1=sc.trapezoid_t1, t2=sc.trapezoid_t2)
-    est = (VelocityEstimator(sc.dt, sc.velocity_cutoff_hz), VelocityEstimator(sc.dt, sc.velocity_cutoff_hz))
-    xs, us = [], []
+    loop = ControlLoop(sc.controller, sc.loop_config(), move=(sc.reference, sc.target))
+    xs, us, s = [], [], []
     for k in range(sc.steps + 1):
         xs.append(run.state.x)
         smp = run.sample()
         assert smp.k == k and smp.stamp_ns == k * 1_000_000
-        if sc.velocity is VelocitySource.ESTIMATED:
-            vx, vth = est[0].update(smp.x), est[1].update(smp.theta)
-        else:
-            vx, vth = smp.x_dot, smp.theta_dot
-        u = law.compute(smp.x, smp.theta, vx, vth, *ref(k * sc.dt)).u
-        us.append(u)
+        sec, nsec = divmod(smp.stamp_ns, 1_000_000_000)  # as the node reads a JointState header
+        out = loop.step(sec + nsec * 1e-9, smp.x, smp.theta, smp.x_dot, smp.theta_dot)
+        us.append(out.u)
+        s.append(out.S)
         if k < sc.steps:
-            run.step(u)
+            run.step(out.u)
     expected = simulate(sc)
     assert_array_equal(np.array(xs), expected.x)
     assert_array_equal(np.array(us), expected.u)
+    assert_array_equal(np.array(s), expected.S)
+    assert loop.counters == expected.counters
 
 
 def test_reset_replays_the_same_noise() -> None:
