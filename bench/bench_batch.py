@@ -1,33 +1,40 @@
-"""Batch simulator speed: member-steps per second for 100 members over 10 s at 1 ms, against the
-scalar simulator in a loop (a few members timed, extrapolated per member-step), in this run.
+"""Batch simulator speed: member-steps per second over 10 s at 1 ms, against today's numpy batch
+(bench/baseline_batch.py) and the single-run simulator in a loop, all measured in this run.
 
-Not a test: prints figures measured now on this machine. Goals (issue 5): >= 1e6 member-steps/s
-and >= 20x the scalar loop. Members differ in gains and in the plant (rope, payload, deadband),
-as in a robust tuning generation.
+Not a test: prints figures measured now on this machine, with the load average beside them.
+Goals (issue 10): >= 5 M member-steps/s at 300 members and >= 10x today's batch. Members differ
+in gains and in the plant (rope, payload, deadband), as in a robust tuning generation.
 """
 
 from __future__ import annotations
 
+import os
+import sys
 import timeit
 from collections.abc import Callable
 from dataclasses import replace
+from pathlib import Path
 
 import numpy as np
 
-from ftsm_crane_control.law import ControllerConfig
-from ftsm_crane_control.model import CraneParams
-from ftsm_crane_sim.batch import simulate_batch
-from ftsm_crane_sim.plant import PlantOptions
-from ftsm_crane_sim.simulator import Scenario, simulate
+sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-MEMBERS = 100
+import baseline_batch  # noqa: E402
+
+from ftsm_crane_control.law import ControllerConfig  # noqa: E402
+from ftsm_crane_control.model import CraneParams  # noqa: E402
+from ftsm_crane_sim.batch import simulate_batch  # noqa: E402
+from ftsm_crane_sim.kernel import warm_up  # noqa: E402
+from ftsm_crane_sim.plant import PlantOptions  # noqa: E402
+from ftsm_crane_sim.simulator import Scenario, simulate  # noqa: E402
+
+MEMBERS = 300
 DURATION = 10.0
 DT = 1e-3
-SCALAR_MEMBERS = 3  # timed one by one, then extrapolated
-SCALING = (300, 1000)  # further population sizes, for context
+SCALING = (100, 1000)  # further population sizes, for context
 
 
-def best_of(fn: Callable[[], object], repeats: int = 5) -> float:
+def best_of(fn: Callable[[], object], repeats: int = 3) -> float:
     """Shortest of `repeats` timed calls [s] (the least disturbed by the rest of the machine)."""
     return min(timeit.repeat(fn, number=1, repeat=repeats))
 
@@ -49,38 +56,39 @@ def population(n: int) -> list[Scenario]:
 
 
 def main() -> None:
+    warm_up(batch=True)
     scs = population(MEMBERS)
     steps = scs[0].steps
-    member_steps = MEMBERS * steps
-    simulate_batch(scs[:2], record=False)  # warm-up: imports, allocator
+    member_steps = MEMBERS * (steps + 1)
+    simulate_batch(scs[:2], record=False)
+    load = os.getloadavg()
     # Interleaved, best of each: on a shared machine the load drifts; both sides see the same drift.
-    rec_off = rec_on = scalar = float("inf")
-    for _ in range(3):
-        scalar = min(scalar, best_of(lambda: [simulate(sc) for sc in scs[:SCALAR_MEMBERS]], 1)
-                     / (SCALAR_MEMBERS * steps))
-        rec_off = min(rec_off, best_of(lambda: simulate_batch(scs, record=False), 1))
+    rec_off = rec_on = base = single = float("inf")
+    for _ in range(2):
+        rec_off = min(rec_off, best_of(lambda: simulate_batch(scs, record=False)))
         rec_on = min(rec_on, best_of(lambda: simulate_batch(scs, record=True), 1))
-    base_rate = 1.0 / scalar
+        single = min(single, best_of(lambda: [simulate(sc) for sc in scs[:30]], 1) / 30 * MEMBERS)
+        base = min(base, best_of(lambda: baseline_batch.simulate_batch(scs, record=False), 1))
+    load_end = os.getloadavg()
     rows = [
-        ("scalar simulate in a loop (baseline)", f"{scalar * 1e6:.2f} us", f"{base_rate / 1e6:.3f} M", "1x"),
-        ("batch, summary only (tuning)", f"{rec_off:.3f} s", f"{member_steps / rec_off / 1e6:.3f} M",
-         f"{member_steps / rec_off / base_rate:.1f}x"),
-        ("batch, trajectories recorded", f"{rec_on:.3f} s", f"{member_steps / rec_on / 1e6:.3f} M",
-         f"{member_steps / rec_on / base_rate:.1f}x"),
+        ("baseline: today's numpy batch", base, "1x"),
+        ("simulate in a loop (one core)", single, f"{base / single:.1f}x"),
+        ("batch, summary only (tuning)", rec_off, f"{base / rec_off:.1f}x (goal >= 10x)"),
+        ("batch, trajectories recorded", rec_on, f"{base / rec_on:.1f}x"),
     ]
+    print(f"load average {load[0]:.2f} at start, {load_end[0]:.2f} at end ({os.cpu_count()} cores)")
     print(f"{MEMBERS} members x {steps} steps ({DURATION:g} s at {DT * 1e3:g} ms); best of repeated runs")
     print(f"{'what':38s} {'time':>10s} {'member-steps/s':>15s}  vs baseline")
-    for what, t, rate, ratio in rows:
-        print(f"{what:38s} {t:>10s} {rate:>15s}  {ratio}")
-    print("goals: >= 1 M member-steps/s and >= 20x the scalar loop")
-    # Context: a step costs a fixed ~200 numpy calls plus a share per member, so the rate grows with N.
-    print(f"{'population size':38s} {'time/step':>10s} {'member-steps/s':>15s}  vs baseline")
+    for what, t, ratio in rows:
+        print(f"{what:38s} {t:>8.3f} s {member_steps / t / 1e6:>13.2f} M  {ratio}")
+    print("goals: >= 5 M member-steps/s at 300 members and >= 10x today's batch")
+    print(f"{'population size':38s} {'time/step':>10s} {'member-steps/s':>15s}")
     for size in SCALING:
         big = population(size)
         t = best_of(lambda big=big: simulate_batch(big, record=False), repeats=2)
-        rate = size * steps / t
+        rate = size * (steps + 1) / t
         label = f"N = {size}, summary only"
-        print(f"{label:38s} {t / steps * 1e6:>7.1f} us {rate / 1e6:>13.3f} M  {rate / base_rate:.1f}x")
+        print(f"{label:38s} {t / steps * 1e6:>7.1f} us {rate / 1e6:>13.2f} M")
 
 
 if __name__ == "__main__":

@@ -1,23 +1,33 @@
-"""Core speed: controller step, 10 s closed loop at 1 ms, against scipy's solve_ivp driven step by step.
+"""Core speed: the controller step as the node calls it, a NaN flood, and a 10 s closed loop at 1 ms,
+each against today's pure-Python implementation (bench/baseline_simulator.py) measured in this run.
 
-Not a test: prints figures measured in this run on this machine. Goals (issue 2): simulator
->= 100x faster than real time, >= 20x faster than the solve_ivp baseline.
+Not a test: prints figures measured now on this machine, with the load average beside them.
+Goals (issue 10): simulate >= 1000x real time and >= 20x the baseline; controller step <= 5 us.
+Issue 13: a NaN flood costs the loop no more than normal states.
 """
 
 from __future__ import annotations
 
+import math
+import os
+import sys
 import timeit
 from collections.abc import Callable
+from pathlib import Path
 
-from scipy.integrate import solve_ivp
+sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from ftsm_crane_control.law import ControllerConfig, SlidingModeController
-from ftsm_crane_control.model import CraneParams, accelerations
-from ftsm_crane_control.reference import StepReference
-from ftsm_crane_sim.simulator import Scenario, simulate
+import baseline_simulator as baseline  # noqa: E402
+
+from ftsm_crane_control.law import ControllerConfig, SlidingModeController  # noqa: E402
+from ftsm_crane_control.loop import ControlLoop, LoopConfig  # noqa: E402
+from ftsm_crane_control.reference import ReferenceKind  # noqa: E402
+from ftsm_crane_sim.kernel import warm_up  # noqa: E402
+from ftsm_crane_sim.simulator import Scenario, simulate  # noqa: E402
 
 DURATION = 10.0
 DT = 1e-3
+STEPS = 20000
 
 
 def best_of(fn: Callable[[], object], repeats: int = 5) -> float:
@@ -25,48 +35,55 @@ def best_of(fn: Callable[[], object], repeats: int = 5) -> float:
     return min(timeit.repeat(fn, number=1, repeat=repeats))
 
 
-def controller_step_time(n: int = 20000) -> float:
-    ctrl = SlidingModeController(ControllerConfig())
+def loop_step_time(x: float, theta: float) -> float:
+    """ControlLoop.step per call [s], with fresh stamps, as the controller node calls it."""
+    loop = ControlLoop(ControllerConfig(), LoopConfig(), move=(ReferenceKind.STEP, 1.5))
+    t0 = [0.0]
 
     def run() -> None:
-        for k in range(n):
-            ctrl.compute(0.1 + 1e-6 * k, 0.05, 0.2, 0.1, 1.5)
+        step = loop.step
+        t = t0[0]
+        for k in range(STEPS):
+            step(t + k * DT, x, theta, 0.2, 0.1)
+        t0[0] = t + STEPS * DT
 
-    return best_of(run) / n
+    return best_of(run) / STEPS
 
 
-def scipy_baseline() -> float:
-    """The same closed loop, the plant integrated by solve_ivp (RK45) over each held sample."""
-    p = CraneParams()
-    ctrl = SlidingModeController(ControllerConfig())
-    ref = StepReference(0.0, 1.5)
-
-    def rhs(_t: float, y: list[float], u: float) -> list[float]:
-        xdd, thdd = accelerations(p, y[1], y[2], y[3], p.a * u - p.c * y[2])
-        return [y[2], y[3], xdd, thdd]
+def law_time(ctrl: object) -> float:
+    compute = ctrl.compute  # type: ignore[attr-defined]
 
     def run() -> None:
-        y = [0.0, 0.0, 0.0, 0.0]
-        for k in range(int(DURATION / DT)):
-            xr, vr, ar = ref(k * DT)
-            u = ctrl.compute(y[0], y[1], y[2], y[3], xr, vr, ar).u
-            sol = solve_ivp(rhs, (0.0, DT), y, args=(u,), rtol=1e-8, atol=1e-10)
-            y = list(sol.y[:, -1])
+        for k in range(STEPS):
+            compute(0.1 + 1e-6 * k, 0.05, 0.2, 0.1, 1.5)
 
-    return best_of(run, repeats=1)
+    return best_of(run) / STEPS
 
 
 def main() -> None:
+    warm_up()
     sc = Scenario(duration=DURATION, dt=DT)
+    simulate(sc)
+    load = os.getloadavg()
     sim = best_of(lambda: simulate(sc))
-    ctrl = controller_step_time()
-    base = scipy_baseline()
+    base_sim = best_of(lambda: baseline.simulate(sc), repeats=3)
+    step = loop_step_time(0.1, 0.05)
+    nan_step = loop_step_time(math.nan, math.nan)
+    bad_swing = loop_step_time(0.1, 2.357)
+    law = law_time(SlidingModeController(ControllerConfig()))
+    base_law = law_time(baseline.SlidingModeController(ControllerConfig()))
+    load_end = os.getloadavg()
     rows = [
-        ("controller step", f"{ctrl * 1e6:.2f} us", f"{DT / ctrl:.0f} steps per 1 ms period"),
-        ("simulate 10 s at 1 ms (RK4, ZOH)", f"{sim:.3f} s", f"{DURATION / sim:.0f}x real time (goal >= 100x)"),
-        ("baseline: solve_ivp per sample", f"{base:.3f} s", f"{DURATION / base:.1f}x real time"),
-        ("simulator vs baseline", "", f"{base / sim:.0f}x faster (goal >= 20x)"),
+        ("controller step (ControlLoop.step)", f"{step * 1e6:.2f} us", f"goal <= 5 us; {DT / step:.0f} per 1 ms"),
+        ("  same, NaN flood", f"{nan_step * 1e6:.2f} us", f"{nan_step / step:.2f}x a normal state (goal <= 1x-ish)"),
+        ("  same, swing beyond range", f"{bad_swing * 1e6:.2f} us", f"{bad_swing / step:.2f}x a normal state"),
+        ("law alone (SlidingModeController)", f"{law * 1e6:.2f} us", f"baseline {base_law * 1e6:.2f} us"),
+        ("simulate 10 s at 1 ms (RK4, ZOH)", f"{sim * 1e3:.2f} ms",
+         f"{DURATION / sim:.0f}x real time (goal >= 1000x)"),
+        ("baseline: today's simulate", f"{base_sim * 1e3:.1f} ms", f"{DURATION / base_sim:.0f}x real time"),
+        ("simulate vs baseline", "", f"{base_sim / sim:.0f}x faster (goal >= 20x)"),
     ]
+    print(f"load average {load[0]:.2f} at start, {load_end[0]:.2f} at end (2 cores)")
     print(f"{'what':38s} {'time':>12s}  ratio")
     for what, t, ratio in rows:
         print(f"{what:38s} {t:>12s}  {ratio}")

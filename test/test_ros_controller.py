@@ -7,6 +7,7 @@ guard bits), checking them against the control law evaluated here.
 from __future__ import annotations
 
 import math
+import time
 from pathlib import Path
 from typing import Any
 
@@ -297,3 +298,50 @@ def test_enable_disable_reset_and_targets(start_node: Any, probe: Any) -> None:
     pub_step.publish(Float64(data=5.0))  # beyond the soft track limits: refused, the reference stays
     probe.spin_until(lambda: "target 5.0 m refused" in ctrl.output, 10.0, "the refusal", ctrl.describe)
     assert loop.send(6.001, 0.2)[COL["x_ref"]] == pytest.approx(0.2)
+
+
+@pytest.mark.timeout(120)
+def test_implausible_states_and_stamp_jumps_give_zero_and_clear(start_node: Any, probe: Any) -> None:
+    """Issue 13, items 4, 5 and 7: a broken potentiometer, absurd velocities, a state stamped 1e6 s
+    ahead and a NaN flood each give 0 V with a named guard and lock nothing out."""
+    ctrl = _start(start_node, enabled=True, initial_target=1.5, diagnostics_period=0.2)
+    loop = Loop(probe, ctrl)
+    law = _law()
+    expect = law.compute(0.0, 0.0, 0.0, 0.0, 1.5).u
+
+    def expect_zero(row: list[float], guard: Guard) -> None:
+        assert row[COL["u"]] == 0.0 and int(row[COL["guard"]]) == int(guard), row
+
+    def expect_law(row: list[float]) -> None:
+        assert row[COL["u"]] == pytest.approx(expect, rel=1e-12) and row[COL["guard"]] == 0, row
+
+    expect_law(loop.send(0.0, 0.0))
+    expect_zero(loop.send(1e6, 0.0), Guard.STAMP_JUMP)
+    expect_law(loop.send(0.001, 0.0))  # the next normal state is taken: no lock-out
+    expect_zero(loop.send(0.002, 0.0, 2.357), Guard.SWING_RANGE)  # swing pot broken (default calibration)
+    expect_zero(loop.send(0.003, 0.0, 0.0, 1e6), Guard.VELOCITY_RANGE)
+    expect_law(loop.send(0.004, 0.0))
+
+    flood = 300
+    t0 = time.monotonic()
+    for k in range(flood):
+        expect_zero(loop.send(0.005 + 0.001 * k, math.nan, math.nan), Guard.NONFINITE_INPUT)
+    seconds = time.monotonic() - t0
+    expect_law(loop.send(0.005 + 0.001 * flood, 0.0))
+    # The flood's warnings are throttled to one a second (their text is built only then).
+    assert ctrl.output.count("non-finite state") <= seconds + 2, ctrl.describe()
+
+    def totals() -> dict[str, str] | None:
+        for d in reversed(loop.diags):
+            for st in d.status:
+                if st.name == NODE:
+                    values = {kv.key: kv.value for kv in st.values}
+                    return values if values.get("samples_total") == str(6 + flood) else None
+        return None
+
+    probe.spin_until(lambda: totals() is not None, 5.0, "diagnostics with every sample counted", ctrl.describe)
+    values = totals()
+    assert values is not None
+    assert (values["stamp_jump_total"], values["swing_range_total"], values["velocity_range_total"]) == ("1", "1", "1")
+    assert values["missed_total"] == "0" and values["late_total"] == "0"
+    assert values["nonfinite_total"] == str(flood)

@@ -128,11 +128,14 @@ def law_eval(L: F64, x: float, theta: float, x_dot: float, theta_dot: float, x_r
         r2 = L[L_R2]
         ae1 = abs(e1)
         ae2 = abs(e2)
-        s1 += b1 * math.copysign(ae1**r1, e1)
-        s2 += b2 * math.copysign(ae2**r2, e2)
+        p1 = ae1**r1
+        p2 = ae2**r2
+        s1 += b1 * math.copysign(p1, e1)
+        s2 += b2 * math.copysign(p2, e2)
         floor = L[L_E_FLOOR]
-        d1 += b1 * r1 * max(ae1, floor) ** (r1 - 1.0) * de1
-        d2 += b2 * r2 * max(ae2, floor) ** (r2 - 1.0) * de2
+        # |e|^(r - 1) = |e|^r / |e| above the floor: one pow per error instead of two
+        d1 += b1 * r1 * (p1 / ae1 if ae1 > floor else floor ** (r1 - 1.0)) * de1
+        d2 += b2 * r2 * (p2 / ae2 if ae2 > floor else floor ** (r2 - 1.0)) * de2
     S = k1 * s1 + k2 * s2
     # k1 b1 + k2 b2 = a mp l (k1 l - k2 cos theta) / D with a positive factor: guard the bracket.
     if abs(L[L_K1L] - k2 * math.cos(theta)) < L[L_DEN_MIN]:
@@ -226,10 +229,11 @@ def loop_step(L: F64, C: F64, st: F64, n: I64, stamp: float, x: float, theta: fl
         x_dot = estimator_update(st, S_EX_HAVE, x, h, tau)
         theta_dot = estimator_update(st, S_ET_HAVE, theta, h, tau)
     guard = 0
-    if abs(theta) > C[C_SWING]:
-        guard |= G_SWING_RANGE
-    if abs(x_dot) > C[C_XDOT] or abs(theta_dot) > C[C_THDOT]:
-        guard |= G_VELOCITY_RANGE
+    if math.isfinite(x + theta + x_dot + theta_dot):  # NaN and inf are the law's NONFINITE_INPUT
+        if abs(theta) > C[C_SWING]:
+            guard |= G_SWING_RANGE
+        if abs(x_dot) > C[C_XDOT] or abs(theta_dot) > C[C_THDOT]:
+            guard |= G_VELOCITY_RANGE
     if st[S_PENDING] != PENDING_NONE and guard == 0 and math.isfinite(x):
         if st[S_PENDING] == PENDING_HOLD:
             st[S_REF_KIND] = REF_STEP
@@ -286,18 +290,13 @@ def new_state(enabled: bool, pending: float, kind: float, target: float) -> F64:
 
 
 def warm_up() -> None:
-    """Load (or compile, the first time on this machine) every function above, so that no control
-    period pays for it. Called by the nodes before their first sample."""
+    """Load (or compile, the first time on this machine) the loop step, so that no control period
+    pays for it; the other functions load at their first call. The nodes call it before their first
+    sample."""
     L = np.zeros(LAW_SIZE)
-    L[[L_K1, L_K2, L_PHI, L_U_MAX, L_MP, L_MC, L_L, L_G, L_A]] = 1.0
+    L[[L_K1, L_PHI, L_U_MAX, L_MP, L_MC, L_L, L_G, L_A, L_K1L]] = 1.0
     L[L_K2] = 0.5
-    L[L_K1L] = 1.0
     C = np.zeros(LOOP_SIZE)
     C[[C_DT, C_TAU, C_TRACK_MAX, C_SWING, C_XDOT, C_THDOT, C_JUMP, C_T1, C_T2]] = 1.0
     st = new_state(True, PENDING_HOLD, REF_STEP, 0.0)
     loop_step(L, C, st, np.zeros(len(COUNTER_NAMES), dtype=np.int64), 0.0, 0.0, 0.0, 0.0, 0.0)
-    law_eval(L, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
-    crane_terms_k(1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 0.0, 0.0, 0.0)
-    crane_accel(1.0, 1.0, 1.0, 1.0, 0.0, 1.0, 0.0, 0.0, 0.0)
-    reference_eval(REF_TRAPEZOID, 0.0, 1.0, 0.0, 1.0, 2.0, 0.5)
-

@@ -73,6 +73,7 @@ class Guard(enum.IntFlag):
 
 
 _SINGLE_GUARDS = tuple(Guard(1 << i) for i in range(11))
+_LAW_GUARD_OF = tuple(Guard(g) for g in range(16))  # the law sets bits 1..8 only; an index beats Guard(g)
 
 
 def _is_odd_positive_int(v: float) -> bool:
@@ -225,4 +226,4 @@ class SlidingModeController:
         """Voltage for the measured state and the cart reference (position, velocity, acceleration)."""
         u, s1, s2, S, guard = _k.law_eval(self.packed, float(x), float(theta), float(x_dot), float(theta_dot),
                                           float(x_ref), float(x_ref_dot), float(x_ref_ddot))
-        return ControlOutput(u, s1, s2, S, Guard(guard))
+        return ControlOutput(u, s1, s2, S, _LAW_GUARD_OF[guard])

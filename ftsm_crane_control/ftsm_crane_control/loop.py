@@ -35,6 +35,7 @@ __all__ = ["LoopConfig", "LoopOutput", "ControlLoop", "COUNTER_NAMES", "warm_up"
 
 COUNTER_NAMES = _k.COUNTER_NAMES
 warm_up = _k.warm_up
+_GUARD_OF = tuple(Guard(g) for g in range(_k.GUARD_COMBINATIONS))  # an index is cheaper than Guard(g)
 
 
 @dataclass(frozen=True)
@@ -49,7 +50,7 @@ class LoopConfig:
     swing_limit: float = 1.0  # working swing range [rad]; a potentiometer gone wild reads beyond it
     x_dot_limit: float = 5.0  # cart speed the crane cannot reach (no-load speed at 10 V is 2 m/s) [m/s]
     theta_dot_limit: float = 10.0  # swing rate the crane cannot reach (about 3 rad/s at 1 rad, l = 1 m) [rad/s]
-    stamp_jump_limit: float = 1.0  # a stamp further ahead than this is refused [s]
+    stamp_jump_limit: float = 10.0  # a stamp further ahead than this is refused [s]
     trapezoid_t1: float = 1.5  # [s] (Table 3)
     trapezoid_t2: float = 3.5  # [s] (Table 3)
 
@@ -119,7 +120,7 @@ class ControlLoop:
         """One sample: stamp [s], positions [m, rad], velocities [m/s, rad/s] (ignored when estimated)."""
         u, s1, s2, S, g, xr, vr = self._step(self._L, self._C, self._st, self._counts, float(stamp), float(x),
                                              float(theta), float(x_dot), float(theta_dot))
-        return LoopOutput(u, s1, s2, S, Guard(g), xr, vr)
+        return LoopOutput(u, s1, s2, S, _GUARD_OF[g], xr, vr)
 
     def stale(self) -> LoopOutput:
         """No state for too long (the node watches the wall clock): 0 V, counted."""

@@ -114,11 +114,11 @@ def test_implausible_states_give_zero_and_clear_by_themselves(theta: float, x_do
 
 def test_nonfinite_states_give_zero() -> None:
     loop = running()
-    for k, bad in enumerate([(math.nan, 0.0), (0.0, math.nan), (math.inf, 0.0)]):
+    for k, bad in enumerate([(math.nan, 0.0), (0.0, math.nan), (math.inf, 0.0), (0.0, -math.inf)]):
         out = loop.step((10 + k) * DT, bad[0], bad[1], 0.0, 0.0)
         assert out.u == 0.0 and out.guard == Guard.NONFINITE_INPUT
-    good(loop, 0.013)
-    assert loop.counters["nonfinite"] == 3
+    good(loop, 0.014)
+    assert loop.counters["nonfinite"] == 4 and loop.counters["swing_range"] == 0
 
 
 def test_a_move_waits_for_a_plausible_position() -> None:

@@ -33,11 +33,8 @@ _GUARDS = tuple(Guard(1 << i) for i in range(11))
 
 @dataclass(frozen=True)
 class BatchSummary:
-    """Figures per member (arrays of length N), with `ftsm_crane_control.metrics` definitions.
-
-    From the recorded signals when the batch records them, else accumulated while running
-    (trapezoidal rule on the same grid, so equal up to rounding).
-    """
+    """Figures per member (arrays of length N), with `ftsm_crane_control.metrics` definitions,
+    accumulated while running (trapezoidal rule on the same grid, so equal up to rounding)."""
 
     itse: F64
     ise: F64
@@ -122,32 +119,8 @@ def simulate_batch(scenarios: Sequence[Scenario], *, record: bool = True) -> Bat
     sig: dict[str, F64] | None = None
     if record:
         sig = {name: out[:, :, j].T for j, name in enumerate(CSV_COLUMNS) if name != "t"}
-        result_summary = _summary_from_signals(t_grid, sig)
-    else:
-        result_summary = BatchSummary(itse=summary[:, 0], ise=summary[:, 1], iae=summary[:, 2],
-                                      peak_voltage=summary[:, 3], peak_swing=summary[:, 4],
-                                      control_effort=summary[:, 5], chattering=summary[:, 6])
+    result_summary = BatchSummary(itse=summary[:, 0], ise=summary[:, 1], iae=summary[:, 2],
+                                  peak_voltage=summary[:, 3], peak_swing=summary[:, 4],
+                                  control_effort=summary[:, 5], chattering=summary[:, 6])
     return BatchResult(scenarios=scs, t=t_grid, signals=sig, guard_counts=guard_counts, summary=result_summary,
                        counters=counts, guard_table=table, trajectories=out if record else None)
-
-
-def _summary_from_signals(t: F64, sig: dict[str, F64]) -> BatchSummary:
-    """`compute_metrics`' integrals and peaks, for every member at once."""
-
-    def integral(y: F64) -> F64:
-        return np.asarray(np.trapezoid(y, t, axis=0), dtype=float) if len(t) > 1 else np.zeros(y.shape[1])
-
-    tt = t[:, None]
-    th = sig["theta"]
-    u = sig["u"]
-    with np.errstate(all="ignore"):  # members that blew up give inf or NaN, as compute_metrics does
-        ex = sig["x"] - sig["x_ref"]
-        return BatchSummary(
-            itse=0.5 * integral(tt * ex**2) + 0.5 * integral(tt * th**2),
-            ise=0.5 * integral(ex**2 + th**2),
-            iae=integral(np.abs(ex) + np.abs(th)),
-            peak_voltage=np.abs(u).max(axis=0),
-            peak_swing=np.abs(th).max(axis=0),
-            control_effort=integral(u**2),
-            chattering=np.abs(np.diff(u, axis=0)).sum(axis=0),
-        )

@@ -171,8 +171,8 @@ def run_member(L: F64, C: F64, P: F64, Q: F64, init: F64, n: int, dt_ns: int, no
                out: F64, summary: F64, counts: I64, guards: I64) -> None:
     """One closed-loop run of n periods: sample k at k dt_ns, measured by the sensors (noise[k] in
     counts when given), answered by the loop, and that voltage held over the period. Fills out
-    ((n + 1, OUT_COLUMNS)) when record, else summary; counts: the loop's counters; guards[g]: samples
-    with guard bits g."""
+    ((n + 1, OUT_COLUMNS)) when record, and summary (SUMMARY_SIZE figures, trapezoidal rule on the
+    grid) always; counts: the loop's counters; guards[g]: samples with guard bits g."""
     X = np.zeros(STATE_SIZE)
     X[X_X] = init[I_X0]
     X[X_TH] = init[I_TH0]
@@ -199,38 +199,36 @@ def run_member(L: F64, C: F64, P: F64, Q: F64, init: F64, n: int, dt_ns: int, no
             row = out[k]
             row[0], row[1], row[2], row[3], row[4] = t, X[X_X], X[X_TH], X[X_XD], X[X_THD]
             row[5], row[6], row[7], row[8], row[9] = u, xr, s1, s2, S
-        else:
-            ex = X[X_X] - xr
-            th = X[X_TH]
-            qv = ex * ex + th * th
-            av = abs(ex) + abs(th)
-            u2 = u * u
-            acc_itse += t * qv
-            acc_ise += qv
-            acc_iae += av
-            acc_u2 += u2
-            acc_tv += abs(u - (u if k == 0 else u_prev))
-            u_prev = u
-            peak_u = max(peak_u, abs(u))
-            peak_th = max(peak_th, abs(th))
-            if k == 0:
-                first_q, first_a, first_u2 = qv, av, u2
-            last_q, last_a, last_u2 = qv, av, u2
+        ex = X[X_X] - xr
+        th = X[X_TH]
+        qv = ex * ex + th * th
+        av = abs(ex) + abs(th)
+        u2 = u * u
+        acc_itse += t * qv
+        acc_ise += qv
+        acc_iae += av
+        acc_u2 += u2
+        acc_tv += abs(u - (u if k == 0 else u_prev))
+        u_prev = u
+        peak_u = max(peak_u, abs(u))
+        peak_th = max(peak_th, abs(th))
+        if k == 0:
+            first_q, first_a, first_u2 = qv, av, u2
+        last_q, last_a, last_u2 = qv, av, u2
         if k < n:
             plant_step(P, X, u)
-    if not record:
-        # trapezoidal rule on the uniform grid: dt * (sum - (first + last) / 2)
-        tn = n * dt
-        if n == 0:
-            summary[0] = summary[1] = summary[2] = summary[5] = 0.0
-        else:
-            summary[0] = 0.5 * dt * (acc_itse - 0.5 * tn * last_q)
-            summary[1] = 0.5 * dt * (acc_ise - 0.5 * (first_q + last_q))
-            summary[2] = dt * (acc_iae - 0.5 * (first_a + last_a))
-            summary[5] = dt * (acc_u2 - 0.5 * (first_u2 + last_u2))
-        summary[3] = peak_u
-        summary[4] = peak_th
-        summary[6] = acc_tv
+    # trapezoidal rule on the uniform grid: dt * (sum - (first + last) / 2)
+    tn = n * dt
+    if n == 0:
+        summary[0] = summary[1] = summary[2] = summary[5] = 0.0
+    else:
+        summary[0] = 0.5 * dt * (acc_itse - 0.5 * tn * last_q)
+        summary[1] = 0.5 * dt * (acc_ise - 0.5 * (first_q + last_q))
+        summary[2] = dt * (acc_iae - 0.5 * (first_a + last_a))
+        summary[5] = dt * (acc_u2 - 0.5 * (first_u2 + last_u2))
+    summary[3] = peak_u
+    summary[4] = peak_th
+    summary[6] = acc_tv
 
 
 @numba.njit(cache=True, parallel=True)

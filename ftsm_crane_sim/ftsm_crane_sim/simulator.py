@@ -61,7 +61,7 @@ class Scenario:
     swing_limit: float = 1.0  # [rad]
     x_dot_limit: float = 5.0  # [m/s]
     theta_dot_limit: float = 10.0  # [rad/s]
-    stamp_jump_limit: float = 1.0  # [s]
+    stamp_jump_limit: float = 10.0  # [s]
 
     def __post_init__(self) -> None:
         if not math.isfinite(self.target):
