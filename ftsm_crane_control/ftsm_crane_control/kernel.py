@@ -14,14 +14,17 @@ integer constants below are its values, checked by the tests).
 from __future__ import annotations
 
 import math
+import os
+import tempfile
 from collections.abc import Callable
 from typing import Any, TypeVar, cast
 
 import numba
 import numpy as np
 import numpy.typing as npt
+from numba.misc.appdirs import AppDirs
 
-__all__ = ["jit", "warm_up", "crane_accel", "crane_terms_k", "law_eval", "reference_eval", "estimator_update",
+__all__ = ["jit", "cache_dir", "warm_up", "crane_accel", "crane_terms_k", "law_eval", "reference_eval", "estimator_update",
            "loop_step", "new_state", "LAW_SIZE", "LOOP_SIZE", "STATE_SIZE", "COUNTER_NAMES", "GUARD_COMBINATIONS",
            "C_DT", "PENDING_MOVE"]
 
@@ -30,11 +33,37 @@ F64 = npt.NDArray[np.float64]
 I64 = npt.NDArray[np.int64]
 
 
+def _writable(path: str) -> bool:
+    try:
+        os.makedirs(path, exist_ok=True)
+    except OSError:
+        return False
+    return os.access(path, os.W_OK)
+
+
+def cache_dir() -> str:
+    """Where the compiled kernel is cached: NUMBA_CACHE_DIR when set, else beside the sources
+    (__pycache__), else numba's per-user cache (~/.cache/numba, for a read-only ROS install),
+    else a per-user folder in the temporary directory (set here, so caching never fails)."""
+    config: Any = numba.config  # its attributes are set at run time, unknown to mypy
+    if config.CACHE_DIR:
+        return str(config.CACHE_DIR)
+    here = os.path.join(os.path.dirname(os.path.abspath(__file__)), "__pycache__")
+    if _writable(here):
+        return here
+    user = AppDirs(appname="numba", appauthor=False).user_cache_dir  # type: ignore[no-untyped-call]
+    if _writable(user):
+        return str(user)
+    config.CACHE_DIR = os.path.join(tempfile.gettempdir(), f"ftsm-crane-numba-{os.getuid()}")
+    return str(config.CACHE_DIR)
+
+
 def jit(fn: F) -> F:
-    """numba's njit with an on-disk cache; where the package is read-only (a ROS install) numba
-    falls back to a per-user cache directory, or NUMBA_CACHE_DIR when set."""
+    """numba's njit with an on-disk cache (see `cache_dir`): compiled once per machine, loaded after."""
     return cast(F, numba.njit(cache=True, nogil=True)(fn))
 
+
+CACHE_DIR = cache_dir()
 
 # --- guard bits (the values of law.Guard; written here as plain ints for the compiled code) --------
 G_SATURATED = 1
