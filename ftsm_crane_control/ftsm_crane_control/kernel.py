@@ -24,9 +24,9 @@ import numpy as np
 import numpy.typing as npt
 from numba.misc.appdirs import AppDirs
 
-__all__ = ["jit", "cache_dir", "warm_up", "crane_accel", "crane_terms_k", "law_eval", "reference_eval", "estimator_update",
-           "loop_step", "new_state", "LAW_SIZE", "LOOP_SIZE", "STATE_SIZE", "COUNTER_NAMES", "GUARD_COMBINATIONS",
-           "C_DT", "PENDING_MOVE"]
+__all__ = ["jit", "cache_dir", "warm_up", "crane_accel", "crane_terms_k", "law_eval", "reference_eval",
+           "estimator_update", "loop_step", "new_state", "LAW_SIZE", "LOOP_SIZE", "STATE_SIZE", "COUNTER_NAMES",
+           "GUARD_COMBINATIONS", "C_DT", "PENDING_MOVE"]
 
 F = TypeVar("F", bound=Callable[..., Any])
 F64 = npt.NDArray[np.float64]
