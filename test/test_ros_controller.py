@@ -318,8 +318,8 @@ def test_implausible_states_and_stamp_jumps_give_zero_and_clear(start_node: Any,
     expect_law(loop.send(0.0, 0.0))
     expect_zero(loop.send(1e6, 0.0), Guard.STAMP_JUMP)
     expect_law(loop.send(0.001, 0.0))  # the next normal state is taken: no lock-out
-    expect_zero(loop.send(0.002, 0.0, 2.357), Guard.SWING_RANGE)  # swing pot broken (default calibration)
-    expect_zero(loop.send(0.003, 0.0, 0.0, 1e6), Guard.VELOCITY_RANGE)
+    expect_zero(loop.send(0.002, 0.0, 2.357), Guard.SWING_LIMIT)  # swing pot broken (default calibration)
+    expect_zero(loop.send(0.003, 0.0, 0.0, 1e6), Guard.VELOCITY_LIMIT)
     expect_law(loop.send(0.004, 0.0))
 
     flood = 300
@@ -342,6 +342,6 @@ def test_implausible_states_and_stamp_jumps_give_zero_and_clear(start_node: Any,
     probe.spin_until(lambda: totals() is not None, 5.0, "diagnostics with every sample counted", ctrl.describe)
     values = totals()
     assert values is not None
-    assert (values["stamp_jump_total"], values["swing_range_total"], values["velocity_range_total"]) == ("1", "1", "1")
+    assert (values["stamp_jump_total"], values["swing_limit_total"], values["velocity_limit_total"]) == ("1", "1", "1")
     assert values["missed_total"] == "0" and values["late_total"] == "0"
     assert values["nonfinite_total"] == str(flood)

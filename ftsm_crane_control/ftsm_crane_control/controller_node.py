@@ -70,7 +70,7 @@ LAW_GAINS: Mapping[Law, tuple[str, ...]] = {
 _LOG_THROTTLE = 1.0  # [s] between repeated warnings of one kind
 # Guards that make the diagnostics an ERROR (SATURATED is a WARN, DISABLED is OK).
 _ERROR_GUARDS = (Guard.TRACK_LIMIT | Guard.BAD_STATE | Guard.NONFINITE_INPUT | Guard.NONFINITE_OUTPUT | Guard.SINGULAR
-                 | Guard.STAMP_JUMP | Guard.SWING_RANGE | Guard.VELOCITY_RANGE)
+                 | Guard.STAMP_JUMP | Guard.SWING_LIMIT | Guard.VELOCITY_LIMIT)
 
 _REFUSED = Guard.BAD_STATE | Guard.STAMP_JUMP  # samples the loop did not take
 _WARNED = _ERROR_GUARDS  # guards worth a (throttled) warning
@@ -275,8 +275,8 @@ class ControllerNode(Node):
                               "after resetting the simulator, call ~/reset on the controller"),
             Guard.STAMP_JUMP: (f"state stamped {stamp:.6f} s is more than {ls.stamp_jump_limit} s ahead of the "
                                f"previous {last:.6f} s: refused"),
-            Guard.SWING_RANGE: f"swing {theta:.4f} rad is beyond the working range +-{ls.swing_limit} rad (sensor?)",
-            Guard.VELOCITY_RANGE: (f"velocities beyond what the crane can do (|x_dot| > {ls.x_dot_limit} m/s or "
+            Guard.SWING_LIMIT: f"swing {theta:.4f} rad is beyond the working range +-{ls.swing_limit} rad (sensor?)",
+            Guard.VELOCITY_LIMIT: (f"velocities beyond what the crane can do (|x_dot| > {ls.x_dot_limit} m/s or "
                                    f"|theta_dot| > {ls.theta_dot_limit} rad/s; sensor?)"),
             Guard.SINGULAR: "k1 b1 + k2 b2 near zero (condition 14)",
             Guard.NONFINITE_INPUT: f"non-finite state (x={x}, theta={theta})",

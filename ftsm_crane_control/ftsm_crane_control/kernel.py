@@ -74,10 +74,11 @@ G_DISABLED = 16
 G_STALE = 32
 G_TRACK_LIMIT = 64
 G_BAD_STATE = 128
-G_STAMP_JUMP = 256
-G_SWING_RANGE = 512
-G_VELOCITY_RANGE = 1024
-GUARD_COMBINATIONS = 2048  # every combination of the bits above indexes a counter table
+G_SWING_LIMIT = 256
+G_UNCONFIGURED = 512  # the firmware's (ftsm_law.h); the host loop never sets it
+G_STAMP_JUMP = 1024
+G_VELOCITY_LIMIT = 2048
+GUARD_COMBINATIONS = 4096  # every combination of the bits above indexes a counter table
 
 # --- law constants, pack_law ------------------------------------------------------------------
 L_A1, L_A2, L_B1, L_B2, L_R1, L_R2, L_K1, L_K2, L_ETA, L_KS, L_PHI, L_SAT = range(12)
@@ -101,7 +102,7 @@ REF_STEP, REF_TRAPEZOID = 0.0, 1.0
 
 # --- loop counters ----------------------------------------------------------------------------
 COUNTER_NAMES = ("samples", "late", "missed", "saturated", "singular", "nonfinite", "stale", "track_limit",
-                 "bad_state", "stamp_backwards", "moves", "stamp_jump", "swing_range", "velocity_range")
+                 "bad_state", "stamp_backwards", "moves", "stamp_jump", "swing_limit", "velocity_limit")
 (N_SAMPLES, N_LATE, N_MISSED, N_SATURATED, N_SINGULAR, N_NONFINITE, N_STALE, N_TRACK, N_BAD, N_BACKWARDS,
  N_MOVES, N_JUMP, N_SWING, N_VELOCITY) = range(len(COUNTER_NAMES))
 
@@ -260,9 +261,9 @@ def loop_step(L: F64, C: F64, st: F64, n: I64, stamp: float, x: float, theta: fl
     guard = 0
     if math.isfinite(x + theta + x_dot + theta_dot):  # NaN and inf are the law's NONFINITE_INPUT
         if abs(theta) > C[C_SWING]:
-            guard |= G_SWING_RANGE
+            guard |= G_SWING_LIMIT
         if abs(x_dot) > C[C_XDOT] or abs(theta_dot) > C[C_THDOT]:
-            guard |= G_VELOCITY_RANGE
+            guard |= G_VELOCITY_LIMIT
     if st[S_PENDING] != PENDING_NONE and guard == 0 and math.isfinite(x):
         if st[S_PENDING] == PENDING_HOLD:
             st[S_REF_KIND] = REF_STEP
@@ -282,9 +283,9 @@ def loop_step(L: F64, C: F64, st: F64, n: I64, stamp: float, x: float, theta: fl
         xr, vr, ar = reference_eval(st[S_REF_KIND], st[S_REF_START], st[S_REF_TARGET], st[S_REF_T0], C[C_T1],
                                     C[C_T2], stamp)
     if guard != 0:  # implausible: the law is not evaluated on it
-        if guard & G_SWING_RANGE:
+        if guard & G_SWING_LIMIT:
             n[N_SWING] += 1
-        if guard & G_VELOCITY_RANGE:
+        if guard & G_VELOCITY_LIMIT:
             n[N_VELOCITY] += 1
         u = 0.0
         s1 = s2 = S = 0.0

@@ -60,9 +60,10 @@ class Guard(enum.IntFlag):
     STALE = 32  # no state within state_timeout (wall clock): 0 V
     TRACK_LIMIT = 64  # cart outside the soft track limits: 0 V
     BAD_STATE = 128  # stamp not newer than the previous one (or not finite), or joints missing: 0 V
-    STAMP_JUMP = 256  # stamp further ahead of the previous one than stamp_jump_limit: refused, 0 V
-    SWING_RANGE = 512  # |theta| beyond the working range (a broken potentiometer?): 0 V
-    VELOCITY_RANGE = 1024  # |x_dot| or |theta_dot| beyond what the crane can do: 0 V
+    SWING_LIMIT = 256  # |theta| beyond the working range (a broken potentiometer?): 0 V (firmware too)
+    UNCONFIGURED = 512  # firmware only: no valid configuration yet: 0 V
+    STAMP_JUMP = 1024  # stamp further ahead of the previous one than stamp_jump_limit: refused, 0 V
+    VELOCITY_LIMIT = 2048  # |x_dot| or |theta_dot| beyond what the crane can do: 0 V
 
     def names(self) -> list[str]:
         """Lower-case names of the guards set, in bit order."""
@@ -72,7 +73,7 @@ class Guard(enum.IntFlag):
         return "|".join(self.names()) or "ok"
 
 
-_SINGLE_GUARDS = tuple(Guard(1 << i) for i in range(11))
+_SINGLE_GUARDS = tuple(Guard(1 << i) for i in range(12))
 _LAW_GUARD_OF = tuple(Guard(g) for g in range(16))  # the law sets bits 1..8 only; an index beats Guard(g)
 
 

@@ -10,7 +10,7 @@ Guards (each gives 0 V and a `law.Guard` bit, and clears by itself with the next
 a stamp not newer than the previous one or not finite (BAD_STATE), a stamp more than
 `stamp_jump_limit` ahead (STAMP_JUMP: refused without moving the loop's clock, so one state
 stamped far in the future locks nothing out), |theta| beyond `swing_limit`, |x_dot| or |theta_dot|
-beyond what the crane can do (SWING_RANGE, VELOCITY_RANGE), NaN/inf and condition (14) inside the
+beyond what the crane can do (SWING_LIMIT, VELOCITY_LIMIT), NaN/inf and condition (14) inside the
 law, the cart outside the soft track limits (TRACK_LIMIT), disabled (DISABLED); stale states
 (STALE) and states without the joints (BAD_STATE) are reported by the node through `stale()` and
 `bad_state()`.

@@ -31,7 +31,7 @@ def good(loop: ControlLoop, t: float) -> None:
 
 def test_the_guard_bits_are_the_kernels() -> None:
     for name in ("SATURATED", "NONFINITE_INPUT", "SINGULAR", "NONFINITE_OUTPUT", "DISABLED", "STALE", "TRACK_LIMIT",
-                 "BAD_STATE", "STAMP_JUMP", "SWING_RANGE", "VELOCITY_RANGE"):
+                 "BAD_STATE", "SWING_LIMIT", "UNCONFIGURED", "STAMP_JUMP", "VELOCITY_LIMIT"):
         assert int(Guard[name]) == getattr(kernel, f"G_{name}")
     assert kernel.GUARD_COMBINATIONS == 2 * max(int(g) for g in Guard)
 
@@ -95,12 +95,12 @@ def test_a_stamp_not_newer_is_refused_then_sane_states_run(stamp: float) -> None
 
 
 @pytest.mark.parametrize(("theta", "x_dot", "theta_dot", "guard", "counter"), [
-    (2.357, 0.0, 0.0, Guard.SWING_RANGE, "swing_range"),  # a broken potentiometer, issue 13
-    (-1.2, 0.0, 0.0, Guard.SWING_RANGE, "swing_range"),
-    (0.0, 1e6, 0.0, Guard.VELOCITY_RANGE, "velocity_range"),
-    (0.0, -6.0, 0.0, Guard.VELOCITY_RANGE, "velocity_range"),
-    (0.0, 0.0, 50.0, Guard.VELOCITY_RANGE, "velocity_range"),
-    (2.357, 1e6, 0.0, Guard.SWING_RANGE | Guard.VELOCITY_RANGE, "swing_range"),
+    (2.357, 0.0, 0.0, Guard.SWING_LIMIT, "swing_limit"),  # a broken potentiometer, issue 13
+    (-1.2, 0.0, 0.0, Guard.SWING_LIMIT, "swing_limit"),
+    (0.0, 1e6, 0.0, Guard.VELOCITY_LIMIT, "velocity_limit"),
+    (0.0, -6.0, 0.0, Guard.VELOCITY_LIMIT, "velocity_limit"),
+    (0.0, 0.0, 50.0, Guard.VELOCITY_LIMIT, "velocity_limit"),
+    (2.357, 1e6, 0.0, Guard.SWING_LIMIT | Guard.VELOCITY_LIMIT, "swing_limit"),
 ])
 def test_implausible_states_give_zero_and_clear_by_themselves(theta: float, x_dot: float, theta_dot: float,
                                                              guard: Guard, counter: str) -> None:
@@ -118,13 +118,13 @@ def test_nonfinite_states_give_zero() -> None:
         out = loop.step((10 + k) * DT, bad[0], bad[1], 0.0, 0.0)
         assert out.u == 0.0 and out.guard == Guard.NONFINITE_INPUT
     good(loop, 0.014)
-    assert loop.counters["nonfinite"] == 4 and loop.counters["swing_range"] == 0
+    assert loop.counters["nonfinite"] == 4 and loop.counters["swing_limit"] == 0
 
 
 def test_a_move_waits_for_a_plausible_position() -> None:
     loop = ControlLoop(ControllerConfig(), LoopConfig(), move=(ReferenceKind.STEP, 1.0))
     assert loop.step(0.0, math.nan, 0.0, 0.0, 0.0).guard == Guard.NONFINITE_INPUT
-    assert loop.step(0.001, 0.2, 2.0, 0.0, 0.0).guard == Guard.SWING_RANGE
+    assert loop.step(0.001, 0.2, 2.0, 0.0, 0.0).guard == Guard.SWING_LIMIT
     assert loop.pending == (ReferenceKind.STEP, 1.0) and math.isnan(loop.reference[0])
     out = loop.step(0.002, 0.3, 0.0, 0.0, 0.0)
     assert out.x_ref == 1.0 and loop.reference == (0.3, 1.0) and loop.pending is None and loop.moves == 1

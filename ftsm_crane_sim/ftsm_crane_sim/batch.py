@@ -28,7 +28,7 @@ F64 = npt.NDArray[np.float64]
 
 # Scenario fields every member of a batch must have in common.
 SHARED_FIELDS = ("dt", "steps")
-_GUARDS = tuple(Guard(1 << i) for i in range(11))
+_GUARDS = tuple(Guard(1 << i) for i in range(12))
 
 
 @dataclass(frozen=True)
@@ -53,7 +53,7 @@ class BatchResult:
     guard_counts: dict[Guard, npt.NDArray[np.int64]]  # samples with each single guard bit set, each (N,)
     summary: BatchSummary
     counters: npt.NDArray[np.int64]  # (N, len(COUNTER_NAMES)): the control loop's counters per member
-    guard_table: npt.NDArray[np.int64]  # (N, 2048): samples per guard combination
+    guard_table: npt.NDArray[np.int64]  # (N, GUARD_COMBINATIONS): samples per guard combination
     trajectories: F64 | None = None  # (N, n + 1, len(CSV_COLUMNS)) as run_member wrote them
 
     def __len__(self) -> int:

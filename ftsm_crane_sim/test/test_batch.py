@@ -137,7 +137,7 @@ def test_members_may_differ_in_sensors_reference_and_velocity_source() -> None:
     batch = simulate_batch(scs)
     for i, sc in enumerate(scs):
         _assert_same(batch.member(i), simulate(sc))
-    assert batch.member(3).counters["swing_range"] > 0
+    assert batch.member(3).counters["swing_limit"] > 0
 
 
 def test_trajectories_need_record() -> None:
