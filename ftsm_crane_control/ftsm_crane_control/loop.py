@@ -27,6 +27,7 @@ import numpy.typing as npt
 
 from ftsm_crane_control import kernel as _k
 from ftsm_crane_control.choices import as_enum
+from ftsm_crane_control.errors import ControlError
 from ftsm_crane_control.estimation import VelocitySource
 from ftsm_crane_control.law import ControllerConfig, Guard, pack_law
 from ftsm_crane_control.reference import ReferenceKind
@@ -60,13 +61,13 @@ class LoopConfig:
                      "stamp_jump_limit", "trapezoid_t1", "trapezoid_t2"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not (math.isfinite(v) and v > 0.0):
-                raise ValueError(f"loop setting {name} must be a positive finite number, got {v!r}")
+                raise ControlError(f"loop setting {name} must be a positive finite number, got {v!r}")
         if not self.track_min < self.track_max:
-            raise ValueError(f"need track_min < track_max, got {self.track_min} and {self.track_max} m")
+            raise ControlError(f"need track_min < track_max, got {self.track_min} and {self.track_max} m")
         if self.trapezoid_t1 > self.trapezoid_t2:
-            raise ValueError(f"trapezoid needs t1 <= t2, got t1={self.trapezoid_t1}, t2={self.trapezoid_t2}")
+            raise ControlError(f"trapezoid needs t1 <= t2, got t1={self.trapezoid_t1}, t2={self.trapezoid_t2}")
         if self.stamp_jump_limit < self.dt:
-            raise ValueError(f"stamp_jump_limit={self.stamp_jump_limit} s must be at least dt={self.dt} s")
+            raise ControlError(f"stamp_jump_limit={self.stamp_jump_limit} s must be at least dt={self.dt} s")
 
 
 def pack_loop(c: LoopConfig) -> npt.NDArray[np.float64]:
