@@ -17,7 +17,7 @@ setup(
         (os.path.join('share', package_name, 'urdf'), glob('urdf/*.urdf')),
         (os.path.join('share', package_name, 'plotjuggler'), glob('plotjuggler/*.xml')),
     ],
-    install_requires=['setuptools', 'numpy', 'PyYAML', 'scipy', 'matplotlib', 'rosbags', 'mcap'],
+    install_requires=['setuptools', 'numpy', 'numba', 'PyYAML', 'scipy', 'matplotlib', 'rosbags', 'mcap'],
     zip_safe=True,
     maintainer='ftsm_crane maintainers',
     maintainer_email='maintainers@users.noreply.ftsmcrane.example',

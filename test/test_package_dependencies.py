@@ -18,6 +18,7 @@ PACKAGES = ("ftsm_crane_control", "ftsm_crane_sim", "ftsm_crane_bridge")
 # Python (PyPI) modules -> (setup.py requirement, rosdep key in package.xml or None when rosdep has none)
 PYTHON = {
     "numpy": ("numpy", "python3-numpy"),
+    "numba": ("numba", "python3-numba"),
     "yaml": ("PyYAML", "python3-yaml"),
     "scipy": ("scipy", "python3-scipy"),
     "matplotlib": ("matplotlib", "python3-matplotlib"),
