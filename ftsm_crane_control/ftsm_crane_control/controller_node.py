@@ -234,7 +234,8 @@ class ControllerNode(Node):
         if self._loop.moves != self._moves_seen:
             self._moves_seen = self._loop.moves
             start, target = self._loop.reference
-            self._log.info(f"move from {start:.4f} m to {target} m at t = {stamp:.3f} s")
+            kind = self._loop.reference_kind.value
+            self._log.info(f"move ({kind}) from {start:.4f} m to {target} m at t = {stamp:.3f} s")
 
     def _output(self, stamp: float, out: LoopOutput, t_in: int | None) -> None:
         """Publish the voltage first (latency matters), then the controller state."""

@@ -194,6 +194,11 @@ class ControlLoop:
         return float(self._st[_k.S_REF_START]), float(self._st[_k.S_REF_TARGET])
 
     @property
+    def reference_kind(self) -> ReferenceKind:
+        """Profile of the active reference (a hold is a step to where the cart was)."""
+        return ReferenceKind.STEP if self._st[_k.S_REF_KIND] == _k.REF_STEP else ReferenceKind.TRAPEZOID
+
+    @property
     def last_stamp(self) -> float:
         """The last accepted stamp [s], NaN before the first."""
         return float(self._st[_k.S_LAST]) if self._st[_k.S_HAVE] else math.nan

@@ -49,7 +49,7 @@ F64 = npt.NDArray[np.float64]
 LAWS = ("ftsm", "tsm", "smc")
 TARGET = 1.5  # [m]
 DURATION = 10.0  # [s] of each run after the first command
-HOLD_SAMPLES = 500  # joint_states seen before the move is commanded (0.5 s at 1 kHz): the data flow
+HOLD_SAMPLES = 500  # controller answers seen before the move is commanded (0.5 s at 1 kHz): the data flow
 
 # What the paper reports for its experiments (paper notes sec. 4); settling: 2 % band.
 PAPER: Mapping[str, float] = {
@@ -292,8 +292,7 @@ def run_on_hardware_path(params_file: Path, law: str, reference: ReferenceKind, 
     The run lasts `duration` seconds of wall time (the MCU ticks in real time) after that command."""
     import rclpy
     from rclpy.node import Node
-    from sensor_msgs.msg import JointState
-    from std_msgs.msg import Float64
+    from std_msgs.msg import Float64, Float64MultiArray
 
     from ftsm_crane_control.interface import TARGET_STEP, TARGET_TRAPEZOID
     from ftsm_crane_sim.bag import read_trace
@@ -312,8 +311,9 @@ def run_on_hardware_path(params_file: Path, law: str, reference: ReferenceKind, 
     context = rclpy.Context()
     rclpy.init(context=context, domain_id=int(env.get("ROS_DOMAIN_ID", "0")))
     node = Node("experiment_driver", context=context)
-    samples = [0]
-    node.create_subscription(JointState, "/joint_states", lambda m: samples.__setitem__(0, samples[0] + 1), 10)
+    answers = [0]  # controller_state messages: the controller answers (its kernel may take seconds to load)
+    node.create_subscription(Float64MultiArray, "/controller_state",
+                             lambda m: answers.__setitem__(0, answers[0] + 1), 10)
     topic = TARGET_STEP if reference is ReferenceKind.STEP else TARGET_TRAPEZOID
     pub = node.create_publisher(Float64, "/" + topic, 10)
     from rclpy.executors import SingleThreadedExecutor
@@ -343,12 +343,14 @@ def run_on_hardware_path(params_file: Path, law: str, reference: ReferenceKind, 
                                                   stderr=subprocess.STDOUT)
         procs["ftsm_controller"] = subprocess.Popen(hp.controller(law), env=env, stdout=fhs["ftsm_controller"],
                                                     stderr=subprocess.STDOUT)
-        # joint_states: controller, recorder and this driver; voltage_cmd: bridge and recorder
-        spin_until(lambda: subs("/joint_states") >= 3 and subs("/voltage_cmd") >= 2
-                   and subs("/controller_state") >= 1 and pub.get_subscription_count() >= 1,
+        # joint_states: controller and recorder; voltage_cmd: bridge and recorder; controller_state:
+        # recorder and this driver
+        spin_until(lambda: subs("/joint_states") >= 2 and subs("/voltage_cmd") >= 2
+                   and subs("/controller_state") >= 2 and pub.get_subscription_count() >= 1,
                    timeout, "the crane nodes and the recorder to discover each other")
-        start = samples[0]
-        spin_until(lambda: samples[0] - start >= HOLD_SAMPLES, timeout, "samples from the serial bridge")
+        # The controller must be answering before the move, or the bag (which holds a topic from its
+        # first message) could start the controller's part of the run in the middle of the move.
+        spin_until(lambda: answers[0] >= HOLD_SAMPLES, timeout, "the controller's answers")
         pub.publish(Float64(data=TARGET))
         end = time.monotonic() + duration
         spin_until(lambda: time.monotonic() >= end, duration + timeout, "the end of the run")
