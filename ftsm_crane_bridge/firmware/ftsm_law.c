@@ -60,6 +60,62 @@ void ftsm_law_default_config(ftsm_law_config_t *cfg)
     cfg->trapezoid_t2 = 3.5;
 }
 
+static bool to_int32(double v, int32_t *out)
+{
+    /* NaN fails the comparisons, so the cast only sees values in range */
+    if (!(v >= -2147483648.0 && v <= 2147483647.0) || v != (double)(int32_t)v) {
+        return false;
+    }
+    *out = (int32_t)v;
+    return true;
+}
+
+bool ftsm_law_config_from_values(const double *values, ftsm_law_config_t *cfg, ftsm_calibration_t *cal)
+{
+    ftsm_law_config_t c;
+    const double *v = values;
+    if (!to_int32(v[0], &c.law) || !to_int32(v[1], &c.switching) || !to_int32(v[6], &c.q1) ||
+        !to_int32(v[7], &c.p1) || !to_int32(v[8], &c.q2) || !to_int32(v[9], &c.p2) ||
+        !to_int32(v[30], &c.estimate_velocity) || !isfinite(v[35]) || v[35] == 0.0 ||
+        !isfinite(v[36]) || !isfinite(v[37]) || v[37] == 0.0 || !isfinite(v[38])) {
+        return false;
+    }
+    c.alpha1 = v[2];
+    c.alpha2 = v[3];
+    c.beta1 = v[4];
+    c.beta2 = v[5];
+    c.k1 = v[10];
+    c.k2 = v[11];
+    c.eta = v[12];
+    c.K = v[13];
+    c.phi = v[14];
+    c.mp = v[15];
+    c.mc = v[16];
+    c.l = v[17];
+    c.g = v[18];
+    c.kT = v[19];
+    c.kb = v[20];
+    c.Ra = v[21];
+    c.r = v[22];
+    c.u_max = v[23];
+    c.theta_max = v[24];
+    c.singularity_margin = v[25];
+    c.e_floor = v[26];
+    c.track_min = v[27];
+    c.track_max = v[28];
+    c.swing_limit = v[29];
+    c.ts = v[31];
+    c.cutoff_hz = v[32];
+    c.trapezoid_t1 = v[33];
+    c.trapezoid_t2 = v[34];
+    *cfg = c;
+    cal->cart_gain = v[35];
+    cal->cart_offset = v[36];
+    cal->swing_gain = v[37];
+    cal->swing_offset = v[38];
+    return true;
+}
+
 static ftsm_cfg_status_t check_config(const ftsm_law_config_t *c)
 {
     const double numbers[] = {

@@ -159,6 +159,15 @@ const char *ftsm_law_config_error(ftsm_cfg_status_t status);
 /* Initialise an unconfigured, disabled law (its steps return 0 V with FTSM_GUARD_UNCONFIGURED). */
 void ftsm_law_init(ftsm_law_t *law);
 
+/* The configuration as it travels (protocol CONFIG_CHUNK, docs/protocol.md sec. 11): the 35 fields
+ * of ftsm_law_config_t in declaration order, then cart_gain, cart_offset, swing_gain, swing_offset,
+ * each a double (integers too, exactly). */
+#define FTSM_LAW_CONFIG_VALUES 39u
+/* Unpack those numbers; false (cfg, cal untouched) if an integer field is not an int32 value or a
+ * calibration number is not finite (or a gain is 0).
+ * The numbers themselves are checked by ftsm_law_configure / ftsm_law_update. */
+bool ftsm_law_config_from_values(const double *values, ftsm_law_config_t *cfg, ftsm_calibration_t *cal);
+
 /* ---- run time ---- */
 
 void ftsm_law_enable(ftsm_law_t *law, bool enabled);

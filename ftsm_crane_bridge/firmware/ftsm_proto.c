@@ -4,6 +4,8 @@
  */
 #include "ftsm_proto.h"
 
+#include <string.h> /* memcpy: the bits of a float, without type punning */
+
 /* CRC-32/ISO-HDLC (zlib), reflected poly 0xEDB88320: table[i] = CRC step of the byte i. */
 static const uint32_t crc_table[256] = {
     0x00000000u, 0x77073096u, 0xEE0E612Cu, 0x990951BAu, 0x076DC419u, 0x706AF48Fu,
@@ -96,6 +98,43 @@ static int16_t get_i16(const uint8_t *p)
 {
     uint16_t u = get_u16(p);
     return (int16_t)(u < 0x8000u ? (int32_t)u : (int32_t)u - 0x10000);
+}
+
+static void put_f64(uint8_t *p, double v)
+{
+    uint64_t u;
+    int i;
+    memcpy(&u, &v, sizeof u);
+    for (i = 0; i < 8; ++i) {
+        p[i] = (uint8_t)((u >> (8 * i)) & 0xFFu);
+    }
+}
+
+static double get_f64(const uint8_t *p)
+{
+    uint64_t u = 0u;
+    double v;
+    int i;
+    for (i = 0; i < 8; ++i) {
+        u |= (uint64_t)p[i] << (8 * i);
+    }
+    memcpy(&v, &u, sizeof v);
+    return v;
+}
+
+static void put_f32(uint8_t *p, float v)
+{
+    uint32_t u;
+    memcpy(&u, &v, sizeof u);
+    put_u32(p, u);
+}
+
+static float get_f32(const uint8_t *p)
+{
+    uint32_t u = get_u32(p);
+    float v;
+    memcpy(&v, &u, sizeof v);
+    return v;
 }
 
 size_t ftsm_cobs_encode(const uint8_t *src, size_t len, uint8_t *dst, size_t dst_cap)
@@ -203,6 +242,58 @@ size_t ftsm_encode(const ftsm_msg_t *msg, uint8_t *frame, size_t frame_cap)
         }
         n += FTSM_STATUS_LEN;
         break;
+    case FTSM_MSG_CONFIG_CHUNK:
+        if (msg->body.config_chunk.index >= FTSM_CONFIG_CHUNKS) {
+            return 0u;
+        }
+        raw[4] = msg->body.config_chunk.index;
+        for (i = 0u; i < FTSM_CONFIG_VALUES_PER_CHUNK; ++i) {
+            put_f64(&raw[5u + 8u * i], msg->body.config_chunk.value[i]);
+        }
+        n += FTSM_CONFIG_CHUNK_LEN;
+        break;
+    case FTSM_MSG_CONFIG_APPLY:
+        put_u16(&raw[4], msg->body.config_apply.version);
+        put_u32(&raw[6], msg->body.config_apply.crc);
+        n += FTSM_CONFIG_APPLY_LEN;
+        break;
+    case FTSM_MSG_SET_TARGET:
+        if (msg->body.set_target.kind > 1u) {
+            return 0u;
+        }
+        raw[4] = msg->body.set_target.kind;
+        put_f64(&raw[5], msg->body.set_target.target);
+        put_u16(&raw[13], msg->body.set_target.move_id);
+        n += FTSM_SET_TARGET_LEN;
+        break;
+    case FTSM_MSG_SET_CONTROL:
+        if (msg->body.set_control.mode > FTSM_CONTROL_MCU) {
+            return 0u;
+        }
+        raw[4] = msg->body.set_control.mode;
+        raw[5] = msg->body.set_control.enable ? 1u : 0u;
+        n += FTSM_SET_CONTROL_LEN;
+        break;
+    case FTSM_MSG_ACK:
+        raw[4] = msg->body.ack.acked_type;
+        put_u16(&raw[5], msg->body.ack.acked_seq);
+        raw[7] = msg->body.ack.status;
+        put_u16(&raw[8], msg->body.ack.config_version);
+        put_u32(&raw[10], msg->body.ack.config_crc);
+        n += FTSM_ACK_LEN;
+        break;
+    case FTSM_MSG_MCU_STATE:
+        put_u32(&raw[4], msg->body.mcu_state.t_us);
+        put_f32(&raw[8], msg->body.mcu_state.x_dot);
+        put_f32(&raw[12], msg->body.mcu_state.theta_dot);
+        put_f32(&raw[16], msg->body.mcu_state.x_ref);
+        put_f32(&raw[20], msg->body.mcu_state.s1);
+        put_f32(&raw[24], msg->body.mcu_state.s2);
+        put_f32(&raw[28], msg->body.mcu_state.S);
+        put_u16(&raw[32], msg->body.mcu_state.guard);
+        put_u16(&raw[34], msg->body.mcu_state.config_version);
+        n += FTSM_MCU_STATE_LEN;
+        break;
     default:
         return 0u;
     }
@@ -270,6 +361,68 @@ static bool parse_body(uint8_t type, const uint8_t *p, size_t len, ftsm_msg_t *m
             m->body.status.counter[i] = get_u32(&p[4u * i]);
         }
         return true;
+    case FTSM_MSG_CONFIG_CHUNK:
+        if (len != FTSM_CONFIG_CHUNK_LEN || p[0] >= FTSM_CONFIG_CHUNKS) {
+            return false;
+        }
+        m->type = FTSM_MSG_CONFIG_CHUNK;
+        m->body.config_chunk.index = p[0];
+        for (i = 0u; i < FTSM_CONFIG_VALUES_PER_CHUNK; ++i) {
+            m->body.config_chunk.value[i] = get_f64(&p[1u + 8u * i]);
+        }
+        return true;
+    case FTSM_MSG_CONFIG_APPLY:
+        if (len != FTSM_CONFIG_APPLY_LEN) {
+            return false;
+        }
+        m->type = FTSM_MSG_CONFIG_APPLY;
+        m->body.config_apply.version = get_u16(&p[0]);
+        m->body.config_apply.crc = get_u32(&p[2]);
+        return true;
+    case FTSM_MSG_SET_TARGET:
+        if (len != FTSM_SET_TARGET_LEN || p[0] > 1u) {
+            return false;
+        }
+        m->type = FTSM_MSG_SET_TARGET;
+        m->body.set_target.kind = p[0];
+        m->body.set_target.target = get_f64(&p[1]);
+        m->body.set_target.move_id = get_u16(&p[9]);
+        return true;
+    case FTSM_MSG_SET_CONTROL:
+        if (len != FTSM_SET_CONTROL_LEN || p[0] > FTSM_CONTROL_MCU || p[1] > 1u) {
+            return false;
+        }
+        m->type = FTSM_MSG_SET_CONTROL;
+        m->body.set_control.mode = p[0];
+        m->body.set_control.enable = p[1] == 1u;
+        return true;
+    case FTSM_MSG_ACK:
+        /* status must be one Python's AckStatus knows: 0..11 or 0x80..0x84 */
+        if (len != FTSM_ACK_LEN || (p[3] > 11u && (p[3] < 0x80u || p[3] > 0x84u))) {
+            return false;
+        }
+        m->type = FTSM_MSG_ACK;
+        m->body.ack.acked_type = p[0];
+        m->body.ack.acked_seq = get_u16(&p[1]);
+        m->body.ack.status = p[3];
+        m->body.ack.config_version = get_u16(&p[4]);
+        m->body.ack.config_crc = get_u32(&p[6]);
+        return true;
+    case FTSM_MSG_MCU_STATE:
+        if (len != FTSM_MCU_STATE_LEN) {
+            return false;
+        }
+        m->type = FTSM_MSG_MCU_STATE;
+        m->body.mcu_state.t_us = get_u32(&p[0]);
+        m->body.mcu_state.x_dot = get_f32(&p[4]);
+        m->body.mcu_state.theta_dot = get_f32(&p[8]);
+        m->body.mcu_state.x_ref = get_f32(&p[12]);
+        m->body.mcu_state.s1 = get_f32(&p[16]);
+        m->body.mcu_state.s2 = get_f32(&p[20]);
+        m->body.mcu_state.S = get_f32(&p[24]);
+        m->body.mcu_state.guard = get_u16(&p[28]);
+        m->body.mcu_state.config_version = get_u16(&p[30]);
+        return true;
     default:
         return false;
     }
@@ -278,7 +431,9 @@ static bool parse_body(uint8_t type, const uint8_t *p, size_t len, ftsm_msg_t *m
 static bool known_type(uint8_t type)
 {
     return type == FTSM_MSG_HELLO || type == FTSM_MSG_HEARTBEAT || type == FTSM_MSG_COMMAND ||
-           type == FTSM_MSG_SAMPLE || type == FTSM_MSG_STATUS;
+           type == FTSM_MSG_SAMPLE || type == FTSM_MSG_STATUS || type == FTSM_MSG_CONFIG_CHUNK ||
+           type == FTSM_MSG_CONFIG_APPLY || type == FTSM_MSG_SET_TARGET ||
+           type == FTSM_MSG_SET_CONTROL || type == FTSM_MSG_ACK || type == FTSM_MSG_MCU_STATE;
 }
 
 void ftsm_decoder_init(ftsm_decoder_t *dec)

@@ -33,6 +33,14 @@ extern "C" {
 #define FTSM_SAMPLE_LEN 12u
 #define FTSM_STATUS_COUNTERS 8u
 #define FTSM_STATUS_LEN (4u * FTSM_STATUS_COUNTERS)
+#define FTSM_CONFIG_CHUNK_LEN 25u
+#define FTSM_CONFIG_APPLY_LEN 6u
+#define FTSM_SET_TARGET_LEN 11u
+#define FTSM_SET_CONTROL_LEN 2u
+#define FTSM_ACK_LEN 10u
+#define FTSM_MCU_STATE_LEN 32u
+#define FTSM_CONFIG_VALUES_PER_CHUNK 3u
+#define FTSM_CONFIG_CHUNKS 13u /* 39 binary64: ftsm_law_config_t's 35 fields, then the calibration */
 #define FTSM_MAX_PAYLOAD_LEN FTSM_STATUS_LEN
 #define FTSM_MAX_RAW_LEN (FTSM_HEADER_LEN + FTSM_MAX_PAYLOAD_LEN + FTSM_CRC_LEN)
 #define FTSM_MAX_ENCODED_LEN (FTSM_MAX_RAW_LEN + 1u) /* COBS adds 1 byte per 254 */
@@ -62,8 +70,25 @@ typedef enum {
     FTSM_MSG_HEARTBEAT = 0x02, /* host -> MCU: link alive, no COMMAND flowing */
     FTSM_MSG_COMMAND = 0x03,   /* host -> MCU: voltage set point */
     FTSM_MSG_SAMPLE = 0x04,    /* MCU -> host: one sampling period */
-    FTSM_MSG_STATUS = 0x05     /* MCU -> host: receive and command counters */
+    FTSM_MSG_STATUS = 0x05,    /* MCU -> host: receive and command counters */
+    /* MCU control (docs/protocol.md sec. 11) */
+    FTSM_MSG_CONFIG_CHUNK = 0x10, /* host -> MCU: three numbers of the staged configuration */
+    FTSM_MSG_CONFIG_APPLY = 0x11, /* host -> MCU: apply the staged configuration */
+    FTSM_MSG_SET_TARGET = 0x12,   /* host -> MCU: start a move */
+    FTSM_MSG_SET_CONTROL = 0x13,  /* host -> MCU: control mode, law enable */
+    FTSM_MSG_ACK = 0x40,          /* MCU -> host: answer to every 0x10-0x3F message */
+    FTSM_MSG_MCU_STATE = 0x41     /* MCU -> host: what the law computed this tick */
 } ftsm_msg_type_t;
+
+/* ACK status: 0 ok, 1..11 ftsm_cfg_status_t (ftsm_law.h), then the MCU loop's refusals. */
+#define FTSM_ACK_OK 0u
+#define FTSM_ACK_CRC_MISMATCH 0x80u
+#define FTSM_ACK_TARGET_REFUSED 0x81u
+#define FTSM_ACK_LIMIT_ABOVE_HANDSHAKE 0x82u
+#define FTSM_ACK_PERIOD_MISMATCH 0x83u
+#define FTSM_ACK_BAD_FIELD 0x84u
+#define FTSM_CONTROL_HOST 0u
+#define FTSM_CONTROL_MCU 1u
 
 typedef struct {
     uint8_t protocol_version;
@@ -91,6 +116,43 @@ typedef struct {
     uint32_t counter[FTSM_STATUS_COUNTERS];
 } ftsm_status_t;
 
+/* Numbers travel as IEEE-754 binary64 / binary32, little-endian (the MCU's double must be 64-bit). */
+typedef struct {
+    uint8_t index; /* 0..FTSM_CONFIG_CHUNKS-1 */
+    double value[FTSM_CONFIG_VALUES_PER_CHUNK];
+} ftsm_config_chunk_t;
+
+typedef struct {
+    uint16_t version; /* host-chosen, echoed in ACK and MCU_STATE */
+    uint32_t crc;     /* CRC-32 of the 312 staged bytes */
+} ftsm_config_apply_t;
+
+typedef struct {
+    uint8_t kind; /* ftsm_ref_kind_t: 0 step, 1 trapezoid */
+    double target; /* [m] */
+    uint16_t move_id;
+} ftsm_set_target_t;
+
+typedef struct {
+    uint8_t mode; /* FTSM_CONTROL_HOST or FTSM_CONTROL_MCU */
+    bool enable;
+} ftsm_set_control_t;
+
+typedef struct {
+    uint8_t acked_type;
+    uint16_t acked_seq;
+    uint8_t status; /* FTSM_ACK_* or ftsm_cfg_status_t */
+    uint16_t config_version;
+    uint32_t config_crc;
+} ftsm_ack_t;
+
+typedef struct {
+    uint32_t t_us; /* the SAMPLE of the same tick */
+    float x_dot, theta_dot, x_ref, s1, s2, S; /* [m/s] [rad/s] [m] */
+    uint16_t guard; /* FTSM_GUARD_* */
+    uint16_t config_version;
+} ftsm_mcu_state_t;
+
 typedef struct {
     ftsm_msg_type_t type;
     uint16_t seq;
@@ -99,6 +161,12 @@ typedef struct {
         ftsm_command_t command;
         ftsm_sample_t sample;
         ftsm_status_t status; /* HEARTBEAT has no body */
+        ftsm_config_chunk_t config_chunk;
+        ftsm_config_apply_t config_apply;
+        ftsm_set_target_t set_target;
+        ftsm_set_control_t set_control;
+        ftsm_ack_t ack;
+        ftsm_mcu_state_t mcu_state;
     } body;
 } ftsm_msg_t;
 

@@ -38,6 +38,7 @@ __all__ = [
     "FirmwareError", "FIRMWARE_SOURCES", "FIRMWARE_HEADERS", "CFLAGS", "firmware_dir", "find_compiler",
     "cache_dir", "build_library", "load_library", "FirmwareLawSettings", "FirmwareOutput", "FirmwareLaw",
     "FirmwareEstimator", "reference_eval", "volts_to_mv", "GUARD_SWING_LIMIT", "GUARD_UNCONFIGURED",
+    "CONFIG_FIELDS", "config_values",
 ]
 
 FIRMWARE_SOURCES: Final = ("ftsm_proto.c", "ftsm_law.c")
@@ -223,6 +224,7 @@ def _declare(lib: ctypes.CDLL) -> None:
         "ftsm_est_update": (_D, [_P(_Estimator), _D, _D]),
         "ftsm_ref_eval": (None, [_P(_Ref), _D, _P(_D)]),
         "ftsm_crc32": (ctypes.c_uint32, [ctypes.c_char_p, ctypes.c_size_t]),
+        "ftsm_law_config_from_values": (ctypes.c_bool, [_P(_D), _P(_Config), _P(_Calibration)]),
     }
     for name, (restype, argtypes) in sigs.items():
         fn = getattr(lib, name)
@@ -278,6 +280,20 @@ def _to_c(s: FirmwareLawSettings) -> _Config:
     )
 
 
+# The numbers of a configuration as they travel (ftsm_law.h FTSM_LAW_CONFIG_VALUES, protocol CONFIG_CHUNK).
+_CONFIG_NAMES: Final[tuple[str, ...]] = tuple(f[0] for f in _Config._fields_)
+_CALIBRATION_NAMES: Final[tuple[str, ...]] = tuple(f[0] for f in _Calibration._fields_)
+CONFIG_FIELDS: Final = (*_CONFIG_NAMES, *_CALIBRATION_NAMES)
+
+
+def config_values(settings: FirmwareLawSettings, cart: Potentiometer, swing: Potentiometer) -> tuple[float, ...]:
+    """settings and the calibration as the 39 binary64 numbers the MCU unpacks (integers exactly)."""
+    c = _to_c(settings)
+    cal = _Calibration(cart.gain, cart.offset, swing.gain, swing.offset)
+    return (*(float(getattr(c, name)) for name in _CONFIG_NAMES),
+            *(float(getattr(cal, name)) for name in _CALIBRATION_NAMES))
+
+
 class FirmwareOutput(NamedTuple):
     """One period of the MCU law (ftsm_law_output_t)."""
 
@@ -304,6 +320,8 @@ class FirmwareLaw:
         self._out = _Output()
         self._terms = (ctypes.c_double * 4)()
         self._lib.ftsm_law_init(self._law)
+        self._cal = _Calibration(1.0, 0.0, 1.0, 0.0)
+        self.track_limits: tuple[float, float] | None = None
         self.settings: FirmwareLawSettings | None = None
         if settings is not None:
             self.configure(settings)
@@ -323,6 +341,31 @@ class FirmwareLaw:
         """A change at run time: the move, the enable state and (unless their settings change) the
         estimators are kept, as the controller node's parameter callback does; ValueError keeps the old."""
         self._apply(self._lib.ftsm_law_update, settings)
+
+    def apply_values(self, values: Sequence[float], *, update: bool) -> int | None:
+        """Configure from the numbers of CONFIG_FIELDS as the MCU does: `ftsm_law_config_from_values`, then
+        `ftsm_law_update` (update) or `ftsm_law_configure`. None: an integer field is not one or the
+        calibration is unusable; else the ftsm_cfg_status_t (0 ok: the calibration is taken too, for
+        `step_counts`; anything else kept the old configuration and calibration)."""
+        if len(values) != len(CONFIG_FIELDS):
+            raise BridgeError(f"{len(values)} configuration numbers; the firmware takes {len(CONFIG_FIELDS)}")
+        arr = (ctypes.c_double * len(values))(*values)
+        cfg, cal = _Config(), _Calibration()
+        if not self._lib.ftsm_law_config_from_values(arr, ctypes.byref(cfg), ctypes.byref(cal)):
+            return None
+        fn = self._lib.ftsm_law_update if update else self._lib.ftsm_law_configure
+        status = int(fn(self._law, ctypes.byref(cfg)))
+        if status == 0:
+            self._cal = cal
+            self.settings = None  # configured from numbers, not from a FirmwareLawSettings
+            self.track_limits = (cfg.track_min, cfg.track_max)
+        return status
+
+    def step_counts(self, t: float, cart_adc: int, swing_adc: int) -> FirmwareOutput:
+        """`ftsm_law_step_adc` with the calibration of the last `apply_values` (the MCU's tick)."""
+        self._lib.ftsm_law_step_adc(self._law, ctypes.byref(self._cal), t, cart_adc, swing_adc,
+                                    ctypes.byref(self._out))
+        return self._output()
 
     def enable(self, enabled: bool) -> None:
         self._lib.ftsm_law_enable(self._law, enabled)

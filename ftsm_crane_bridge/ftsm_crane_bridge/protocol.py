@@ -54,6 +54,17 @@ __all__ = [
     "Command",
     "Sample",
     "Status",
+    "ControlMode",
+    "RefKind",
+    "AckStatus",
+    "CONFIG_VALUES_PER_CHUNK",
+    "CONFIG_CHUNKS",
+    "ConfigChunk",
+    "ConfigApply",
+    "SetTarget",
+    "SetControl",
+    "Ack",
+    "McuState",
     "Message",
     "MessageSpec",
     "Decoded",
@@ -89,6 +100,13 @@ class MsgType(IntEnum):
     COMMAND = 0x03  # host -> MCU: motor voltage set point
     SAMPLE = 0x04  # MCU -> host: one sampling period's measurements
     STATUS = 0x05  # MCU -> host: the MCU's receive and command counters, every status period
+    # MCU control (docs/protocol.md sec. 11): host -> MCU 0x10-0x3F, MCU -> host 0x40-0x6F
+    CONFIG_CHUNK = 0x10  # host -> MCU: three numbers of the staged law configuration
+    CONFIG_APPLY = 0x11  # host -> MCU: apply the staged configuration (version, CRC)
+    SET_TARGET = 0x12  # host -> MCU: start a move
+    SET_CONTROL = 0x13  # host -> MCU: who closes the loop, law enabled or not
+    ACK = 0x40  # MCU -> host: answer to every 0x10-0x3F message
+    MCU_STATE = 0x41  # MCU -> host: what the MCU law computed this tick (beside its SAMPLE)
 
 
 class StatusFlags(IntFlag):
@@ -158,7 +176,114 @@ class Status:
     watchdog_trips: int = 0
 
 
-Message: TypeAlias = Hello | Heartbeat | Command | Sample | Status
+CONFIG_VALUES_PER_CHUNK: Final = 3
+CONFIG_CHUNKS: Final = 13  # 39 binary64 numbers: ftsm_law_config_t's 35 fields, then 4 of calibration
+_FLT_MAX: Final = 3.4028234663852886e38
+
+
+class ControlMode(IntEnum):
+    """Who closes the loop (SET_CONTROL.mode)."""
+
+    HOST = 0  # COMMANDs drive the motor through the watchdog
+    MCU = 1  # the MCU's law drives the motor; host frames only keep it alive
+
+
+class RefKind(IntEnum):
+    """SET_TARGET.kind (ftsm_ref_kind_t)."""
+
+    STEP = 0
+    TRAPEZOID = 1
+
+
+class AckStatus(IntEnum):
+    """ACK.status: 0 ok, 1-11 ftsm_cfg_status_t of ftsm_law.h, 0x80.. refusals of the MCU loop."""
+
+    OK = 0
+    CFG_LAW = 1
+    CFG_NONFINITE = 2
+    CFG_GAIN = 3
+    CFG_EXPONENT = 4
+    CFG_K1_K2 = 5
+    CFG_MODEL = 6
+    CFG_LIMITS = 7
+    CFG_CONDITION_14 = 8
+    CFG_TRACK = 9
+    CFG_ESTIMATOR = 10
+    CFG_TRAPEZOID = 11
+    CRC_MISMATCH = 0x80  # the staged chunks do not have the CRC APPLY names (a chunk lost or stale)
+    TARGET_REFUSED = 0x81  # not finite, outside the track limits, or no configuration yet
+    LIMIT_ABOVE_HANDSHAKE = 0x82  # u_max above the voltage limit in force
+    PERIOD_MISMATCH = 0x83  # ts differs from the MCU's sampling period
+    BAD_FIELD = 0x84  # an integer field (law, switching, q, p, estimate_velocity) is not one, or a
+    # calibration number is not finite or a gain is 0 (ftsm_law_config_from_values)
+
+
+@dataclass(frozen=True, slots=True)
+class ConfigChunk:
+    """Host -> MCU: numbers index*3 .. index*3+2 of the staged configuration (mcu_control.py)."""
+
+    index: int  # u8, 0..CONFIG_CHUNKS-1
+    values: tuple[float, float, float]  # IEEE-754 binary64 each; NaN travels and is refused at APPLY
+
+
+@dataclass(frozen=True, slots=True)
+class ConfigApply:
+    """Host -> MCU: configure the law with the staged numbers if their CRC-32 is `crc`."""
+
+    version: int  # u16, chosen by the host, echoed in ACK and every MCU_STATE
+    crc: int  # u32, CRC-32 of the 312 staged bytes (mcu_control.config_crc)
+
+
+@dataclass(frozen=True, slots=True)
+class SetTarget:
+    """Host -> MCU: move to target from the next position (ftsm_law_set_target)."""
+
+    kind: RefKind
+    target: float  # [m] binary64
+    move_id: int  # u16, host's count of moves
+
+
+@dataclass(frozen=True, slots=True)
+class SetControl:
+    """Host -> MCU: control mode and law enable."""
+
+    mode: ControlMode
+    enable: bool
+
+
+@dataclass(frozen=True, slots=True)
+class Ack:
+    """MCU -> host: answer to a host message of 0x10-0x3F."""
+
+    acked_type: int  # u8, the MsgType answered
+    acked_seq: int  # u16, its sequence number
+    status: AckStatus
+    config_version: int  # u16 in force after it
+    config_crc: int  # u32 of the configuration in force (0: none yet)
+
+
+@dataclass(frozen=True, slots=True)
+class McuState:
+    """MCU -> host, every tick in mcu mode, after that tick's SAMPLE (same t_us).
+
+    Positions and the applied voltage are in the SAMPLE; this carries what only the law knows.
+    Floats are binary32 (for observing, not for computing); finite values beyond its range are
+    clamped to +-FLT_MAX, NaN travels (x_ref is NaN before the first move).
+    """
+
+    t_us: int  # u32 [µs], the t_us of the SAMPLE of the same tick
+    x_dot: float  # [m/s] velocity the law used
+    theta_dot: float  # [rad/s]
+    x_ref: float  # [m]
+    s1: float
+    s2: float
+    S: float
+    guard: int  # u16, FTSM_GUARD_* bits
+    config_version: int  # u16, the configuration that computed this tick
+
+
+Message: TypeAlias = (Hello | Heartbeat | Command | Sample | Status | ConfigChunk | ConfigApply | SetTarget
+                      | SetControl | Ack | McuState)
 
 
 @dataclass(frozen=True, slots=True)
@@ -203,6 +328,37 @@ def _hello_from_wire(w: tuple[int, ...]) -> Hello | None:
     return None if limit_mv > 0x7FFF else Hello(version, period, session, limit_mv / 1000.0)
 
 
+def _f32(value: float) -> float:
+    """value as binary32 can carry it: finite values beyond its range clamped, NaN and inf kept."""
+    if math.isfinite(value) and abs(value) > _FLT_MAX:
+        return math.copysign(_FLT_MAX, value)
+    return value
+
+
+def _mcu_state_to_wire(m: McuState) -> tuple[Any, ...]:
+    return (_uint("McuState", "t_us", m.t_us, 32), *(_f32(v) for v in (m.x_dot, m.theta_dot, m.x_ref, m.s1, m.s2, m.S)),
+            _uint("McuState", "guard", m.guard, 16), _uint("McuState", "config_version", m.config_version, 16))
+
+
+def _chunk_to_wire(m: ConfigChunk) -> tuple[Any, ...]:
+    if not 0 <= m.index < CONFIG_CHUNKS or len(m.values) != CONFIG_VALUES_PER_CHUNK:
+        raise BridgeError(f"ConfigChunk(index={m.index!r}, {len(m.values)} values): the index must be "
+                          f"0..{CONFIG_CHUNKS - 1} and there must be {CONFIG_VALUES_PER_CHUNK} values")
+    return (m.index, *m.values)
+
+
+def _chunk_from_wire(w: tuple[Any, ...]) -> ConfigChunk | None:
+    return None if w[0] >= CONFIG_CHUNKS else ConfigChunk(w[0], (w[1], w[2], w[3]))
+
+
+def _ack_from_wire(w: tuple[Any, ...]) -> Ack | None:
+    acked_type, acked_seq, status, version, crc = w
+    try:
+        return Ack(acked_type, acked_seq, AckStatus(status), version, crc)
+    except ValueError:
+        return None
+
+
 _SPECS: Final[Mapping[MsgType, MessageSpec]] = MappingProxyType({
     MsgType.HELLO: MessageSpec(
         Hello, struct.Struct("<BIIH"),
@@ -227,6 +383,28 @@ _SPECS: Final[Mapping[MsgType, MessageSpec]] = MappingProxyType({
         Status, struct.Struct("<8I"),
         lambda m: tuple(_uint("Status", "counter", v, 32) for v in astuple(m)),
         lambda w: Status(*w)),
+    MsgType.CONFIG_CHUNK: MessageSpec(
+        ConfigChunk, struct.Struct("<B3d"),
+        _chunk_to_wire, _chunk_from_wire),
+    MsgType.CONFIG_APPLY: MessageSpec(
+        ConfigApply, struct.Struct("<HI"),
+        lambda m: (_uint("ConfigApply", "version", m.version, 16), _uint("ConfigApply", "crc", m.crc, 32)),
+        lambda w: ConfigApply(*w)),
+    MsgType.SET_TARGET: MessageSpec(
+        SetTarget, struct.Struct("<BdH"),
+        lambda m: (int(RefKind(m.kind)), m.target, _uint("SetTarget", "move_id", m.move_id, 16)),
+        lambda w: SetTarget(RefKind(w[0]), w[1], w[2]) if w[0] <= 1 else None),
+    MsgType.SET_CONTROL: MessageSpec(
+        SetControl, struct.Struct("<BB"),
+        lambda m: (int(ControlMode(m.mode)), 1 if m.enable else 0),
+        lambda w: SetControl(ControlMode(w[0]), w[1] == 1) if w[0] <= 1 and w[1] <= 1 else None),
+    MsgType.ACK: MessageSpec(
+        Ack, struct.Struct("<BHBHI"),
+        lambda m: (_uint("Ack", "acked_type", m.acked_type, 8), _uint("Ack", "acked_seq", m.acked_seq, 16),
+                   int(AckStatus(m.status)), _uint("Ack", "config_version", m.config_version, 16),
+                   _uint("Ack", "config_crc", m.config_crc, 32)),
+        _ack_from_wire),
+    MsgType.MCU_STATE: MessageSpec(McuState, struct.Struct("<I6fHH"), _mcu_state_to_wire, lambda w: McuState(*w)),
 })
 _BY_CLASS: Final = {spec.cls: (t, spec) for t, spec in _SPECS.items()}
 _HEADER = struct.Struct("<BBH")

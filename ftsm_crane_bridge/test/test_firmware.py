@@ -9,9 +9,11 @@ from __future__ import annotations
 
 import importlib.util
 import json
+import math
 import random
 import re
 import shutil
+import struct
 import subprocess
 from collections.abc import Callable, Iterator
 from pathlib import Path
@@ -22,16 +24,25 @@ import pytest
 from ftsm_crane_bridge import protocol
 from ftsm_crane_bridge.protocol import (
     DELIMITER,
+    Ack,
+    AckStatus,
     Command,
+    ConfigApply,
+    ConfigChunk,
+    ControlMode,
     Decoded,
     FrameDecoder,
     Heartbeat,
     Hello,
+    McuState,
     Message,
     MsgType,
+    RefKind,
     Sample,
     SequenceWindow,
     SeqVerdict,
+    SetControl,
+    SetTarget,
     Status,
     StatusFlags,
     encode,
@@ -57,6 +68,12 @@ FIELD_ORDER = {
     MsgType.HEARTBEAT: (),
     MsgType.COMMAND: ("voltage_mv", "enable"),
     MsgType.SAMPLE: ("t_us", "cart_adc", "swing_adc", "applied_mv", "flags"),
+    MsgType.CONFIG_CHUNK: ("index", "v0", "v1", "v2"),
+    MsgType.CONFIG_APPLY: ("version", "crc"),
+    MsgType.SET_TARGET: ("kind", "target", "move_id"),
+    MsgType.SET_CONTROL: ("mode", "enable"),
+    MsgType.ACK: ("acked_type", "acked_seq", "status", "config_version", "config_crc"),
+    MsgType.MCU_STATE: ("t_us", "x_dot", "theta_dot", "x_ref", "s1", "s2", "S", "guard", "config_version"),
 }
 
 
@@ -115,6 +132,7 @@ def constant_records() -> Iterator[str]:
         "WD_DEFAULT_TIMEOUT_US": DEFAULT_TIMEOUT_US,
     }
     values.update({f"MSG_{t.name}": int(t) for t in MsgType})
+    values["CONFIG_CHUNKS"] = protocol.CONFIG_CHUNKS
     values.update({f"FLAG_{f.name}": int(f) for f in StatusFlags if f.name and f.value})
     values.update({f"WD_{m.name}": int(m) for m in WatchdogMode})
     values.update({f"SEQ_{v.name}": int(v) for v in SeqVerdict})
@@ -151,9 +169,40 @@ def committed_records() -> Iterator[str]:
             yield f"SEQ {s['seq']} {int(SeqVerdict[s['verdict']])} {s['lost']}"
 
 
+def random_f64(rng: random.Random) -> float:
+    """Any binary64, NaN and inf included, most of them plausible gains and positions."""
+    if rng.random() < 0.3:
+        return float(struct.unpack("<d", rng.randbytes(8))[0])
+    return rng.choice([0.0, -0.0, math.nan, math.inf, -math.inf, rng.uniform(-1e3, 1e3), rng.uniform(-2, 2)])
+
+
+def random_f32(rng: random.Random) -> float:
+    """A value the codec sends as binary32: beyond its range (clamped), inf, or ordinary."""
+    return rng.choice([0.0, -0.0, math.inf, -math.inf, 1e39, -1e300, rng.uniform(-1e3, 1e3), rng.uniform(-2, 2)])
+
+
+def random_control_message(rng: random.Random) -> Message:
+    kind = rng.randrange(6)
+    if kind == 0:
+        return ConfigChunk(rng.randrange(protocol.CONFIG_CHUNKS), (random_f64(rng), random_f64(rng), random_f64(rng)))
+    if kind == 1:
+        return ConfigApply(rng.getrandbits(16), rng.getrandbits(32))
+    if kind == 2:
+        return SetTarget(rng.choice(list(RefKind)), random_f64(rng), rng.getrandbits(16))
+    if kind == 3:
+        return SetControl(rng.choice(list(ControlMode)), rng.random() < 0.5)
+    if kind == 4:
+        return Ack(rng.getrandbits(8), rng.getrandbits(16), rng.choice(list(AckStatus)), rng.getrandbits(16),
+                   rng.getrandbits(32))
+    return McuState(rng.getrandbits(32), *(random_f32(rng) for _ in range(6)), rng.getrandbits(16),
+                    rng.getrandbits(16))
+
+
 def random_message(rng: random.Random) -> Message:
     mv = rng.choice([0, 1, -1, 0x7FFF, -0x8000, rng.randint(-0x8000, 0x7FFF)])
-    kind = rng.randrange(5)
+    kind = rng.randrange(7)
+    if kind >= 5:
+        return random_control_message(rng)
     if kind == 0:
         return Hello(rng.randrange(256), rng.choice([0, 1000, rng.getrandbits(32)]), rng.getrandbits(32),
                      rng.randint(0, 0x7FFF) / 1000)

@@ -159,6 +159,12 @@ def test_frame_sizes_match_the_spec() -> None:
         MsgType.COMMAND: 14,
         MsgType.SAMPLE: 23,
         MsgType.STATUS: 43,
+        MsgType.CONFIG_CHUNK: 36,
+        MsgType.CONFIG_APPLY: 17,
+        MsgType.SET_TARGET: 22,
+        MsgType.SET_CONTROL: 13,
+        MsgType.ACK: 21,
+        MsgType.MCU_STATE: 43,
     }
     assert MAX_PAYLOAD_LEN == 32
     assert MAX_FRAME_LEN == 43
@@ -326,6 +332,10 @@ def test_cobs_decode_rejects_malformed(bad: bytes) -> None:
 # --- golden vectors -------------------------------------------------------------------
 
 
+def wire(d: Decoded) -> tuple[int, object]:
+    return d.seq, make_vectors.wire_fields(d.msg)
+
+
 def load_vectors() -> dict[str, object]:
     doc: dict[str, object] = json.loads((VECTORS_DIR / "protocol_vectors.json").read_text())
     return doc
@@ -360,7 +370,8 @@ def test_vectors_decode_to_their_messages() -> None:
     for v in frames:
         msg = make_vectors.from_wire_fields(MsgType[v["type"]], v["fields"])
         assert encode(msg, v["seq"]).hex() == v["frame"], v["name"]
-        assert FrameDecoder().feed(bytes.fromhex(v["frame"])) == [Decoded(v["seq"], msg)]
+        # compared in wire units: NaN fields (a refused configuration travels) are bit-equal, not ==
+        assert [wire(d) for d in FrameDecoder().feed(bytes.fromhex(v["frame"]))] == [wire(Decoded(v["seq"], msg))]
 
 
 def test_vector_streams_decode_as_committed() -> None:
@@ -374,7 +385,7 @@ def test_vector_streams_decode_as_committed() -> None:
             Decoded(m["seq"], make_vectors.from_wire_fields(MsgType[m["type"]], m["fields"]))
             for m in v["messages"]
         ]
-        assert got == want, v["name"]
+        assert [wire(d) for d in got] == [wire(d) for d in want], v["name"]
         assert dec.counters == DecoderCounters(**v["counters"]), v["name"]
         assert_accounting(data, got, dec.counters)
 
@@ -401,7 +412,7 @@ def test_oversize_run_is_dropped_before_its_delimiter() -> None:
 
 
 def test_unknown_type_is_counted_apart() -> None:
-    frame = make_vectors.raw_frame(bytes([PROTOCOL_VERSION, 0x10, 0, 0, 1, 2]))
+    frame = make_vectors.raw_frame(bytes([PROTOCOL_VERSION, 0x3F, 0, 0, 1, 2]))  # a free host -> MCU type
     dec = FrameDecoder()
     assert dec.feed(frame) == []
     assert dec.counters == DecoderCounters(framing_errors=1, unknown_types=1, bytes_discarded=len(frame) - 2)

@@ -23,7 +23,11 @@
  *   CONST <name> <value>                        a constant of ftsm_proto.h
  *
  * Fields: HELLO version period_us session_id voltage_limit_mv; HEARTBEAT none; COMMAND
- * voltage_mv enable; SAMPLE t_us cart_adc swing_adc applied_mv flags; STATUS 8 counters.
+ * voltage_mv enable; SAMPLE t_us cart_adc swing_adc applied_mv flags; STATUS 8 counters;
+ * CONFIG_CHUNK index v0 v1 v2; CONFIG_APPLY version crc; SET_TARGET kind target move_id;
+ * SET_CONTROL mode enable; ACK type seq status version crc; MCU_STATE t_us x_dot theta_dot
+ * x_ref s1 s2 S guard config_version. Binary64 numbers as the decimal u64 of their bits,
+ * binary32 as the u32 of theirs, so NaN payloads and signed zeros compare exactly.
  * Exit status 1 on any mismatch.
  */
 #include <stdio.h>
@@ -72,6 +76,22 @@ static const char *next_token(void)
 static long long next_int(void)
 {
     return strtoll(next_token(), NULL, 10);
+}
+
+static double next_f64(void)
+{
+    uint64_t u = (uint64_t)strtoull(next_token(), NULL, 10);
+    double v;
+    memcpy(&v, &u, sizeof v);
+    return v;
+}
+
+static float next_f32(void)
+{
+    uint32_t u = (uint32_t)strtoul(next_token(), NULL, 10);
+    float v;
+    memcpy(&v, &u, sizeof v);
+    return v;
 }
 
 /* Hex string to bytes; returns the length, or -1 on a malformed string. */
@@ -143,6 +163,45 @@ static ftsm_msg_t next_msg(void)
         m.body.sample.applied_mv = (int16_t)next_int();
         m.body.sample.flags = (uint16_t)next_int();
         break;
+    case FTSM_MSG_CONFIG_CHUNK: {
+        size_t i;
+        m.body.config_chunk.index = (uint8_t)next_int();
+        for (i = 0u; i < FTSM_CONFIG_VALUES_PER_CHUNK; ++i) {
+            m.body.config_chunk.value[i] = next_f64();
+        }
+        break;
+    }
+    case FTSM_MSG_CONFIG_APPLY:
+        m.body.config_apply.version = (uint16_t)next_int();
+        m.body.config_apply.crc = (uint32_t)next_int();
+        break;
+    case FTSM_MSG_SET_TARGET:
+        m.body.set_target.kind = (uint8_t)next_int();
+        m.body.set_target.target = next_f64();
+        m.body.set_target.move_id = (uint16_t)next_int();
+        break;
+    case FTSM_MSG_SET_CONTROL:
+        m.body.set_control.mode = (uint8_t)next_int();
+        m.body.set_control.enable = next_int() != 0;
+        break;
+    case FTSM_MSG_ACK:
+        m.body.ack.acked_type = (uint8_t)next_int();
+        m.body.ack.acked_seq = (uint16_t)next_int();
+        m.body.ack.status = (uint8_t)next_int();
+        m.body.ack.config_version = (uint16_t)next_int();
+        m.body.ack.config_crc = (uint32_t)next_int();
+        break;
+    case FTSM_MSG_MCU_STATE:
+        m.body.mcu_state.t_us = (uint32_t)next_int();
+        m.body.mcu_state.x_dot = next_f32();
+        m.body.mcu_state.theta_dot = next_f32();
+        m.body.mcu_state.x_ref = next_f32();
+        m.body.mcu_state.s1 = next_f32();
+        m.body.mcu_state.s2 = next_f32();
+        m.body.mcu_state.S = next_f32();
+        m.body.mcu_state.guard = (uint16_t)next_int();
+        m.body.mcu_state.config_version = (uint16_t)next_int();
+        break;
     default:
         fail("unknown message type in vectors");
         break;
@@ -175,6 +234,37 @@ static int msg_equal(const ftsm_msg_t *a, const ftsm_msg_t *b)
                a->body.sample.swing_adc == b->body.sample.swing_adc &&
                a->body.sample.applied_mv == b->body.sample.applied_mv &&
                a->body.sample.flags == b->body.sample.flags;
+    case FTSM_MSG_CONFIG_CHUNK:
+        return a->body.config_chunk.index == b->body.config_chunk.index &&
+               memcmp(a->body.config_chunk.value, b->body.config_chunk.value,
+                      sizeof a->body.config_chunk.value) == 0;
+    case FTSM_MSG_CONFIG_APPLY:
+        return a->body.config_apply.version == b->body.config_apply.version &&
+               a->body.config_apply.crc == b->body.config_apply.crc;
+    case FTSM_MSG_SET_TARGET:
+        return a->body.set_target.kind == b->body.set_target.kind &&
+               memcmp(&a->body.set_target.target, &b->body.set_target.target, sizeof(double)) == 0 &&
+               a->body.set_target.move_id == b->body.set_target.move_id;
+    case FTSM_MSG_SET_CONTROL:
+        return a->body.set_control.mode == b->body.set_control.mode &&
+               a->body.set_control.enable == b->body.set_control.enable;
+    case FTSM_MSG_ACK:
+        return a->body.ack.acked_type == b->body.ack.acked_type &&
+               a->body.ack.acked_seq == b->body.ack.acked_seq &&
+               a->body.ack.status == b->body.ack.status &&
+               a->body.ack.config_version == b->body.ack.config_version &&
+               a->body.ack.config_crc == b->body.ack.config_crc;
+    case FTSM_MSG_MCU_STATE: {
+        const ftsm_mcu_state_t *x = &a->body.mcu_state;
+        const ftsm_mcu_state_t *y = &b->body.mcu_state;
+        return x->t_us == y->t_us && memcmp(&x->x_dot, &y->x_dot, sizeof(float)) == 0 &&
+               memcmp(&x->theta_dot, &y->theta_dot, sizeof(float)) == 0 &&
+               memcmp(&x->x_ref, &y->x_ref, sizeof(float)) == 0 &&
+               memcmp(&x->s1, &y->s1, sizeof(float)) == 0 &&
+               memcmp(&x->s2, &y->s2, sizeof(float)) == 0 &&
+               memcmp(&x->S, &y->S, sizeof(float)) == 0 && x->guard == y->guard &&
+               x->config_version == y->config_version;
+    }
     default:
         return 0;
     }
@@ -370,6 +460,13 @@ static const struct named_constant constants[] = {
     {"MSG_HEARTBEAT", FTSM_MSG_HEARTBEAT},
     {"MSG_COMMAND", FTSM_MSG_COMMAND},
     {"MSG_SAMPLE", FTSM_MSG_SAMPLE},
+    {"MSG_CONFIG_CHUNK", FTSM_MSG_CONFIG_CHUNK},
+    {"MSG_CONFIG_APPLY", FTSM_MSG_CONFIG_APPLY},
+    {"MSG_SET_TARGET", FTSM_MSG_SET_TARGET},
+    {"MSG_SET_CONTROL", FTSM_MSG_SET_CONTROL},
+    {"MSG_ACK", FTSM_MSG_ACK},
+    {"MSG_MCU_STATE", FTSM_MSG_MCU_STATE},
+    {"CONFIG_CHUNKS", FTSM_CONFIG_CHUNKS},
     {"FLAG_ENABLED", FTSM_FLAG_ENABLED},
     {"FLAG_WATCHDOG_TRIPPED", FTSM_FLAG_WATCHDOG_TRIPPED},
     {"FLAG_LIMIT_SWITCH", FTSM_FLAG_LIMIT_SWITCH},

@@ -13,6 +13,8 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
+import struct
 import sys
 from dataclasses import astuple
 from pathlib import Path
@@ -26,14 +28,23 @@ from ftsm_crane_bridge.protocol import (  # noqa: E402
     CRC_LEN,
     DELIMITER,
     PROTOCOL_VERSION,
+    Ack,
+    AckStatus,
     Command,
+    ConfigApply,
+    ConfigChunk,
+    ControlMode,
     FrameDecoder,
     Heartbeat,
     Hello,
+    McuState,
     Message,
     MsgType,
+    RefKind,
     Sample,
     SequenceWindow,
+    SetControl,
+    SetTarget,
     Status,
     StatusFlags,
     cobs_encode,
@@ -45,6 +56,27 @@ from ftsm_crane_bridge.watchdog import Watchdog, WatchdogConfig  # noqa: E402
 VECTORS_PATH = Path(__file__).with_name("protocol_vectors.json")
 
 Fields = dict[str, int]
+_MCU_STATE_FLOATS = ("x_dot", "theta_dot", "x_ref", "s1", "s2", "S")
+
+
+def f64_bits(value: float) -> int:
+    """The IEEE-754 binary64 bits of value, as the wire carries them."""
+    return int(struct.unpack("<Q", struct.pack("<d", value))[0])
+
+
+def f32_bits(value: float) -> int:
+    """The binary32 bits the codec sends for value (finite values beyond range clamp, as encode)."""
+    if math.isfinite(value) and abs(value) > 3.4028234663852886e38:
+        value = math.copysign(3.4028234663852886e38, value)
+    return int(struct.unpack("<I", struct.pack("<f", value))[0])
+
+
+def _f64(bits: int) -> float:
+    return float(struct.unpack("<d", struct.pack("<Q", bits))[0])
+
+
+def _f32(bits: int) -> float:
+    return float(struct.unpack("<f", struct.pack("<I", bits))[0])
 
 
 def wire_fields(msg: Message) -> tuple[MsgType, Fields]:
@@ -74,6 +106,24 @@ def wire_fields(msg: Message) -> tuple[MsgType, Fields]:
                 "applied_mv": round(msg.applied_voltage * 1000),
                 "flags": int(msg.flags),
             }
+        case ConfigChunk():
+            return MsgType.CONFIG_CHUNK, {"index": msg.index,
+                                          **{f"v{i}": f64_bits(v) for i, v in enumerate(msg.values)}}
+        case ConfigApply():
+            return MsgType.CONFIG_APPLY, {"version": msg.version, "crc": msg.crc}
+        case SetTarget():
+            return MsgType.SET_TARGET, {"kind": int(msg.kind), "target": f64_bits(msg.target),
+                                        "move_id": msg.move_id}
+        case SetControl():
+            return MsgType.SET_CONTROL, {"mode": int(msg.mode), "enable": int(msg.enable)}
+        case Ack():
+            return MsgType.ACK, {"acked_type": msg.acked_type, "acked_seq": msg.acked_seq,
+                                 "status": int(msg.status), "config_version": msg.config_version,
+                                 "config_crc": msg.config_crc}
+        case McuState():
+            return MsgType.MCU_STATE, {"t_us": msg.t_us,
+                                       **{n: f32_bits(getattr(msg, n)) for n in _MCU_STATE_FLOATS},
+                                       "guard": msg.guard, "config_version": msg.config_version}
     raise TypeError(f"not a message: {msg!r}")
 
 
@@ -88,6 +138,19 @@ def from_wire_fields(msg_type: MsgType, f: Fields) -> Message:
         return Heartbeat()
     if msg_type is MsgType.COMMAND:
         return Command(f["voltage_mv"] / 1000, bool(f["enable"]))
+    if msg_type is MsgType.CONFIG_CHUNK:
+        return ConfigChunk(f["index"], (_f64(f["v0"]), _f64(f["v1"]), _f64(f["v2"])))
+    if msg_type is MsgType.CONFIG_APPLY:
+        return ConfigApply(f["version"], f["crc"])
+    if msg_type is MsgType.SET_TARGET:
+        return SetTarget(RefKind(f["kind"]), _f64(f["target"]), f["move_id"])
+    if msg_type is MsgType.SET_CONTROL:
+        return SetControl(ControlMode(f["mode"]), bool(f["enable"]))
+    if msg_type is MsgType.ACK:
+        return Ack(f["acked_type"], f["acked_seq"], AckStatus(f["status"]), f["config_version"],
+                   f["config_crc"])
+    if msg_type is MsgType.MCU_STATE:
+        return McuState(f["t_us"], *(_f32(f[n]) for n in _MCU_STATE_FLOATS), f["guard"], f["config_version"])
     return Sample(
         f["t_us"], f["cart_adc"], f["swing_adc"], f["applied_mv"] / 1000,
         StatusFlags(f["flags"]),
@@ -132,6 +195,21 @@ FRAMES: list[tuple[str, Message, int]] = [
         0x00FF,
     ),
     ("sample_rx_error", Sample(0x0100_0000, 0x0100, 0x00FF, -0.001, StatusFlags.RX_ERROR), 256),
+    ("config_chunk_first", ConfigChunk(0, (0.0, 1.0, 0.001)), 10),
+    ("config_chunk_last_nan", ConfigChunk(12, (math.nan, -math.inf, -0.0)), 0xFFFF),
+    ("config_chunk_tiny", ConfigChunk(5, (5e-324, 1.7976931348623157e308, -1e-300)), 0x8001),
+    ("config_apply", ConfigApply(1, 0xCBF4_3926), 11),
+    ("config_apply_max", ConfigApply(0xFFFF, 0xFFFF_FFFF), 0xFFFE),
+    ("set_target_step", SetTarget(RefKind.STEP, 1.5, 1), 12),
+    ("set_target_trapezoid_nan", SetTarget(RefKind.TRAPEZOID, math.nan, 0xFFFF), 13),
+    ("set_control_mcu_on", SetControl(ControlMode.MCU, True), 14),
+    ("set_control_host_off", SetControl(ControlMode.HOST, False), 15),
+    ("ack_ok", Ack(MsgType.CONFIG_APPLY, 11, AckStatus.OK, 1, 0x1234_5678), 3),
+    ("ack_refused", Ack(MsgType.CONFIG_APPLY, 0xFFFF, AckStatus.CFG_CONDITION_14, 0, 0), 4),
+    ("ack_target_refused", Ack(MsgType.SET_TARGET, 12, AckStatus.TARGET_REFUSED, 0xFFFF, 0xFFFF_FFFF), 5),
+    ("mcu_state_typical", McuState(123_456, 0.25, -0.5, 1.5, 0.125, -2.0, 3.0, 0x0001, 7), 6),
+    ("mcu_state_nan_ref", McuState(0xFFFF_FFFF, 0.0, -0.0, math.nan, 1e40, -1e40, math.inf, 0x0210, 0xFFFF),
+     0xFFFF),
 ]
 
 CRC_INPUTS = [b"", b"123456789", b"\x00", b"\xff\xff", bytes(range(32))]
