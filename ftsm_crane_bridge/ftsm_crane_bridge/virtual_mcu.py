@@ -14,6 +14,11 @@ firmware/README.md, one tick per sampling period at absolute deadlines:
 3. the potentiometers are read (eq. 41 and the ADC, noise optional) and a SAMPLE goes out with
    the MCU clock, the applied voltage and the flags (plus a HELLO when due, and a STATUS with
    the counters every `status_period` ticks);
+With `--law firmware` the MCU also takes the MCU-control messages (docs/protocol.md sec. 11):
+staged configuration, targets, SET_CONTROL; in MCU mode step 2 is the compiled firmware law
+(`firmware.FirmwareLaw`, the C that would be flashed) from this tick's counts, cut to the voltage
+limit, with a host-liveness watchdog, and an MCU_STATE follows every SAMPLE.
+
 4. the plant (`ftsm_crane_sim.plant.Plant`, the simulator's options from crane_sim.yaml or
    `--params`, `--set NAME=VALUE`) advances one period with that voltage.
 
@@ -32,6 +37,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import csv
+import enum
 import json
 import math
 import os
@@ -44,18 +50,30 @@ from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 from types import FrameType
-from typing import IO, Any, Final
+from typing import IO, TYPE_CHECKING, Any, Final
 
 from ftsm_crane_bridge.errors import BridgeError
+from ftsm_crane_bridge.mcu_control import ConfigStaging
 from ftsm_crane_bridge.protocol import (
     PROTOCOL_VERSION,
+    Ack,
+    AckStatus,
     Command,
+    ConfigApply,
+    ConfigChunk,
+    ControlMode,
     FrameDecoder,
     Heartbeat,
     Hello,
+    McuState,
+    Message,
+    MsgType,
+    RefKind,
     Sample,
     SequenceWindow,
     SeqVerdict,
+    SetControl,
+    SetTarget,
     Status,
     StatusFlags,
     encode,
@@ -64,6 +82,7 @@ from ftsm_crane_bridge.protocol import (
 from ftsm_crane_bridge.watchdog import DEFAULT_TIMEOUT_US, Watchdog, WatchdogConfig, WatchdogMode
 from ftsm_crane_control.errors import ControlError
 from ftsm_crane_control.model import CraneParams
+from ftsm_crane_control.reference import ReferenceKind
 from ftsm_crane_control.resources import config_path
 from ftsm_crane_control.schema import nearest
 from ftsm_crane_sim import kernel
@@ -72,7 +91,11 @@ from ftsm_crane_sim.plant import Plant, PlantOptions, PlantState
 from ftsm_crane_sim.sensors import SensorNoise, SensorOptions
 from ftsm_crane_sim.setup_run import parse_assignment
 
-__all__ = ["McuOptions", "TickRecord", "VirtualMcu", "McuSetup", "load_setup", "Pty", "run", "main", "LOG_COLUMNS"]
+if TYPE_CHECKING:
+    from ftsm_crane_bridge.firmware import FirmwareLaw
+
+__all__ = ["LawSource", "McuOptions", "TickRecord", "VirtualMcu", "McuSetup", "load_setup", "Pty", "run", "main",
+           "LOG_COLUMNS"]
 
 PROGRAM = "virtual_mcu"
 DEFAULT_DAC_BITS: Final = 12  # AD5726
@@ -80,6 +103,22 @@ _CLOCK_MODULUS: Final = 1 << 32
 _CRANE_NAMES: Final = tuple(f.name for f in fields(CraneParams))
 LOG_COLUMNS: Final = ("t", "t_us", "x", "theta", "x_dot", "theta_dot", "cart_adc", "swing_adc", "applied_v",
                       "flags", "wd_mode", "commands", "port_open")
+
+
+class LawSource(enum.Enum):
+    """What the virtual MCU can run when the host hands it the loop (SET_CONTROL mode MCU)."""
+
+    NONE = "none"  # the codec and the watchdog only: control messages are ignored (counted)
+    FIRMWARE = "firmware"  # the compiled firmware/ftsm_law.c through ctypes (firmware.FirmwareLaw)
+
+
+_REF_KINDS: Final = {RefKind.STEP: ReferenceKind.STEP, RefKind.TRAPEZOID: ReferenceKind.TRAPEZOID}
+_TS_INDEX: Final = 31  # firmware.CONFIG_FIELDS.index("ts"), checked by the tests
+_U_MAX_INDEX: Final = 23  # firmware.CONFIG_FIELDS.index("u_max")
+_ACKED_TYPE: Final[Mapping[type[Message], MsgType]] = {
+    ConfigChunk: MsgType.CONFIG_CHUNK, ConfigApply: MsgType.CONFIG_APPLY, SetTarget: MsgType.SET_TARGET,
+    SetControl: MsgType.SET_CONTROL}
+_ACKS_KEPT: Final = 64  # answers remembered for re-sending on a DUPLICATE (SEQ_WINDOW)
 
 
 @dataclass(frozen=True)
@@ -93,6 +132,7 @@ class McuOptions:
     drop: float = 0.0  # fraction of outgoing bytes dropped
     seed: int = 0  # noise and fault-injection seed
     status_period: int = 100  # [ticks] a STATUS frame every this many SAMPLEs (10 Hz at 1 kHz)
+    law: LawSource = LawSource.NONE  # the law it runs in MCU control mode
 
     def __post_init__(self) -> None:
         if isinstance(self.period_us, bool) or not isinstance(self.period_us, int) or not 1 <= self.period_us < 2**31:
@@ -143,6 +183,10 @@ class McuCounters:
     tx_bytes: int = 0
     bytes_corrupted: int = 0
     bytes_dropped: int = 0
+    control_ignored: int = 0  # MCU-control messages received without a law (--law none)
+    acks: int = 0
+    law_ticks: int = 0  # ticks whose voltage the MCU law computed
+    host_silent_trips: int = 0  # MCU mode: no NEW host frame for the watchdog timeout
 
 
 class VirtualMcu:
@@ -188,6 +232,31 @@ class VirtualMcu:
         self._tripped = False
         self.first_command_k: int | None = None
         self.last: TickRecord | None = None
+        self.last_state: McuState | None = None  # what the law computed at the last tick, MCU mode
+        self._init_control()
+
+    def _init_control(self) -> None:
+        """MCU-control state as at boot: host mode, no configuration, law disabled."""
+        self._law: FirmwareLaw | None = None
+        if self.options.law is LawSource.FIRMWARE:
+            from ftsm_crane_bridge.firmware import FirmwareLaw  # builds the library once per content
+
+            self._law = FirmwareLaw()
+        self._staging = ConfigStaging()
+        self._mode = ControlMode.HOST
+        self._law_enabled = False  # as last asked by SET_CONTROL
+        self._configured = False
+        self._config_version = 0
+        self._config_crc = 0
+        self._host_seen_us = 0  # MCU clock of the last NEW host frame
+        self._host_tripped = False
+        self._zero_ticks = 0  # ticks of 0 V still due (a mode switch passes through 0 V)
+        self._acks: dict[int, Ack] = {}
+        self._tx_acks: list[Ack] = []
+
+    @property
+    def mode(self) -> ControlMode:
+        return self._mode
 
     @staticmethod
     def _hw_limit_mv(u_sat: float) -> int:
@@ -237,6 +306,7 @@ class VirtualMcu:
         self._boot_id = self._new_boot_id()
         self._hello_due = True
         self._tripped = False
+        self._init_control()
         self.counters.restarts += 1
 
     def tick(self) -> bytes:
@@ -260,6 +330,11 @@ class VirtualMcu:
                 self._hello_due = True
                 continue
             verdict, _ = self._window.check(frame.seq)
+            if isinstance(msg, (ConfigChunk, ConfigApply, SetTarget, SetControl)):
+                self._control_message(frame.seq, msg, verdict, now_us)
+                continue
+            if verdict is SeqVerdict.NEW:
+                self._host_seen_us = now_us
             if verdict is not SeqVerdict.NEW:
                 if isinstance(msg, Command):
                     self._rejected = True
@@ -285,8 +360,17 @@ class VirtualMcu:
         if out.mode is WatchdogMode.TRIPPED and not self._tripped:
             c.watchdog_trips += 1
         self._tripped = out.mode is WatchdogMode.TRIPPED
-        volts = self.dac(out.voltage)
-        flags = out.flags
+        st = self.plant.state
+        sens = self.sensors
+        nx, nt = self._noise.next() if sens.noise_counts else (0.0, 0.0)
+        cart = sens.cart.to_raw(st.x, nx)
+        swing = sens.swing.to_raw(st.theta, nt)
+        state: McuState | None = None
+        if self._mode is ControlMode.MCU and self._law is not None:
+            volts, flags, state = self._law_tick(self._law, now_us, cart, swing)
+        else:
+            volts = self.dac(out.voltage)
+            flags = out.flags
         if not self._synced:
             flags |= StatusFlags.UNSYNCED
         if self._rejected:
@@ -300,14 +384,17 @@ class VirtualMcu:
         if dropped != self._rx_errors_seen:
             flags |= StatusFlags.RX_ERROR
             self._rx_errors_seen = dropped
-        st = self.plant.state
-        sens = self.sensors
-        nx, nt = self._noise.next() if sens.noise_counts else (0.0, 0.0)
-        cart = sens.cart.to_raw(st.x, nx)
-        swing = sens.swing.to_raw(st.theta, nt)
         out_bytes = encode(Sample(now_us, cart, swing, volts, flags), self._tx_seq)
         self._tx_seq = next_seq(self._tx_seq)
         c.tx_frames += 1
+        self.last_state = state
+        pending: list[Message] = [] if state is None else [state]
+        pending += self._tx_acks
+        self._tx_acks = []
+        for m in pending:
+            out_bytes += encode(m, self._tx_seq)
+            self._tx_seq = next_seq(self._tx_seq)
+            c.tx_frames += 1
         if self._hello_due:
             hello = Hello(PROTOCOL_VERSION, self.options.period_us, self._boot_id, self._wd.limit)
             out_bytes += encode(hello, self._tx_seq)
@@ -324,6 +411,95 @@ class VirtualMcu:
         self.k += 1
         c.ticks += 1
         return self._impair(out_bytes)
+
+    def _control_message(self, seq: int, msg: ConfigChunk | ConfigApply | SetTarget | SetControl,
+                         verdict: SeqVerdict, now_us: int) -> None:
+        """Act on a NEW MCU-control message and queue its ACK; answer a DUPLICATE again, drop the rest."""
+        law = self._law
+        if law is None:
+            self.counters.control_ignored += 1
+            return
+        if verdict is SeqVerdict.DUPLICATE:
+            again = self._acks.get(seq)
+            if again is not None:
+                self._tx_acks.append(again)
+            return
+        if verdict is not SeqVerdict.NEW:
+            return
+        self._host_seen_us = now_us
+        status = AckStatus.OK
+        msg_type: type[Message] = type(msg)
+        if isinstance(msg, ConfigChunk):
+            self._staging.put(msg)
+        elif isinstance(msg, ConfigApply):
+            status = self._apply(law, msg)
+        elif isinstance(msg, SetTarget):
+            if not self._configured:
+                status = AckStatus.TARGET_REFUSED
+            else:
+                try:
+                    law.set_target(_REF_KINDS[msg.kind], msg.target)
+                except BridgeError:
+                    status = AckStatus.TARGET_REFUSED
+        else:
+            if msg.mode is not self._mode:
+                self._zero_ticks = 1
+            self._mode = msg.mode
+            self._law_enabled = msg.enable
+            if msg.enable:
+                self._host_tripped = False
+            law.enable(msg.enable and msg.mode is ControlMode.MCU and not self._host_tripped)
+        ack = Ack(int(_ACKED_TYPE[msg_type]), seq, status, self._config_version, self._config_crc)
+        self._acks[seq] = ack
+        if len(self._acks) > _ACKS_KEPT:
+            del self._acks[next(iter(self._acks))]
+        self._tx_acks.append(ack)
+        self.counters.acks += 1
+
+    def _apply(self, law: FirmwareLaw, msg: ConfigApply) -> AckStatus:
+        if not self._staging.matches(msg.crc):
+            return AckStatus.CRC_MISMATCH
+        values = self._staging.values
+        if values[_TS_INDEX] != self.options.period_us * 1e-6:
+            return AckStatus.PERIOD_MISMATCH
+        if values[_U_MAX_INDEX] > self._wd.limit:
+            return AckStatus.LIMIT_ABOVE_HANDSHAKE
+        status = law.apply_values(values, update=self._configured)
+        if status is None:
+            return AckStatus.BAD_FIELD
+        if status != 0:
+            return AckStatus(status)
+        self._configured = True
+        self._config_version, self._config_crc = msg.version, msg.crc
+        return AckStatus.OK
+
+    def _law_tick(self, law: FirmwareLaw, now_us: int, cart: int, swing: int) -> tuple[float, StatusFlags, McuState]:
+        """MCU mode: host liveness, the compiled law from this tick's counts, the MCU's voltage limit."""
+        flags = StatusFlags.NONE
+        silent_us = (now_us - self._host_seen_us) % _CLOCK_MODULUS
+        if not self._host_tripped and silent_us >= self.options.watchdog_timeout_us:
+            self._host_tripped = True
+            law.enable(False)
+            self.counters.host_silent_trips += 1
+        t = (self.k - self._boot_k) * self._dt
+        o = law.step_counts(t, cart, swing)
+        self.counters.law_ticks += 1
+        u = o.u
+        limit = self._wd.limit
+        if abs(u) > limit:
+            u = math.copysign(limit, u)
+            flags |= StatusFlags.CLAMPED
+        if self._zero_ticks:
+            u = 0.0
+            self._zero_ticks -= 1
+        if self._host_tripped:
+            flags |= StatusFlags.WATCHDOG_TRIPPED
+            u = 0.0
+        elif self._law_enabled:
+            flags |= StatusFlags.ENABLED
+        state = McuState(now_us, o.x_dot, o.theta_dot, o.x_ref, o.s1, o.s2, o.S, o.guard & 0xFFFF,
+                         self._config_version)
+        return self.dac(u), flags, state
 
     def status(self) -> Status:
         """The STATUS frame's counters (since boot, u32)."""
@@ -396,6 +572,7 @@ def load_setup(
     dac_bits: int | None = None,
     corrupt: float = 0.0,
     drop: float = 0.0,
+    law: LawSource = LawSource.NONE,
 ) -> McuSetup:
     """The MCU and its plant from flat simulator parameters (crane_sim.yaml) and --set overrides."""
     values = dict(params)
@@ -414,7 +591,7 @@ def load_setup(
     options = McuOptions(
         period_us=period_us,
         watchdog_timeout_us=DEFAULT_TIMEOUT_US if watchdog_ms is None else round(watchdog_ms * 1000.0),
-        dac_bits=bits, corrupt=corrupt, drop=drop, seed=st.seed)
+        dac_bits=bits, corrupt=corrupt, drop=drop, seed=st.seed, law=law)
     return McuSetup(crane, plant, sensors, options, st.substeps, st.initial_x, st.initial_theta)
 
 
@@ -734,6 +911,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--max-lag-ms", type=float, default=10.0, metavar="MS",
                    help="when this process falls further behind its deadlines than this (a loaded machine), "
                         "the crane pauses instead of racing through the missed ticks (default 10)")
+    p.add_argument("--law", choices=[s.value for s in LawSource], default=LawSource.NONE.value,
+                   help="what runs when the host hands the MCU the loop (SET_CONTROL mode MCU, docs/protocol.md "
+                        "sec. 11): 'firmware' = the compiled firmware/ftsm_law.c; 'none' (default) ignores "
+                        "MCU-control messages")
     p.add_argument("--quiet", action="store_true", help="no status lines on stderr")
     return p
 
@@ -754,7 +935,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                                       else config_path("ftsm_crane_sim", "crane_sim.yaml"))
         setup = load_setup(params, [parse_assignment(a) for a in args.overrides], period_us=args.period_us,
                            watchdog_ms=args.watchdog_ms, dac_bits=args.dac_bits, corrupt=args.corrupt,
-                           drop=args.drop)
+                           drop=args.drop, law=LawSource(args.law))
         if args.calibration_readings is not None:
             n = write_calibration_readings(args.calibration_readings, setup.sensors, setup.options.seed)
             print(f"{PROGRAM}: {n} readings written to {args.calibration_readings}", file=sys.stderr)
@@ -764,7 +945,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         if args.link is not None and not args.link.parent.is_dir():
             raise BridgeError(f"--link {args.link}: directory {args.link.parent} does not exist")
         mcu = setup.build()
-    except ControlError as exc:
+    except (ControlError, RuntimeError) as exc:  # RuntimeError: firmware.FirmwareError (no compiler)
         print(f"{PROGRAM}: error: {exc}", file=sys.stderr)
         return 2
     opts = RunOptions(duration=args.duration, epoch_first_command=args.epoch == "first-command",
