@@ -75,7 +75,7 @@ _LOG_THROTTLE = 1.0  # [s]
 # Counters that move in a healthy session; every other counter that moved is named on /diagnostics.
 _HEALTHY = frozenset({"frames_ok", "bytes_rx", "bytes_tx", "samples", "mcu_hellos", "mcu_status", "hellos_sent",
                       "heartbeats_sent", "commands_received", "commands_sent", "handshakes", "rearms",
-                      "stale_zero_commands", "watchdog_trips"})
+                      "stale_zero_commands", "watchdog_trips", "mcu_acks", "mcu_states"})
 _MOVED_FIELDS = tuple(f.name for f in fields(LinkCounters) if f.name not in _HEALTHY)
 
 

@@ -18,7 +18,8 @@ from typing import Any, Protocol
 
 import serial
 
-from ftsm_crane_bridge.protocol import Hello, Sample, Status, StatusFlags
+from ftsm_crane_bridge.mcu_control import McuSupervisor
+from ftsm_crane_bridge.protocol import Hello, McuState, Message, Sample, Status, StatusFlags
 from ftsm_crane_bridge.session import (
     Backoff,
     ClockMapper,
@@ -75,15 +76,17 @@ class SerialLink:
     def __init__(self, config: LinkConfig, *, port_factory: PortFactory = open_serial,
                  on_sample: Callable[[ReceivedSample], None] = _noop,
                  on_state: Callable[[LinkState, str], None] = _noop,
-                 on_error: Callable[[str], None] = _noop) -> None:
+                 on_error: Callable[[str], None] = _noop, mcu: McuSupervisor | None = None,
+                 on_mcu_state: Callable[[ReceivedSample, McuState], None] = _noop) -> None:
         self._factory = port_factory
+        self._on_mcu_state = on_mcu_state
         self._on_sample = on_sample
         self._on_state = on_state
         self._on_error = on_error
         self._lock = threading.Lock()  # the session and the port
         self._events: list[tuple[LinkState, str]] = []  # state changes, reported outside the lock
         self._session = SerialSession(config, session_ids=_session_id,
-                                      on_state=lambda s, r: self._events.append((s, r)))
+                                      on_state=lambda s, r: self._events.append((s, r)), mcu=mcu)
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self._port: SerialPort | None = None
@@ -164,6 +167,17 @@ class SerialLink:
         with self._lock:
             self._write(self._session.stopping())
 
+    def send_mcu(self, make: Callable[[McuSupervisor], list[Message]]) -> str | None:
+        """control_on mcu: send what make(supervisor) returns (under the lock); None if sent, else why not."""
+        with self._lock:
+            sup = self._session.mcu
+            if sup is None:
+                return "control_on is host"
+            why, data = self._session.mcu_send(make(sup), time.monotonic_ns())
+            if data and not self._write(data):
+                why = why or "write failed"
+        return why
+
     def rearm(self) -> str | None:
         """Clear the latch after a link loss; None if done, else why not."""
         with self._lock:
@@ -211,9 +225,12 @@ class SerialLink:
                 samples, reply = s.receive(data, now) if data else ([], b"")
                 self._write(reply + s.poll(now))
                 why = s.close_reason
+                states = s.take_mcu_states()
             self._report()
             for rx in samples:
                 self._call(self._on_sample, rx)
+            for rx, st in states:
+                self._call(self._on_mcu_state, rx, st)
             if why is not None:
                 self._close(why)
 

@@ -22,6 +22,12 @@ caller passes every time (host monotonic nanoseconds) and writes the bytes it re
   `rearm()` (or at once with `auto_rearm`). A loss while idle latches nothing: no move to
   resume. The MCU's own watchdog trip (no COMMAND for 50 ms: a stalled controller, not a lost
   link) is counted but does not latch; the next COMMAND clears it there.
+- `control_on: mcu` (an `McuSupervisor` given): after each handshake the MCU takes the loop
+  (disabled) and the configuration (docs/protocol.md sec. 11); `mcu_send` passes targets, enable
+  and run-time configurations, ACKs go to the supervisor (which retries what is unanswered),
+  every MCU_STATE is paired with the SAMPLE of its tick (`take_mcu_states`), HEARTBEATs go every
+  20 ms. The latch works as above, a move being "a SAMPLE flagged ENABLED"; while latched the law
+  is not enabled.
 - MCU time: each SAMPLE's `t_us` is unwrapped and mapped onto the host clock by
   `ClockMapper`, so a sample's host time is when it was taken, not when its bytes were read.
 """
@@ -35,6 +41,7 @@ from dataclasses import dataclass, fields
 from typing import Any, Final
 
 from ftsm_crane_bridge.errors import BridgeError
+from ftsm_crane_bridge.mcu_control import MCU_HEARTBEAT_PERIOD, McuSupervisor
 from ftsm_crane_bridge.protocol import (
     DEFAULT_BAUD,
     DEFAULT_SAMPLE_PERIOD_US,
@@ -42,14 +49,18 @@ from ftsm_crane_bridge.protocol import (
     MAX_VOLTAGE,
     MIN_VOLTAGE,
     PROTOCOL_VERSION,
+    Ack,
     Command,
+    ControlMode,
     FrameDecoder,
     Heartbeat,
     Hello,
+    McuState,
     Message,
     Sample,
     SequenceWindow,
     SeqVerdict,
+    SetControl,
     Status,
     StatusFlags,
     encode,
@@ -249,6 +260,10 @@ class LinkCounters:
     open_failures: int = 0
     io_errors: int = 0
     handler_errors: int = 0  # exceptions raised by callbacks
+    mcu_acks: int = 0  # control_on mcu: ACKs taken
+    mcu_states: int = 0  # MCU_STATEs delivered with their SAMPLE
+    mcu_states_unpaired: int = 0  # MCU_STATEs whose SAMPLE was not delivered (lost, dropped)
+    mcu_frames_dropped: int = 0  # ACK / MCU_STATE not newer, or while not connected
     watchdog_trips: int = 0  # samples where WATCHDOG_TRIPPED rose
     limit_switch_events: int = 0  # samples where LIMIT_SWITCH rose
     fault_events: int = 0  # samples where FAULT rose
@@ -353,8 +368,12 @@ class SerialSession:
         *,
         session_ids: Callable[[], int],
         on_state: Callable[[LinkState, str], None] = _noop_state,
+        mcu: McuSupervisor | None = None,
     ) -> None:
         self._cfg = config
+        self._mcu = mcu  # control_on: mcu
+        self._mcu_states: list[tuple[ReceivedSample, McuState]] = []
+        self._last_rx: ReceivedSample | None = None
         self._session_ids = session_ids  # a fresh u32 per port open (the shell: os.urandom)
         self._on_state = on_state
         self._state = LinkState.DISCONNECTED
@@ -412,6 +431,29 @@ class SerialSession:
     @property
     def mcu_status(self) -> Status | None:
         return self._mcu_status
+
+    @property
+    def mcu(self) -> McuSupervisor | None:
+        """The MCU-control bookkeeping (control_on: mcu), else None."""
+        return self._mcu
+
+    def take_mcu_states(self) -> list[tuple[ReceivedSample, McuState]]:
+        """MCU_STATEs received since the last call, each with the delivered SAMPLE of its tick."""
+        out, self._mcu_states = self._mcu_states, []
+        return out
+
+    def mcu_send(self, msgs: list[Message], now: int) -> tuple[str | None, bytes]:
+        """Send MCU-control messages (from `mcu.target/enable/configure`); (why not, b"") unless connected.
+        An enable while latched goes out as a disable: the move resumes only after rearm()."""
+        if self._mcu is None:
+            return "control_on is host: no MCU-control messages", b""
+        if self._state is not LinkState.CONNECTED:
+            return f"link {self._state.value} ({self._reason})", b""
+        why = None
+        if self._latched and any(isinstance(m, SetControl) and m.enable for m in msgs):
+            msgs = [SetControl(ControlMode.MCU, False) if isinstance(m, SetControl) else m for m in msgs]
+            why = "latched after a link loss: the law stays disabled until ~/rearm"
+        return why, self._send_all(msgs, now)
 
     @property
     def flags(self) -> StatusFlags:
@@ -539,6 +581,19 @@ class SerialSession:
             elif isinstance(msg, Status):
                 if self._window.check(frame.seq)[0] is SeqVerdict.NEW:
                     self._on_status(msg)
+            elif self._mcu is not None and isinstance(msg, (Ack, McuState)):
+                if self._state is not LinkState.CONNECTED or self._window.check(frame.seq)[0] is not SeqVerdict.NEW:
+                    self._n["mcu_frames_dropped"] += 1
+                elif isinstance(msg, Ack):
+                    self._n["mcu_acks"] += 1
+                    out += self._send_all(self._mcu.on_ack(msg), now)
+                else:
+                    rx = self._last_rx
+                    if rx is not None and rx.sample.t_us == msg.t_us:
+                        self._mcu_states.append((rx, msg))
+                        self._n["mcu_states"] += 1
+                    else:
+                        self._n["mcu_states_unpaired"] += 1  # its SAMPLE was lost or dropped
             else:
                 self._n["unexpected_frames"] += 1
         return samples, out
@@ -601,7 +656,19 @@ class SerialSession:
                                                  f"{latch}")
         else:
             self._auto_rearm()  # a restart while connected latched just now
-        return b""
+            if not restarted:
+                return b""
+        return self._mcu_connected(now)
+
+    def _mcu_connected(self, now: int) -> bytes:
+        """A new MCU session: hand it the loop (disabled), the configuration, and the enable unless latched."""
+        if self._mcu is None:
+            return b""
+        self._last_rx = None
+        msgs = self._mcu.connected()
+        if self._mcu.enabled and not self._latched:
+            msgs.append(SetControl(ControlMode.MCU, True))
+        return self._send_all(msgs, now)
 
     def _auto_rearm(self) -> None:
         if self._cfg.auto_rearm and self._latched:
@@ -656,6 +723,9 @@ class SerialSession:
         n["samples"] += 1
         rx = ReceivedSample(s, seq, now, mcu_ns, host_ns, delay, late, lost, self._new_session)
         self._new_session = False
+        self._last_rx = rx
+        if self._mcu is not None and flags & int(StatusFlags.ENABLED):
+            self._t_last_enabled = now  # the MCU's law drives the motor: a move is under way
         return rx, reply
 
     # --- timers --------------------------------------------------------------------------------
@@ -686,7 +756,10 @@ class SerialSession:
                 out += self._send(Command(0.0, False), now)
                 self._n["stale_zero_commands"] += 1
                 self._commanding = False
-            if now - self._t_last_tx >= cfg.heartbeat_period * _NS:
+            if self._mcu is not None:
+                out += self._send_all(self._mcu.poll(now), now)
+            beat = cfg.heartbeat_period if self._mcu is None else min(cfg.heartbeat_period, MCU_HEARTBEAT_PERIOD)
+            if now - self._t_last_tx >= beat * _NS:
                 out += self._send(Heartbeat(), now)
                 self._n["heartbeats_sent"] += 1
             return out
@@ -714,6 +787,15 @@ class SerialSession:
         self._t_last_hello = now
         return self._send(Hello(PROTOCOL_VERSION, self._cfg.sample_period_us, self._session_id,
                                 round(self._cfg.voltage_limit, 3)), now)
+
+    def _send_all(self, msgs: list[Message], now: int) -> bytes:
+        out = b""
+        for m in msgs:
+            seq = self._tx_seq
+            out += self._send(m, now)
+            if self._mcu is not None:
+                self._mcu.sent(m, seq, now)
+        return out
 
     def _send(self, msg: Message, now: int) -> bytes:
         data = encode(msg, self._tx_seq)
