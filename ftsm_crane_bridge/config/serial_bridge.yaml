@@ -30,4 +30,8 @@
     qos_reliability: reliable # reliable | best_effort (joint_states, voltage_cmd), as the controller
     qos_depth: 1              # keep-last depth: only the newest sample matters
     diagnostics_period: 1.0   # [s]
+    control_on: host          # host: forward voltage_cmd; mcu: the MCU runs the firmware law (docs/protocol.md sec. 11)
+    controller_params: ""     # mcu mode: the controller's parameter file for the MCU law ("" = its defaults)
+    mcu_swing_limit: 1.0      # mcu mode: |theta| beyond which the MCU applies 0 V [rad]
+    mcu_ack_timeout: 1.0      # mcu mode: a run-time configuration not confirmed by the MCU by then is refused [s]
     autostart: false          # managed node: configure/activate by `ros2 lifecycle set` or the launch file

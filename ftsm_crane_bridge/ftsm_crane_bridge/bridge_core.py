@@ -9,6 +9,7 @@ sample times mapped onto the host clock (`link.ClockMapper`), made strictly incr
 
 from __future__ import annotations
 
+import enum
 import math
 from dataclasses import dataclass, fields
 
@@ -16,12 +17,13 @@ from ftsm_crane_bridge.errors import BridgeError
 from ftsm_crane_bridge.link import LinkConfig, ReceivedSample
 from ftsm_crane_bridge.protocol import StatusFlags
 from ftsm_crane_bridge.watchdog import DEFAULT_TIMEOUT_US
-from ftsm_crane_control.estimation import VelocityEstimator
+from ftsm_crane_control.config import CONTROLLER_SCHEMA, ControllerNodeSettings
+from ftsm_crane_control.estimation import VelocityEstimator, VelocitySource
 from ftsm_crane_control.interface import CART_JOINT, SWING_JOINT
 from ftsm_crane_control.schema import check_joint_names
 from ftsm_crane_sim.sensors import Potentiometer, SensorOptions
 
-__all__ = ["BridgeSettings", "JointSample", "SampleConverter", "CALIBRATION_KEYS"]
+__all__ = ["BridgeSettings", "JointSample", "SampleConverter", "CALIBRATION_KEYS", "ControlOn", "mcu_configuration"]
 
 _SENSORS = SensorOptions()  # the simulator's potentiometers: the bridge's defaults match the virtual MCU
 _LINK = LinkConfig()
@@ -29,6 +31,33 @@ _MAX_GAP_PERIODS = 20  # a longer hole in the samples restarts the velocity esti
 _MIN_STAMP_STEP_NS = 1000  # stamps advance by at least 1 µs
 
 CALIBRATION_KEYS = ("cart_gain", "cart_offset", "swing_gain", "swing_offset")  # written by ftsm-crane calibrate
+
+
+class ControlOn(enum.Enum):
+    """Where the loop closes (parameter control_on)."""
+
+    HOST = "host"  # the controller node computes voltage_cmd, the bridge forwards it as COMMANDs
+    MCU = "mcu"  # the MCU runs the firmware law; the bridge sends its configuration and targets and observes
+
+
+def mcu_configuration(settings: BridgeSettings, controller_params: str, swing_limit: float
+                      ) -> tuple[tuple[float, ...], ControllerNodeSettings]:
+    """The numbers the MCU law is configured with (firmware.CONFIG_FIELDS) from a controller parameter
+    file ("" = the controller's defaults) and the bridge's calibration and period; BridgeError / ControlError
+    name what is wrong."""
+    from ftsm_crane_bridge.firmware import FirmwareLawSettings, config_values
+
+    values = CONTROLLER_SCHEMA.read_file(controller_params) if controller_params else {}
+    cfg, node = CONTROLLER_SCHEMA.load(values, source=controller_params or "the controller defaults")
+    law = FirmwareLawSettings(controller=cfg, track_min=node.track_min, track_max=node.track_max,
+                              swing_limit=swing_limit, velocity=VelocitySource.ESTIMATED,
+                              ts=settings.sample_period_us * 1e-6, velocity_cutoff_hz=node.velocity_cutoff_hz,
+                              trapezoid_t1=node.trapezoid_t1, trapezoid_t2=node.trapezoid_t2)
+    if cfg.u_max > settings.link_config.voltage_limit:
+        raise BridgeError(f"u_max={cfg.u_max} V of {controller_params or 'the controller defaults'} is above the "
+                          f"bridge's voltage limit {settings.link_config.voltage_limit} V (voltage_min/max): the MCU "
+                          "would refuse it; lower u_max or raise the limit")
+    return config_values(law, settings.cart, settings.swing), node
 
 
 @dataclass(frozen=True)

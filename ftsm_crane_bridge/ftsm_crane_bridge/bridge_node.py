@@ -17,8 +17,20 @@ Stamps: the MCU's sample time mapped onto the host clock (the least-delayed samp
 two seconds fixes the offset; link.ClockMapper), so the controller's reference and its
 sample-spacing checks run on the MCU's timing, not on when the bytes were read.
 
-Topics (relative): sub voltage_cmd; pub joint_states; pub /diagnostics; service ~/rearm.
-Parameters: config/serial_bridge.yaml.
+`control_on: mcu` (docs/protocol.md sec. 11): the MCU runs the firmware law. The bridge sends
+it the law's configuration (from the controller parameter file `controller_params`, with this
+bridge's calibration and period) at every handshake and at every run-time change of those
+parameters (the change succeeds only when the MCU's ACK confirms it bit for bit; otherwise the
+old value is kept on both sides), takes target/step and target/trapezoid as the controller node
+does, and enables the law on activate (if the controller file says `enabled: true`, else through
+~/enable). Every MCU_STATE becomes joint_states (the velocities the MCU used), voltage_cmd (the
+voltage applied) and controller_state, as the host controller publishes them, so recorder and
+analysis need no change; voltage_cmd from ROS is not forwarded. The host's timers, the latch and
+~/rearm stay; the MCU keeps its voltage limit and stops by itself when the host falls silent.
+
+Topics (relative): sub voltage_cmd (host mode), target/step and target/trapezoid (mcu mode); pub
+joint_states, voltage_cmd and controller_state (mcu mode); pub /diagnostics; services ~/rearm,
+~/enable (mcu mode). Parameters: config/serial_bridge.yaml.
 """
 
 from __future__ import annotations
@@ -37,10 +49,11 @@ from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.clock import Clock, ClockType
 from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
 from sensor_msgs.msg import JointState
-from std_msgs.msg import Float64
-from std_srvs.srv import Trigger
+from std_msgs.msg import Float64, Float64MultiArray, MultiArrayDimension
+from std_srvs.srv import SetBool, Trigger
 
-from ftsm_crane_bridge.bridge_core import BridgeSettings, SampleConverter
+from ftsm_crane_bridge.bridge_core import BridgeSettings, ControlOn, SampleConverter, mcu_configuration
+from ftsm_crane_bridge.errors import BridgeError
 from ftsm_crane_bridge.link import (
     CommandResult,
     LinkCounters,
@@ -50,8 +63,11 @@ from ftsm_crane_bridge.link import (
     SerialLink,
     open_serial,
 )
-from ftsm_crane_bridge.protocol import StatusFlags
+from ftsm_crane_bridge.mcu_control import ConfigState, McuSupervisor
+from ftsm_crane_bridge.protocol import McuState, RefKind, StatusFlags
 from ftsm_crane_control import interface as itf
+from ftsm_crane_control.choices import as_enum
+from ftsm_crane_control.config import ControllerNodeSettings
 from ftsm_crane_control.diagnostics import LatencyHistogram, Level, make_array, make_status
 from ftsm_crane_control.ros_params import (
     NODE_COMMON_TABLE,
@@ -87,8 +103,13 @@ class BridgeNodeSettings:
     qos_depth: int = 1
     diagnostics_period: float = 1.0  # [s]
     autostart: bool = False  # configure and activate at start-up instead of waiting for `ros2 lifecycle set`
+    control_on: ControlOn = ControlOn.HOST  # where the loop closes
+    controller_params: str = ""  # mcu mode: the controller's parameter file ("" = its defaults)
+    mcu_swing_limit: float = 1.0  # mcu mode: |theta| beyond which the MCU applies 0 V [rad]
+    mcu_ack_timeout: float = 1.0  # mcu mode: a configuration not confirmed by then is refused [s]
 
     def __post_init__(self) -> None:
+        object.__setattr__(self, "control_on", as_enum(ControlOn, self.control_on, "control_on"))
         check_node_common(self)
 
 
@@ -118,10 +139,14 @@ _TABLE: dict[str, Range | str] = {
     "adc_bits": (1, 16, "resolution of the MCU's converter [bits]; a larger count is dropped as corrupt"),
     "auto_rearm": "resume commanding after a link loss by itself (otherwise 0 V until ~/rearm)",
     "autostart": "configure and activate at start-up (otherwise wait for `ros2 lifecycle set`)",
+    "control_on": "host: forward voltage_cmd as COMMANDs; mcu: the MCU runs the firmware law (protocol.md sec. 11)",
+    "controller_params": "mcu mode: controller parameter file for the MCU law ('' = the controller's defaults)",
+    "mcu_swing_limit": (0.0, 3.2, "mcu mode: |theta| beyond which the MCU applies 0 V [rad]"),
+    "mcu_ack_timeout": (0.0, 60.0, "mcu mode: a configuration not confirmed by the MCU within this is refused [s]"),
     **NODE_COMMON_TABLE,
 }
 _READ_ONLY = ("port", "baud", "mcu_watchdog_timeout", "sample_period_us", "cart_joint", "swing_joint",
-              "qos_reliability", "qos_depth", "diagnostics_period", "autostart", "adc_bits")
+              "qos_reliability", "qos_depth", "diagnostics_period", "autostart", "adc_bits", "control_on")
 
 BRIDGE_SPECS: tuple[ParamSpec, ...] = (
     specs_from_dataclass(BridgeSettings, _TABLE, read_only=_READ_ONLY)
@@ -133,6 +158,8 @@ def build_bridge(values: Mapping[str, Any]) -> tuple[BridgeSettings, BridgeNodeS
     """Validated settings from flat parameter values; BridgeError says which value is wrong."""
     core = BridgeSettings(**{f.name: values[f.name] for f in fields(BridgeSettings) if f.name in values})
     node = BridgeNodeSettings(**{f.name: values[f.name] for f in fields(BridgeNodeSettings) if f.name in values})
+    if node.control_on is ControlOn.MCU:
+        mcu_configuration(core, node.controller_params, node.mcu_swing_limit)  # the file and its numbers are valid
     return core, node
 
 
@@ -191,11 +218,31 @@ class BridgeNode(LifecycleNode):
             JointState, itf.JOINT_STATES,
             control_qos(node_settings.qos_reliability, node_settings.qos_depth, publisher=True))
         self._pub_diag = self.create_publisher(DiagnosticArray, itf.DIAGNOSTICS, 10, event_callbacks=side_pub_events())
-        self.create_subscription(Float64, itf.VOLTAGE_CMD, self._on_command, qos)
+        self._mcu_mode = node_settings.control_on is ControlOn.MCU
+        self._mcu_values: tuple[float, ...] = ()
+        self._ctrl: ControllerNodeSettings | None = None  # mcu mode: the controller file's node settings
+        if self._mcu_mode:
+            self._mcu_values, self._ctrl = mcu_configuration(core, node_settings.controller_params,
+                                                             node_settings.mcu_swing_limit)
+        self._last_x_ref: tuple[int, float] | None = None  # (stamp ns, x_ref) of the previous MCU_STATE
+        if self._mcu_mode:
+            pub = control_qos(node_settings.qos_reliability, node_settings.qos_depth, publisher=True)
+            self._pub_cmd = self.create_lifecycle_publisher(Float64, itf.VOLTAGE_CMD, pub)  # type: ignore[no-untyped-call]
+            self._pub_state = self.create_lifecycle_publisher(  # type: ignore[no-untyped-call]
+                Float64MultiArray, itf.CONTROLLER_STATE, pub)
+            self._layout_dim = [MultiArrayDimension(label=itf.CONTROLLER_STATE_LABEL,
+                                                    size=len(itf.CONTROLLER_STATE_LAYOUT),
+                                                    stride=len(itf.CONTROLLER_STATE_LAYOUT))]
+            self.create_subscription(Float64, itf.TARGET_STEP, lambda m: self._on_target(RefKind.STEP, m), 10)
+            self.create_subscription(Float64, itf.TARGET_TRAPEZOID,
+                                     lambda m: self._on_target(RefKind.TRAPEZOID, m), 10)
+            self.create_service(SetBool, "~/enable", self._on_enable)
+        else:
+            self.create_subscription(Float64, itf.VOLTAGE_CMD, self._on_command, qos)
         self.create_service(Trigger, "~/rearm", self._on_rearm)
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
         self.create_timer(node_settings.diagnostics_period, self._publish_diagnostics, clock=self._steady)
-        self._live = LiveParameters(self, values, build_bridge, self._apply)
+        self._live = LiveParameters(self, values, self._build_confirmed, self._apply)
         self._log.info(
             f"{core.port} at {core.baud} baud, {core.sample_period_us} µs samples, voltage "
             f"[{core.voltage_min}, {core.voltage_max}] V, command_timeout {core.command_timeout * 1e3:g} ms")
@@ -221,14 +268,24 @@ class BridgeNode(LifecycleNode):
 
     def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:
         """Open the port and wait for the MCU's HELLO; failure leaves the node unconfigured."""
+        sup = McuSupervisor(self._mcu_values) if self._mcu_mode else None
         link = SerialLink(self._core.link_config, port_factory=self._factory, on_sample=self._on_sample,
-                          on_state=self._on_state, on_error=self._on_link_error)
+                          on_state=self._on_state, on_error=self._on_link_error, mcu=sup,
+                          on_mcu_state=self._on_mcu_state)
         self._link = link
         self._lifecycle = "configuring"
         link.start()
         end = time.monotonic() + self._core.handshake_timeout
         while link.state is not LinkState.CONNECTED and time.monotonic() < end:
             time.sleep(0.005)
+        while sup is not None and sup.state is ConfigState.PENDING and time.monotonic() < end:
+            time.sleep(0.005)
+        if sup is not None and link.state is LinkState.CONNECTED and sup.state is not ConfigState.CONFIRMED:
+            why = "; ".join(e.text for e in sup.events if not e.ok) or f"configuration {sup.state.value}"
+            self._close_link()
+            self._lifecycle = "unconfigured"
+            self._log.error(f"configure failed: the MCU did not confirm the law's configuration ({why})")
+            return TransitionCallbackReturn.FAILURE
         if link.state is not LinkState.CONNECTED:
             why = f"{link.state.value}: {link.reason}"
             self._close_link()
@@ -243,6 +300,13 @@ class BridgeNode(LifecycleNode):
     def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
         self._active = True
         self._lifecycle = "active"
+        if self._mcu_mode and self._ctrl is not None and self._link is not None:
+            if self._ctrl.enabled:
+                self._mcu_say("activate", self._link.send_mcu(lambda sup: sup.enable(True)))
+            if math.isfinite(self._ctrl.initial_target):
+                kind = RefKind.STEP if self._ctrl.reference.value == "step" else RefKind.TRAPEZOID
+                target = self._ctrl.initial_target
+                self._mcu_say("initial_target", self._link.send_mcu(lambda sup: sup.target(kind, target)))
         self._log.info("active: publishing joint_states, forwarding voltage_cmd")
         return super().on_activate(state)
 
@@ -250,6 +314,8 @@ class BridgeNode(LifecycleNode):
         self._active = False
         self._lifecycle = "inactive"
         if self._link is not None:
+            if self._mcu_mode:
+                self._link.send_mcu(lambda sup: sup.enable(False))
             self._link.zero()
         self._log.info("inactive: 0 V sent, voltage_cmd no longer forwarded")
         return super().on_deactivate(state)
@@ -296,10 +362,98 @@ class BridgeNode(LifecycleNode):
             self._link.reconfigure(core.link_config)
         self._log.info("parameters changed: calibration, filter, limits and timers updated")
 
+    def _build_confirmed(self, values: Mapping[str, Any]) -> tuple[BridgeSettings, BridgeNodeSettings]:
+        """build_bridge, and in mcu mode: a change of the law's numbers succeeds only once the MCU confirmed it."""
+        built = build_bridge(values)
+        core, node = built
+        if not self._mcu_mode:
+            return built
+        new, _ = mcu_configuration(core, node.controller_params, node.mcu_swing_limit)
+        link = self._link
+        if new == self._mcu_values or link is None or link.state is not LinkState.CONNECTED:
+            self._mcu_values = new  # sent at the next handshake
+            return built
+        sup_box: list[McuSupervisor] = []
+
+        def send(sup: McuSupervisor) -> list[Any]:
+            sup_box.append(sup)
+            sup.events.clear()
+            return sup.configure(new)
+
+        why = link.send_mcu(send)
+        end = time.monotonic() + node.mcu_ack_timeout
+        while why is None and sup_box and sup_box[0].state is ConfigState.PENDING and time.monotonic() < end:
+            time.sleep(0.002)
+        sup = sup_box[0] if sup_box else None
+        if why is not None or sup is None or sup.state is not ConfigState.CONFIRMED:
+            refusals = "; ".join(e.text for e in sup.events if not e.ok) if sup is not None else ""
+            reason = why or refusals
+            if sup is not None and why is None:
+                link.send_mcu(lambda s: s.configure(self._mcu_values))  # the MCU kept it; the host's copy too
+            raise BridgeError(f"the MCU did not confirm the new law configuration "
+                              f"({reason or 'no ACK within mcu_ack_timeout'}); old values kept")
+        self._mcu_values = new
+        self._log.info(f"MCU confirmed configuration v{sup.confirmed_version} (CRC {sup.confirmed_crc:#010x})")
+        return built
+
+    def _mcu_say(self, what: str, why: str | None) -> None:
+        if why is not None:
+            self._log.warning(f"{what}: not sent to the MCU: {why}", throttle_duration_sec=_LOG_THROTTLE)
+
+    def _on_target(self, kind: RefKind, msg: Float64) -> None:
+        link = self._link
+        if link is None or not self._active:
+            self._log.warning(f"target {msg.data} m dropped: serial_bridge is {self._lifecycle}, not active")
+            return
+        if self._ctrl is not None and not (math.isfinite(msg.data) and
+                                           self._ctrl.track_min <= msg.data <= self._ctrl.track_max):
+            self._log.warning(f"target {msg.data} m refused: not finite or outside the track limits "
+                              f"[{self._ctrl.track_min}, {self._ctrl.track_max}] m")
+            return
+        target = float(msg.data)
+        self._mcu_say("target", link.send_mcu(lambda sup: sup.target(kind, target)))
+
+    def _on_enable(self, req: SetBool.Request, resp: SetBool.Response) -> SetBool.Response:
+        link = self._link
+        enable = bool(req.data)
+        why = "serial_bridge is unconfigured" if link is None else link.send_mcu(lambda sup: sup.enable(enable))
+        resp.success = why is None
+        resp.message = why or f"MCU law {'enabled' if enable else 'disabled'}"
+        return resp
+
+    def _on_mcu_state(self, rx: ReceivedSample, st: McuState) -> None:
+        """Link thread, mcu mode: one MCU tick in, joint_states + voltage_cmd + controller_state out."""
+        js = self._converter.convert(rx)  # positions from the counts, with the calibration the MCU was sent
+        self._last_joint = (js.x, js.theta, st.x_dot, st.theta_dot, js.applied_voltage)
+        if not self._active:
+            return
+        stamp_ns = js.stamp_ns + self._epoch_ns
+        msg = self._msg
+        msg.header.stamp = _stamp(stamp_ns)
+        msg.position = [js.x, js.theta]
+        msg.velocity = [st.x_dot, st.theta_dot]
+        self._pub_js.publish(msg)
+        self._pub_cmd.publish(Float64(data=js.applied_voltage))
+        prev, self._last_x_ref = self._last_x_ref, (stamp_ns, st.x_ref)
+        x_ref_dot = (st.x_ref - prev[1]) / ((stamp_ns - prev[0]) * 1e-9) if prev and stamp_ns > prev[0] else math.nan
+        state = Float64MultiArray(data=[stamp_ns * 1e-9, st.x_ref, x_ref_dot, st.s1, st.s2, st.S,
+                                        js.applied_voltage, float(st.guard)])
+        state.layout.dim = self._layout_dim
+        self._pub_state.publish(state)
+        lat = (time.monotonic_ns() - rx.rx_ns) * 1e-9
+        with self._lock:
+            self._lat_state.add(lat)
+            self._lat_state_total.add(lat)
+            self._rx_delay.add(rx.delay_ns * 1e-9)
+            self._win_samples += 1
+            self._published += 1
+
     # --- the two directions ------------------------------------------------------------------
 
     def _on_sample(self, rx: ReceivedSample) -> None:
-        """Link thread: one SAMPLE in, one JointState out."""
+        """Link thread: one SAMPLE in, one JointState out (host mode; mcu mode publishes per MCU_STATE)."""
+        if self._mcu_mode:
+            return
         js = self._converter.convert(rx)
         self._last_joint = (js.x, js.theta, js.x_dot, js.theta_dot, js.applied_voltage)
         if not self._active:
@@ -352,6 +506,10 @@ class BridgeNode(LifecycleNode):
     def _on_rearm(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
         link = self._link
         why = "serial_bridge is unconfigured" if link is None else link.rearm()
+        if why is None and link is not None and self._mcu_mode and self._active and self._ctrl is not None:
+            sup = link.mcu_supervisor
+            if sup is not None and sup.enabled:
+                why = link.send_mcu(lambda s: s.enable(True))  # the law resumes its move
         response.success = why is None
         response.message = why or "re-armed: voltage_cmd is forwarded again"
         (self._log.info if why is None else self._log.warning)(f"~/rearm: {response.message}")

@@ -105,6 +105,10 @@ class SerialLink:
         return LinkState.STOPPED if self._stopped else self._session.state
 
     @property
+    def mcu_supervisor(self) -> McuSupervisor | None:
+        return self._session.mcu
+
+    @property
     def mcu_hello(self) -> Hello | None:
         return self._session.mcu_hello
 

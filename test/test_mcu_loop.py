@@ -1,0 +1,94 @@
+"""control_on: mcu over a real pseudo-terminal: virtual_mcu --law firmware <-pty-> serial_bridge, ROS observing.
+
+The MCU's compiled firmware law closes the loop; the bridge configures it from the controller's
+parameter file, starts the paper's 1.5 m step (enabled: true, initial_target: 1.5), publishes what
+the MCU computed on the host controller's topics, and confirms a run-time parameter change with the
+MCU's ACK. Assertions on physics from the MCU's own tick log; waits are deadlines, not durations.
+"""
+
+from __future__ import annotations
+
+import csv
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
+from rcl_interfaces.srv import SetParameters
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64, Float64MultiArray
+from std_srvs.srv import SetBool
+
+from ftsm_crane_bridge.protocol import StatusFlags
+from ftsm_crane_control.metrics import compute_metrics
+from ftsm_crane_control.paper import PAPER
+from ftsm_crane_control.resources import config_path
+
+pytestmark = [pytest.mark.ros, pytest.mark.timeout(120)]
+
+FTSM_YAML = config_path("ftsm_crane_control", "ftsm.yaml")
+BRIDGE_YAML = config_path("ftsm_crane_bridge", "serial_bridge.yaml")
+TARGET = 1.5  # [m]
+ENABLED = int(StatusFlags.ENABLED)
+
+
+def set_param(probe: Any, name: str, value: ParameterValue) -> Any:
+    req = SetParameters.Request(parameters=[Parameter(name=name, value=value)])
+    return probe.call(SetParameters, "/serial_bridge/set_parameters", req).results[0]
+
+
+def test_the_mcu_closes_the_loop_and_ros_observes(start_node: Any, probe: Any, tmp_path: Path) -> None:
+    from test_hardware_path import VirtualMcu  # the program on a pty, with its tick log
+
+    mcu = VirtualMcu(tmp_path, "--law", "firmware", "--epoch", "boot", run=60.0)
+    js = probe.collect(JointState, "joint_states")
+    cmd = probe.collect(Float64, "voltage_cmd")
+    state = probe.collect(Float64MultiArray, "controller_state")
+    ctrl = tmp_path / "ctrl.yaml"
+    ctrl.write_text(FTSM_YAML.read_text())
+    try:
+        bridge = start_node("serial_bridge", params_file=BRIDGE_YAML, params={
+            "port": str(mcu.link), "autostart": True, "control_on": "mcu", "controller_params": str(ctrl)})
+        probe.spin_until(lambda: len(state) > 0, 30.0, "controller_state from the bridge", lambda: bridge.output)
+        # the move: the controller file's defaults are enabled false; enable through the bridge, then a target
+        assert probe.call(SetBool, "/serial_bridge/enable", SetBool.Request(data=True)).success
+        probe.spin_for(0.05)
+        pub = probe.node.create_publisher(Float64, "target/step", 10)
+        probe.spin_until(lambda: pub.get_subscription_count() > 0, 10.0, "the bridge on target/step")
+        pub.publish(Float64(data=TARGET))
+        probe.spin_until(lambda: len(state) > 0 and abs(state[-1].data[1] - TARGET) < 1e-6, 10.0,
+                         "x_ref = 1.5 m on controller_state", lambda: bridge.output)
+        n0 = len(js)
+        probe.spin_for(7.0)  # the move settles in about 3.5 s of MCU time
+        assert len(js) - n0 > 1000 and len(cmd) > 1000, "ROS observes every tick it can"
+        last = state[-1].data
+        assert len(last) == 8 and abs(last[1] - TARGET) < 1e-9
+        # a run-time change reaches the MCU and is confirmed: accepted ...
+        ok = set_param(probe, "mcu_swing_limit", ParameterValue(type=ParameterType.PARAMETER_DOUBLE,
+                                                                  double_value=0.9))
+        assert ok.successful, ok.reason
+        probe.spin_until(lambda: "MCU confirmed configuration v2" in bridge.output, 10.0,
+                         "the bridge to log the MCU's confirmation", lambda: bridge.output)
+        # ... and one the MCU would refuse (u_max above the handshake's 10 V) is refused, old value kept
+        ctrl.write_text(FTSM_YAML.read_text().replace("u_max: 10.0", "u_max: 12.0"))
+        bad = set_param(probe, "controller_params", ParameterValue(type=ParameterType.PARAMETER_STRING,
+                                                                     string_value=str(ctrl)))
+        assert not bad.successful and "u_max" in bad.reason
+    finally:
+        mcu.stop()
+    with open(mcu.log_path) as fh:
+        rows = list(csv.DictReader(fh))
+    col = {k: np.array([float(r[k]) for r in rows]) for k in ("t", "x", "theta", "x_dot", "applied_v", "flags")}
+    moving = np.nonzero((col["flags"].astype(np.int64) & ENABLED) & (np.abs(col["applied_v"]) > 0.5))[0]
+    assert len(moving), "the MCU law never drove the motor"
+    i = int(moving[0])
+    t = col["t"][i:] - col["t"][i]
+    end = np.searchsorted(t, 6.5)
+    m = compute_metrics(t[:end], col["x"][i:i + end], col["theta"][i:i + end], col["x_dot"][i:i + end],
+                        col["applied_v"][i:i + end], np.full(end, TARGET), target=TARGET, start=float(col["x"][i]))
+    for name in ("settling_time", "peak_speed", "peak_swing", "peak_voltage"):
+        assert PAPER[f"step.{name}"].agrees(getattr(m, name)), (name, m)
+    assert abs(m.final_error) < 0.02 * TARGET, m
+    stats = mcu.stats()
+    assert stats["law_ticks"] > 6500 and stats["host_silent_trips"] == 0 and stats["commands"] == 0
