@@ -91,7 +91,7 @@ class ConfigStaging:
 # --- the host's side ---------------------------------------------------------------------------
 
 _NS: Final = 1_000_000_000
-MCU_HEARTBEAT_PERIOD: Final = 0.02  # [s] in MCU mode: no COMMANDs flow, the MCU's 50 ms liveness needs these
+MCU_HEARTBEAT_PERIOD: Final = 0.02  # [s] MCU mode: no COMMANDs flow; 12 chances per 250 ms host timeout
 
 
 class ConfigState(enum.Enum):

@@ -133,12 +133,14 @@ class McuOptions:
     seed: int = 0  # noise and fault-injection seed
     status_period: int = 100  # [ticks] a STATUS frame every this many SAMPLEs (10 Hz at 1 kHz)
     law: LawSource = LawSource.NONE  # the law it runs in MCU control mode
+    host_timeout_us: int = 250_000  # MCU mode: no NEW host frame for this long -> law off, 0 V, latched [µs]
 
     def __post_init__(self) -> None:
         if isinstance(self.period_us, bool) or not isinstance(self.period_us, int) or not 1 <= self.period_us < 2**31:
             raise BridgeError(f"sampling period must be an integer number of µs in 1..2147483647, got "
                              f"{self.period_us!r}")
         WatchdogConfig(self.watchdog_timeout_us)  # raises with the watchdog's own message
+        WatchdogConfig(self.host_timeout_us)  # the same range: 1 µs .. 2^31 - 1 µs
         if isinstance(self.dac_bits, bool) or not isinstance(self.dac_bits, int) or not 1 <= self.dac_bits <= 24:
             raise BridgeError(f"dac_bits must be an integer in 1..24, got {self.dac_bits!r}")
         for name in ("corrupt", "drop"):
@@ -477,7 +479,7 @@ class VirtualMcu:
         """MCU mode: host liveness, the compiled law from this tick's counts, the MCU's voltage limit."""
         flags = StatusFlags.NONE
         silent_us = (now_us - self._host_seen_us) % _CLOCK_MODULUS
-        if not self._host_tripped and silent_us >= self.options.watchdog_timeout_us:
+        if not self._host_tripped and silent_us >= self.options.host_timeout_us:
             self._host_tripped = True
             law.enable(False)
             self.counters.host_silent_trips += 1
@@ -573,6 +575,7 @@ def load_setup(
     corrupt: float = 0.0,
     drop: float = 0.0,
     law: LawSource = LawSource.NONE,
+    host_timeout_ms: float = 250.0,
 ) -> McuSetup:
     """The MCU and its plant from flat simulator parameters (crane_sim.yaml) and --set overrides."""
     values = dict(params)
@@ -591,7 +594,8 @@ def load_setup(
     options = McuOptions(
         period_us=period_us,
         watchdog_timeout_us=DEFAULT_TIMEOUT_US if watchdog_ms is None else round(watchdog_ms * 1000.0),
-        dac_bits=bits, corrupt=corrupt, drop=drop, seed=st.seed, law=law)
+        dac_bits=bits, corrupt=corrupt, drop=drop, seed=st.seed, law=law,
+        host_timeout_us=round(host_timeout_ms * 1000.0))
     return McuSetup(crane, plant, sensors, options, st.substeps, st.initial_x, st.initial_theta)
 
 
@@ -915,6 +919,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="what runs when the host hands the MCU the loop (SET_CONTROL mode MCU, docs/protocol.md "
                         "sec. 11): 'firmware' = the compiled firmware/ftsm_law.c; 'none' (default) ignores "
                         "MCU-control messages")
+    p.add_argument("--host-timeout-ms", type=float, default=250.0, metavar="MS",
+                   help="MCU mode: no frame from the host for this long stops the law (0 V, latched until the host "
+                        "enables it again; default 250)")
     p.add_argument("--quiet", action="store_true", help="no status lines on stderr")
     return p
 
@@ -935,7 +942,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                                       else config_path("ftsm_crane_sim", "crane_sim.yaml"))
         setup = load_setup(params, [parse_assignment(a) for a in args.overrides], period_us=args.period_us,
                            watchdog_ms=args.watchdog_ms, dac_bits=args.dac_bits, corrupt=args.corrupt,
-                           drop=args.drop, law=LawSource(args.law))
+                           drop=args.drop, law=LawSource(args.law), host_timeout_ms=args.host_timeout_ms)
         if args.calibration_readings is not None:
             n = write_calibration_readings(args.calibration_readings, setup.sensors, setup.options.seed)
             print(f"{PROGRAM}: {n} readings written to {args.calibration_readings}", file=sys.stderr)

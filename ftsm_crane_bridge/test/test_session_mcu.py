@@ -172,9 +172,9 @@ def test_a_link_loss_during_a_move_stops_the_law_and_latches_the_host() -> None:
     loop.step(500)
     assert loop.mcu.last is not None and loop.mcu.last.flags & StatusFlags.ENABLED
     loop.cut = True
-    loop.step(60)  # the MCU hears nothing for 50 ms: its law is off, 0 V
+    loop.step(260)  # the MCU hears nothing for its host timeout (250 ms): its law is off, 0 V
     assert loop.mcu.last.applied_v == 0.0 and loop.mcu.last.flags & StatusFlags.WATCHDOG_TRIPPED
-    loop.step(300)  # the host: no SAMPLE for sample_timeout, handshake again
+    loop.step(100)  # the host: no SAMPLE for sample_timeout (250 ms), handshake again
     assert loop.s.latched
     loop.cut = False
     loop.step(150)  # the host's HELLO repeats every 100 ms

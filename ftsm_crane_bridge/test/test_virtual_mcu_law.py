@@ -184,7 +184,7 @@ def test_a_duplicate_is_answered_again_but_not_acted_on() -> None:
 
 
 def test_a_silent_host_gets_0_v_latched_until_it_enables_again() -> None:
-    host = start(watchdog_timeout_us=50_000)
+    host = start(host_timeout_us=50_000)
     host.configure()
     host.send(SetControl(ControlMode.MCU, True), SetTarget(RefKind.STEP, 1.5, 1))
     host.tick(49)
