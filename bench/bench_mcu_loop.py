@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import json
 import os
+import signal
 import subprocess
 import sys
 import tempfile
@@ -50,7 +51,9 @@ def _mcu(tmp: Path, name: str, *args: str) -> tuple[subprocess.Popen[str], Path,
 
 
 def _finish(proc: subprocess.Popen[str], stats: Path) -> dict[str, Any]:
-    proc.wait(RUN_S + 30.0)
+    """Stop the MCU while the host still runs (so the MCU's counters cover the host's whole run)."""
+    proc.send_signal(signal.SIGINT)
+    proc.wait(30.0)
     data: dict[str, Any] = json.loads(stats.read_text())
     return data
 
@@ -79,8 +82,8 @@ def mcu_side(tmp: Path) -> dict[str, Any]:
     ln.send_mcu(lambda s: s.enable(True) + s.target(RefKind.STEP, TARGET))
     time.sleep(RUN_S)
     n = len(received)
-    ln.stop()
     st = _finish(proc, stats)
+    ln.stop()
     return {"states_received_per_s": n / RUN_S, **st}
 
 
@@ -103,8 +106,9 @@ def host_side(tmp: Path) -> dict[str, Any]:
     _wait(lambda: ln.state.value == "connected", 10.0, "the handshake")
     started.set()
     time.sleep(RUN_S)
+    st = _finish(proc, stats)
     ln.stop()
-    return _finish(proc, stats)
+    return st
 
 
 def main() -> int:
@@ -119,7 +123,7 @@ def main() -> int:
           f"after {load_after[0]:.2f}/{load_after[1]:.2f}/{load_after[2]:.2f}; {os.cpu_count()} CPUs; "
           f"{RUN_S:g} s per run at 1 kHz")
     print(f"MCU side : law computed {mcu['law_ticks']} of {ticks} ticks since the host enabled it "
-          f"(ticks include the handshake before); host received {mcu['states_received_per_s']:.0f} MCU_STATE/s; "
+          f"(the rest: the handshake before); host received {mcu['states_received_per_s']:.0f} MCU_STATE/s; "
           f"MCU time / wall time {mcu['plant_time_s'] / mcu['wall_time_s']:.4f}; "
           f"host-silent trips {mcu['host_silent_trips']}; MCU late ticks {mcu['late_ticks']}, stalls "
           f"{mcu['stalls']} ({mcu['stalled_s']:.3f} s)")
