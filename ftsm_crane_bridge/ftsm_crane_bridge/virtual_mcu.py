@@ -140,7 +140,9 @@ class McuOptions:
             raise BridgeError(f"sampling period must be an integer number of µs in 1..2147483647, got "
                              f"{self.period_us!r}")
         WatchdogConfig(self.watchdog_timeout_us)  # raises with the watchdog's own message
-        WatchdogConfig(self.host_timeout_us)  # the same range: 1 µs .. 2^31 - 1 µs
+        h = self.host_timeout_us
+        if isinstance(h, bool) or not isinstance(h, int) or not 1 <= h < 2**31:
+            raise BridgeError(f"--host-timeout-ms must give 1 µs .. 2147483647 µs, got {h!r} µs")
         if isinstance(self.dac_bits, bool) or not isinstance(self.dac_bits, int) or not 1 <= self.dac_bits <= 24:
             raise BridgeError(f"dac_bits must be an integer in 1..24, got {self.dac_bits!r}")
         for name in ("corrupt", "drop"):
