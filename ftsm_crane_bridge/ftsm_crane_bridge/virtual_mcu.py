@@ -481,7 +481,8 @@ class VirtualMcu:
         """MCU mode: host liveness, the compiled law from this tick's counts, the MCU's voltage limit."""
         flags = StatusFlags.NONE
         silent_us = (now_us - self._host_seen_us) % _CLOCK_MODULUS
-        if not self._host_tripped and silent_us >= self.options.host_timeout_us:
+        # Only while the law drives the motor: a silent host with the law disabled stops nothing (as IDLE).
+        if self._law_enabled and not self._host_tripped and silent_us >= self.options.host_timeout_us:
             self._host_tripped = True
             law.enable(False)
             self.counters.host_silent_trips += 1

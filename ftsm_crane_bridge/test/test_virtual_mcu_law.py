@@ -227,3 +227,14 @@ def test_mcu_runs_the_compiled_law_on_its_counts_and_does_the_papers_step() -> N
         assert PAPER[f"step.{name}"].agrees(getattr(m, name)), (name, getattr(m, name))
     assert host.mcu.counters.law_ticks == 10_000 and host.mcu.counters.host_silent_trips == 0
     assert ControllerConfig().u_max >= max(abs(u))
+
+
+def test_a_silent_host_trips_nothing_while_the_law_is_disabled() -> None:
+    host = start(host_timeout_us=50_000)
+    host.configure()
+    host.send(SetControl(ControlMode.MCU, False))
+    host.tick(200)
+    assert host.mcu.counters.host_silent_trips == 0 and not host.samples[-1].flags & StatusFlags.WATCHDOG_TRIPPED
+    host.send(SetControl(ControlMode.MCU, True), SetTarget(RefKind.STEP, 1.5, 1))
+    host.tick(3)
+    assert host.samples[-1].applied_voltage != 0.0, "enabled at once: nothing was latched"
