@@ -12,16 +12,19 @@ from __future__ import annotations
 import enum
 import math
 from dataclasses import dataclass, fields
+from typing import TYPE_CHECKING
 
 from ftsm_crane_bridge.errors import BridgeError
 from ftsm_crane_bridge.link import LinkConfig, ReceivedSample
 from ftsm_crane_bridge.protocol import StatusFlags
 from ftsm_crane_bridge.watchdog import DEFAULT_TIMEOUT_US
-from ftsm_crane_control.config import CONTROLLER_SCHEMA, ControllerNodeSettings
 from ftsm_crane_control.estimation import VelocityEstimator, VelocitySource
 from ftsm_crane_control.interface import CART_JOINT, SWING_JOINT
 from ftsm_crane_control.schema import check_joint_names
 from ftsm_crane_sim.sensors import Potentiometer, SensorOptions
+
+if TYPE_CHECKING:
+    from ftsm_crane_control.config import ControllerNodeSettings
 
 __all__ = ["BridgeSettings", "JointSample", "SampleConverter", "CALIBRATION_KEYS", "ControlOn", "mcu_configuration"]
 
@@ -45,7 +48,8 @@ def mcu_configuration(settings: BridgeSettings, controller_params: str, swing_li
     """The numbers the MCU law is configured with (firmware.CONFIG_FIELDS) from a controller parameter
     file ("" = the controller's defaults) and the bridge's calibration and period; BridgeError / ControlError
     name what is wrong."""
-    from ftsm_crane_bridge.firmware import FirmwareLawSettings, config_values
+    from ftsm_crane_bridge.firmware import FirmwareLawSettings, config_values  # mcu mode only: not at host start
+    from ftsm_crane_control.config import CONTROLLER_SCHEMA
 
     values = CONTROLLER_SCHEMA.read_file(controller_params) if controller_params else {}
     cfg, node = CONTROLLER_SCHEMA.load(values, source=controller_params or "the controller defaults")
