@@ -123,7 +123,8 @@ def main() -> int:
           f"after {load_after[0]:.2f}/{load_after[1]:.2f}/{load_after[2]:.2f}; {os.cpu_count()} CPUs; "
           f"{RUN_S:g} s per run at 1 kHz")
     print(f"MCU side : law computed at {mcu['law_ticks']} of {ticks} ticks: every tick in MCU mode "
-          f"(the rest: before the handshake handed it the loop); host received {mcu['states_received_per_s']:.0f} MCU_STATE/s; "
+          f"(the rest: before the handshake handed it the loop); "
+          f"host received {mcu['states_received_per_s']:.0f} MCU_STATE/s; "
           f"MCU time / wall time {mcu['plant_time_s'] / mcu['wall_time_s']:.4f}; "
           f"host-silent trips {mcu['host_silent_trips']}; MCU late ticks {mcu['late_ticks']}, stalls "
           f"{mcu['stalls']} ({mcu['stalled_s']:.3f} s)")
