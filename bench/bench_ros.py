@@ -76,7 +76,8 @@ def hardware(period: float, duration: float, tmp: Path, rt_priority: int = 0) ->
     nodes = [NodeProcess("crane_recorder", [*pre, str(BIN / "crane_recorder"), "--ros-args", "-p", f"bag:={bag}"],
                          env, tmp),
              NodeProcess("serial_bridge", [*pre, str(BIN / "serial_bridge"), "--ros-args", "-p", f"port:={tmp / 'mcu'}",
-                                           "-p", f"sample_period_us:={period_us}"], env, tmp),
+                                           "-p", f"sample_period_us:={period_us}",  # a managed node: activate now
+                                           "-p", "autostart:=true", "-p", "auto_rearm:=true"], env, tmp),
              NodeProcess("ftsm_controller", [*pre, str(BIN / "ftsm_controller"), "--ros-args", "--params-file",
                                              str(_ctrl_yaml()),
                                              "-p", "enabled:=true", "-p", "initial_target:=1.5",
