@@ -440,6 +440,10 @@ class BridgeNode(LifecycleNode):
                                         js.applied_voltage, float(st.guard)])
         state.layout.dim = self._layout_dim
         self._pub_state.publish(state)
+        self._count_published(rx)
+
+    def _count_published(self, rx: ReceivedSample) -> None:
+        """A state went out for this SAMPLE: its latency (receipt -> published) and the counts."""
         lat = (time.monotonic_ns() - rx.rx_ns) * 1e-9
         with self._lock:
             self._lat_state.add(lat)
@@ -463,13 +467,7 @@ class BridgeNode(LifecycleNode):
         msg.position = [js.x, js.theta]
         msg.velocity = [js.x_dot, js.theta_dot]
         self._pub_js.publish(msg)
-        lat = (time.monotonic_ns() - rx.rx_ns) * 1e-9
-        with self._lock:
-            self._lat_state.add(lat)
-            self._lat_state_total.add(lat)
-            self._rx_delay.add(rx.delay_ns * 1e-9)
-            self._win_samples += 1
-            self._published += 1
+        self._count_published(rx)
 
     def _on_command(self, msg: Float64) -> None:
         t_in = time.monotonic_ns()

@@ -23,13 +23,20 @@ import lifecycle_msgs.msg
 from ament_index_python.packages import get_package_share_directory
 from launch import Action, LaunchContext, LaunchDescription
 from launch.actions import DeclareLaunchArgument, EmitEvent, OpaqueFunction, RegisterEventHandler
-from launch.event_handlers import OnProcessExit
-from launch.events import Shutdown, matches_action
+from launch.events import matches_action
 from launch_ros.actions import LifecycleNode, Node
 from launch_ros.event_handlers import OnStateTransition
 from launch_ros.events.lifecycle import ChangeState
 
-from ftsm_crane_control.launch_support import choice, flag, fully_qualified, node_parameters, number, parameter_file
+from ftsm_crane_control.launch_support import (
+    choice,
+    flag,
+    fully_qualified,
+    node_parameters,
+    number,
+    parameter_file,
+    shut_down_with_any,
+)
 from ftsm_crane_sim.rsp import robot_state_publisher
 from ftsm_crane_sim.urdf import urdf_from_controller_file
 
@@ -109,19 +116,7 @@ def _nodes(context: LaunchContext, *args: Any, **kwargs: Any) -> list[Any]:
     if flag("rsp", arg["rsp"]):
         extra += robot_state_publisher(namespace=ns, robot_description=urdf_from_controller_file(ctrl_file))
     # A node that ends (e.g. refusing its parameters with exit 2) takes the others down with it.
-    return nodes + extra + [RegisterEventHandler(OnProcessExit(target_action=node, on_exit=_shut_down_with(node)))
-                            for node in nodes]
-
-
-def _shut_down_with(node: Node) -> Any:
-    """On that node's exit, shut the launch down, unless it is already shutting down: a second
-    Shutdown event makes launch_ros shut its ROS adapter (used for lifecycle events) down twice."""
-    def on_exit(event: Any, context: LaunchContext) -> list[Any]:
-        if context.is_shutdown:
-            return []
-        return [EmitEvent(event=Shutdown(reason=f"{node.node_executable} ended"))]
-
-    return on_exit
+    return nodes + extra + shut_down_with_any(nodes)
 
 
 def generate_launch_description() -> LaunchDescription:

@@ -10,7 +10,7 @@ from __future__ import annotations
 import math
 import re
 import tempfile
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -120,3 +120,24 @@ def parameter_file(values: Mapping[str, Any], stem: str) -> str:
                                      delete=False) as fh:
         yaml.safe_dump({"/**": {"ros__parameters": dict(values)}}, fh, sort_keys=False)
     return fh.name
+
+
+def shut_down_with_any(nodes: Sequence[Any]) -> list[Any]:
+    """Event handlers that end the launch when any of `nodes` ends (so a node refusing its
+    parameters, or the simulator reaching its duration, stops the others), unless the launch is
+    already shutting down: a second Shutdown event makes launch_ros stop its ROS adapter (used for
+    lifecycle events) twice, and launch then exits 1 after a clean Ctrl-C."""
+    from launch.actions import EmitEvent, RegisterEventHandler
+    from launch.event_handlers import OnProcessExit
+    from launch.events import Shutdown
+    from launch.launch_context import LaunchContext
+
+    def handler(node: Any) -> Any:
+        def on_exit(event: Any, context: LaunchContext) -> list[Any]:
+            if context.is_shutdown:
+                return []
+            return [EmitEvent(event=Shutdown(reason=f"{node.node_executable} ended"))]
+
+        return RegisterEventHandler(OnProcessExit(target_action=node, on_exit=on_exit))
+
+    return [handler(node) for node in nodes]

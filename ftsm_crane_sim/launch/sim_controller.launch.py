@@ -19,12 +19,18 @@ from typing import Any
 
 from ament_index_python.packages import get_package_share_directory
 from launch import LaunchContext, LaunchDescription
-from launch.actions import DeclareLaunchArgument, EmitEvent, OpaqueFunction, RegisterEventHandler
-from launch.event_handlers import OnProcessExit
-from launch.events import Shutdown
+from launch.actions import DeclareLaunchArgument, OpaqueFunction
 from launch_ros.actions import Node
 
-from ftsm_crane_control.launch_support import choice, flag, fully_qualified, node_parameters, number, parameter_file
+from ftsm_crane_control.launch_support import (
+    choice,
+    flag,
+    fully_qualified,
+    node_parameters,
+    number,
+    parameter_file,
+    shut_down_with_any,
+)
 from ftsm_crane_sim.rsp import robot_state_publisher
 from ftsm_crane_sim.urdf import urdf_from_files
 
@@ -102,19 +108,7 @@ def _nodes(context: LaunchContext, *args: Any, **kwargs: Any) -> list[Any]:
                                       robot_description=urdf_from_files(sim_file, ctrl_file))
     # One crane: when any node ends (the simulator after `duration`, or a node refusing its
     # parameters with exit 2) the others get SIGINT, so the bag is closed and nothing waits forever.
-    return nodes + extra + [RegisterEventHandler(OnProcessExit(target_action=node, on_exit=_shut_down_with(node)))
-                            for node in nodes]
-
-
-def _shut_down_with(node: Node) -> Any:
-    """On that node's exit, shut the launch down, unless it is already shutting down: a second
-    Shutdown event makes launch_ros shut its ROS adapter (used for lifecycle events) down twice."""
-    def on_exit(event: Any, context: LaunchContext) -> list[Any]:
-        if context.is_shutdown:
-            return []
-        return [EmitEvent(event=Shutdown(reason=f"{node.node_executable} ended"))]
-
-    return on_exit
+    return nodes + extra + shut_down_with_any(nodes)
 
 
 def generate_launch_description() -> LaunchDescription:
