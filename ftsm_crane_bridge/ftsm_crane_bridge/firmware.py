@@ -3,8 +3,9 @@
 The sources in `firmware/` are the code that is flashed; `build_library` compiles them with the
 system C compiler (`$CC`, else cc, gcc or clang) under the flags the tests require, into a cache
 directory keyed by a hash of the sources, the compiler and the flags, so a read-only install
-builds once per user. `FirmwareLaw` wraps `ftsm_law.h` with ctypes for software-in-the-loop runs:
-the virtual MCU and the tests run the compiled law, not a Python copy of it.
+builds once per user. `FirmwareLaw` wraps `ftsm_law.h` and `FirmwareMcu` the whole MCU application
+(`ftsm_mcu.h`: codec, watchdog, MCU-control dispatch, law) with ctypes for software-in-the-loop runs:
+the virtual MCU and the tests run the compiled firmware, not a Python copy of it.
 
 Cache: `$FTSM_CRANE_CACHE`, else `$XDG_CACHE_HOME/ftsm_crane`, else `~/.cache/ftsm_crane`; when
 that cannot be written, a per-user directory under the system temporary directory.
@@ -38,14 +39,16 @@ __all__ = [
     "FirmwareError", "FIRMWARE_SOURCES", "FIRMWARE_HEADERS", "CFLAGS", "firmware_dir", "find_compiler",
     "cache_dir", "build_library", "load_library", "FirmwareLawSettings", "FirmwareOutput", "FirmwareLaw",
     "FirmwareEstimator", "reference_eval", "volts_to_mv", "GUARD_SWING_LIMIT", "GUARD_UNCONFIGURED",
-    "CONFIG_FIELDS", "config_values",
+    "CONFIG_FIELDS", "config_values", "FirmwareMcuSettings", "FirmwareMcuOutput", "FirmwareMcu", "MCU_TX_CAP",
 ]
 
-FIRMWARE_SOURCES: Final = ("ftsm_proto.c", "ftsm_law.c")
-FIRMWARE_HEADERS: Final = ("ftsm_proto.h", "ftsm_law.h")
+FIRMWARE_SOURCES: Final = ("ftsm_proto.c", "ftsm_law.c", "ftsm_mcu.c")
+FIRMWARE_HEADERS: Final = ("ftsm_proto.h", "ftsm_law.h", "ftsm_mcu.h")
 # The tests' strictness, plus no fused multiply-add so that the host build rounds like the Python.
 CFLAGS: Final = ("-std=c99", "-Wall", "-Wextra", "-Werror", "-pedantic", "-O2", "-ffp-contract=off")
 ABI_VERSION: Final = 2  # FTSM_LAW_ABI_VERSION in ftsm_law.h
+MCU_ABI_VERSION: Final = 1  # FTSM_MCU_ABI_VERSION in ftsm_mcu.h
+MCU_TX_CAP: Final = (4 + 32) * 43  # FTSM_MCU_TX_CAP: everything one tick can send [bytes]
 
 # Guard bits the MCU adds to the controller node's (interface.py GUARD_*, law.py Guard).
 GUARD_SWING_LIMIT: Final = 0x100  # |theta| beyond swing_limit: 0 V
@@ -196,6 +199,39 @@ class _Estimator(ctypes.Structure):
 
 
 _SIZEOF_CHECKS: Final = ((0, _Config), (2, _Input), (3, _Output), (4, _Ref), (5, _Estimator), (6, _Calibration))
+
+
+class _McuConfig(ctypes.Structure):
+    _fields_ = [*((n, ctypes.c_uint32) for n in ("period_us", "watchdog_timeout_us", "host_timeout_us",
+                                                 "status_period", "boot_id")),
+                ("hw_limit_mv", ctypes.c_uint16), ("dac_bits", ctypes.c_uint16), ("dac_full_scale", ctypes.c_double)]
+
+
+MCU_COUNTER_NAMES: Final = ("ticks", "commands", "cmd_duplicates", "cmd_reordered", "cmd_replayed", "host_sessions",
+                            "hellos", "heartbeats", "watchdog_trips", "tx_frames", "acks", "acks_dropped",
+                            "law_ticks", "host_silent_trips")
+
+
+class _McuCounters(ctypes.Structure):
+    _fields_ = [(n, ctypes.c_uint32) for n in MCU_COUNTER_NAMES]
+
+
+class _McuOutput(ctypes.Structure):
+    _fields_ = [("applied_v", ctypes.c_double), ("law", _Output), ("applied_mv", ctypes.c_int16),
+                ("flags", ctypes.c_uint16), ("wd_mode", ctypes.c_uint8), ("control_mode", ctypes.c_uint8),
+                ("has_state", ctypes.c_uint8), ("configured", ctypes.c_uint8), ("dac_code", ctypes.c_uint32),
+                ("config_version", ctypes.c_uint16), ("voltage_limit_mv", ctypes.c_uint16)]
+
+
+_RX_COUNTER_NAMES: Final = ("frames_ok", "crc_errors", "framing_errors", "version_errors", "unknown_types",
+                             "bytes_discarded", "oversize")
+
+
+class _DecoderCounters(ctypes.Structure):  # ftsm_counters_t
+    _fields_ = [(n, ctypes.c_uint32) for n in _RX_COUNTER_NAMES]
+
+
+_MCU_SIZEOF_CHECKS: Final = ((1, _McuConfig), (2, _McuCounters), (3, _McuOutput), (4, _DecoderCounters))
 _P = ctypes.POINTER
 _D = ctypes.c_double
 
@@ -225,6 +261,15 @@ def _declare(lib: ctypes.CDLL) -> None:
         "ftsm_ref_eval": (None, [_P(_Ref), _D, _P(_D)]),
         "ftsm_crc32": (ctypes.c_uint32, [ctypes.c_char_p, ctypes.c_size_t]),
         "ftsm_law_config_from_values": (ctypes.c_bool, [_P(_D), _P(_Config), _P(_Calibration)]),
+        "ftsm_mcu_sizeof": (ctypes.c_size_t, [ctypes.c_int]),
+        "ftsm_mcu_init": (ctypes.c_char_p, [ctypes.c_void_p, _P(_McuConfig)]),
+        "ftsm_mcu_receive": (None, [ctypes.c_void_p, ctypes.c_uint32, ctypes.c_char_p, ctypes.c_size_t]),
+        "ftsm_mcu_tick": (ctypes.c_size_t, [ctypes.c_void_p, ctypes.c_uint32, ctypes.c_uint16, ctypes.c_uint16,
+                                            ctypes.c_uint16, ctypes.c_void_p, ctypes.c_size_t, _P(_McuOutput)]),
+        "ftsm_mcu_dac": (_D, [_D, _D, ctypes.c_uint16, _P(ctypes.c_uint32)]),
+        "ftsm_mcu_counters": (_P(_McuCounters), [ctypes.c_void_p]),
+        "ftsm_mcu_rx_counters": (_P(_DecoderCounters), [ctypes.c_void_p]),
+        "ftsm_mcu_status": (None, [ctypes.c_void_p, _P(ctypes.c_uint32 * 8)]),
     }
     for name, (restype, argtypes) in sigs.items():
         fn = getattr(lib, name)
@@ -246,6 +291,14 @@ def load_library(path: Path | None = None) -> ctypes.CDLL:
             raise FirmwareError(f"{lib_path}: struct {mirror.__name__} is {lib.ftsm_law_sizeof(which)} bytes in C "
                                 f"but {ctypes.sizeof(mirror)} in firmware.py; update the mirror "
                                 f"(ABI version {ABI_VERSION})")
+    if lib.ftsm_mcu_sizeof(5) != MCU_TX_CAP:
+        raise FirmwareError(f"{lib_path}: FTSM_MCU_TX_CAP is {lib.ftsm_mcu_sizeof(5)} in C but {MCU_TX_CAP} in "
+                            f"firmware.py; update MCU_TX_CAP")
+    for which, mcu_mirror in _MCU_SIZEOF_CHECKS:
+        if lib.ftsm_mcu_sizeof(which) != ctypes.sizeof(mcu_mirror):
+            raise FirmwareError(f"{lib_path}: struct {mcu_mirror.__name__} is {lib.ftsm_mcu_sizeof(which)} bytes in "
+                                f"C but {ctypes.sizeof(mcu_mirror)} in firmware.py; update the mirror "
+                                f"(MCU ABI version {MCU_ABI_VERSION})")
     return lib
 
 
@@ -361,6 +414,11 @@ class FirmwareLaw:
             self.track_limits = (cfg.track_min, cfg.track_max)
         return status
 
+    def values_usable(self, values: Sequence[float]) -> bool:
+        """`ftsm_law_config_from_values` accepts them (integer fields integers, a usable calibration)."""
+        arr = (ctypes.c_double * len(CONFIG_FIELDS))(*values)
+        return bool(self._lib.ftsm_law_config_from_values(arr, ctypes.byref(_Config()), ctypes.byref(_Calibration())))
+
     def step_counts(self, t: float, cart_adc: int, swing_adc: int) -> FirmwareOutput:
         """`ftsm_law_step_adc` with the calibration of the last `apply_values` (the MCU's tick)."""
         self._lib.ftsm_law_step_adc(self._law, ctypes.byref(self._cal), t, cart_adc, swing_adc,
@@ -445,3 +503,124 @@ def reference_eval(kind: ReferenceKind, start: float, target: float, t0: float, 
     out = (ctypes.c_double * 3)()
     lib.ftsm_ref_eval(ctypes.byref(ref), t, out)
     return out[0], out[1], out[2]
+
+
+# --- the whole MCU (ftsm_mcu.h) ----------------------------------------------------------------
+
+_HW_LIMIT_MV: Final = 10_000  # FTSM_HW_VOLTAGE_LIMIT_MV as this library is built
+
+
+@dataclass(frozen=True)
+class FirmwareMcuSettings:
+    """`ftsm_mcu_config_t`: the MCU's own settings (checked by `ftsm_mcu_init` itself)."""
+
+    period_us: int = 1000  # [µs] sampling period
+    watchdog_timeout_us: int = 50_000  # [µs] COMMAND watchdog
+    host_timeout_us: int = 250_000  # [µs] MCU mode: host-liveness timeout
+    status_period: int = 100  # [periods] between STATUS frames
+    boot_id: int = 1  # new at every boot
+    hw_limit_mv: int = _HW_LIMIT_MV  # [mV] the output stage's limit, at most FTSM_HW_VOLTAGE_LIMIT_MV
+    dac_bits: int = 12  # DAC resolution over [-dac_full_scale, dac_full_scale)
+    dac_full_scale: float = 10.0  # [V]
+
+
+class FirmwareMcuOutput(NamedTuple):
+    """What one period did (`ftsm_mcu_output_t`)."""
+
+    applied_v: float  # [V] the DAC's output
+    applied_mv: int  # [mV] as in the SAMPLE
+    flags: int  # the SAMPLE's StatusFlags bits
+    wd_mode: int  # ftsm_wd_mode_t
+    control_mode: int  # 0 host, 1 MCU
+    dac_code: int  # offset binary
+    config_version: int  # the configuration in force
+    law: FirmwareOutput | None  # MCU mode: what the law computed (an MCU_STATE was sent)
+
+
+class FirmwareMcu:
+    """The compiled `ftsm_mcu_t`: `receive(now_us, bytes)` then `tick(now_us, cart, swing) -> bytes`."""
+
+    def __init__(self, settings: FirmwareMcuSettings, *, library: ctypes.CDLL | None = None) -> None:
+        self._lib = library if library is not None else load_library()
+        words = (self._lib.ftsm_mcu_sizeof(0) + 7) // 8
+        self._mcu = (ctypes.c_double * words)()  # ftsm_mcu_t, 8-byte aligned, owned here
+        self._tx = ctypes.create_string_buffer(MCU_TX_CAP)
+        self._out = _McuOutput()
+        self._status = (ctypes.c_uint32 * 8)()
+        self.boot(settings)
+
+    def boot(self, settings: FirmwareMcuSettings) -> None:
+        """(Re)start the MCU: `ftsm_mcu_init`; BridgeError with the firmware's message if it refuses."""
+        s = settings
+        cfg = _McuConfig(s.period_us, s.watchdog_timeout_us, s.host_timeout_us, s.status_period, s.boot_id,
+                         s.hw_limit_mv, s.dac_bits, s.dac_full_scale)
+        why = self._lib.ftsm_mcu_init(self._mcu, ctypes.byref(cfg))
+        if why is not None:
+            raise BridgeError(f"firmware MCU refused its settings: {why.decode()}")
+        self.settings = settings
+        self._counters = self._lib.ftsm_mcu_counters(self._mcu).contents
+        self._rx = self._lib.ftsm_mcu_rx_counters(self._mcu).contents
+
+    def receive(self, now_us: int, data: bytes) -> None:
+        """Bytes from the host, received at MCU time now_us [µs]."""
+        if data:
+            self._lib.ftsm_mcu_receive(self._mcu, now_us, data, len(data))
+
+    def tick(self, now_us: int, cart_adc: int, swing_adc: int, interlock: int = 0, *,
+             tx_cap: int = MCU_TX_CAP) -> bytes:
+        """One period; returns the frames sent (at most tx_cap bytes). `output()` says what was driven."""
+        if not 0 <= tx_cap <= MCU_TX_CAP:
+            raise BridgeError(f"tx_cap={tx_cap} must be in 0..{MCU_TX_CAP} bytes")
+        n = self._lib.ftsm_mcu_tick(self._mcu, now_us, cart_adc, swing_adc, interlock, self._tx, tx_cap,
+                                    ctypes.byref(self._out))
+        return self._tx.raw[:n]
+
+    @property
+    def applied_v(self) -> float:
+        """[V] the DAC output of the last tick."""
+        return float(self._out.applied_v)
+
+    def output(self) -> FirmwareMcuOutput:
+        o = self._out
+        law = None
+        if o.has_state:
+            w = o.law
+            law = FirmwareOutput(w.u, w.s1, w.s2, w.S, w.guard, w.x_ref, w.x_ref_dot, w.x_dot, w.theta_dot,
+                                 w.voltage_mv)
+        return FirmwareMcuOutput(o.applied_v, o.applied_mv, o.flags, o.wd_mode, o.control_mode, o.dac_code,
+                                 o.config_version, law)
+
+    @property
+    def commands(self) -> int:
+        """COMMANDs applied since boot."""
+        return int(self._counters.commands)
+
+    @property
+    def control_mode(self) -> int:
+        return int(self._out.control_mode)
+
+    @property
+    def voltage_limit_mv(self) -> int:
+        """[mV] the limit in force (after the last tick)."""
+        return int(self._out.voltage_limit_mv)
+
+    def counters(self) -> dict[str, int]:
+        """`ftsm_mcu_counters_t` since boot."""
+        c = self._counters
+        return {name: int(getattr(c, name)) for name in MCU_COUNTER_NAMES}
+
+    def rx_counters(self) -> dict[str, int]:
+        """The receiver's `ftsm_counters_t` since boot (protocol.DecoderCounters' fields)."""
+        r = self._rx
+        return {name: int(getattr(r, name)) for name in _RX_COUNTER_NAMES}
+
+    def status(self) -> tuple[int, ...]:
+        """The eight counters a STATUS frame would carry now."""
+        self._lib.ftsm_mcu_status(self._mcu, ctypes.byref(self._status))
+        return tuple(self._status)
+
+    def dac(self, volts: float) -> tuple[float, int]:
+        """`ftsm_mcu_dac` with this MCU's DAC: (voltage of the nearest code [V], offset-binary code)."""
+        code = ctypes.c_uint32()
+        v = self._lib.ftsm_mcu_dac(volts, self.settings.dac_full_scale, self.settings.dac_bits, ctypes.byref(code))
+        return float(v), int(code.value)

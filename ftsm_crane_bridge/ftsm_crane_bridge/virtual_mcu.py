@@ -14,10 +14,14 @@ firmware/README.md, one tick per sampling period at absolute deadlines:
 3. the potentiometers are read (eq. 41 and the ADC, noise optional) and a SAMPLE goes out with
    the MCU clock, the applied voltage and the flags (plus a HELLO when due, and a STATUS with
    the counters every `status_period` ticks);
-With `--law firmware` the MCU also takes the MCU-control messages (docs/protocol.md sec. 11):
-staged configuration, targets, SET_CONTROL; in MCU mode step 2 is the compiled firmware law
-(`firmware.FirmwareLaw`, the C that would be flashed) from this tick's counts, cut to the voltage
-limit, with a host-liveness watchdog, and an MCU_STATE follows every SAMPLE.
+With `--law firmware` the MCU is the compiled firmware, the C that would be flashed
+(`firmware/ftsm_mcu.c` on ftsm_proto.c and ftsm_law.c, through `firmware.FirmwareMcu`): steps 1-3
+and the MCU-control messages of docs/protocol.md sec. 11 (staged configuration, targets,
+SET_CONTROL, ACKs; in MCU mode step 2 is the law from this tick's counts, cut to the voltage limit,
+with a host-liveness watchdog, and an MCU_STATE follows every SAMPLE); only the plant, the
+potentiometers' noise and the fault injection stay Python. `--law python` is the same MCU written
+in Python here around the compiled law (`firmware.FirmwareLaw`): the reference the C is tested
+against byte for byte. `--law none` (default) is the Python MCU without MCU control.
 
 4. the plant (`ftsm_crane_sim.plant.Plant`, the simulator's options from crane_sim.yaml or
    `--params`, `--set NAME=VALUE`) advances one period with that voltage.
@@ -62,6 +66,7 @@ from ftsm_crane_bridge.protocol import (
     ConfigApply,
     ConfigChunk,
     ControlMode,
+    DecoderCounters,
     FrameDecoder,
     Heartbeat,
     Hello,
@@ -79,7 +84,13 @@ from ftsm_crane_bridge.protocol import (
     encode,
     next_seq,
 )
-from ftsm_crane_bridge.watchdog import DEFAULT_TIMEOUT_US, Watchdog, WatchdogConfig, WatchdogMode
+from ftsm_crane_bridge.watchdog import (
+    DEFAULT_TIMEOUT_US,
+    HW_VOLTAGE_LIMIT_MV,
+    Watchdog,
+    WatchdogConfig,
+    WatchdogMode,
+)
 from ftsm_crane_control.errors import ControlError
 from ftsm_crane_control.model import CraneParams
 from ftsm_crane_control.reference import ReferenceKind
@@ -92,7 +103,7 @@ from ftsm_crane_sim.sensors import SensorNoise, SensorOptions
 from ftsm_crane_sim.setup_run import parse_assignment
 
 if TYPE_CHECKING:
-    from ftsm_crane_bridge.firmware import FirmwareLaw
+    from ftsm_crane_bridge.firmware import FirmwareLaw, FirmwareMcu, FirmwareMcuSettings
 
 __all__ = ["LawSource", "McuOptions", "TickRecord", "VirtualMcu", "McuSetup", "load_setup", "Pty", "run", "main",
            "LOG_COLUMNS"]
@@ -108,8 +119,9 @@ LOG_COLUMNS: Final = ("t", "t_us", "x", "theta", "x_dot", "theta_dot", "cart_adc
 class LawSource(enum.Enum):
     """What the virtual MCU can run when the host hands it the loop (SET_CONTROL mode MCU)."""
 
-    NONE = "none"  # the codec and the watchdog only: control messages are ignored (counted)
-    FIRMWARE = "firmware"  # the compiled firmware/ftsm_law.c through ctypes (firmware.FirmwareLaw)
+    NONE = "none"  # the Python MCU, codec and watchdog only: control messages are ignored (counted)
+    PYTHON = "python"  # the Python MCU (this file) around the compiled ftsm_law.c: the reference
+    FIRMWARE = "firmware"  # the whole MCU compiled: firmware/ftsm_mcu.c through ctypes (firmware.FirmwareMcu)
 
 
 _REF_KINDS: Final = {RefKind.STEP: ReferenceKind.STEP, RefKind.TRAPEZOID: ReferenceKind.TRAPEZOID}
@@ -191,6 +203,24 @@ class McuCounters:
     acks: int = 0
     law_ticks: int = 0  # ticks whose voltage the MCU law computed
     host_silent_trips: int = 0  # MCU mode: no NEW host frame for the watchdog timeout
+    acks_dropped: int = 0  # ACKs lost to a full queue (the C firmware's FTSM_MCU_ACK_QUEUE)
+
+
+# Counted by the C firmware since its boot (--law firmware); the others are this file's.
+_FW_COUNTERS: Final = ("commands", "cmd_duplicates", "cmd_reordered", "cmd_replayed", "host_sessions", "hellos",
+                       "heartbeats", "watchdog_trips", "tx_frames", "acks", "acks_dropped", "law_ticks",
+                       "host_silent_trips")
+
+
+class _RxView:
+    """`decoder` of a firmware MCU: the C receiver's counters as a DecoderCounters."""
+
+    def __init__(self, fw: FirmwareMcu) -> None:
+        self._fw = fw
+
+    @property
+    def counters(self) -> DecoderCounters:
+        return DecoderCounters(**self._fw.rx_counters())
 
 
 class VirtualMcu:
@@ -217,7 +247,7 @@ class VirtualMcu:
         # The simulator's noise stream: same seed, same readings as `simulate` and crane_sim.
         self._noise = SensorNoise(options.seed, sensors.noise_counts)
         self._faults = random.Random(options.seed + 1)
-        self.counters = McuCounters()
+        self._counters = McuCounters()
         self.k = 0  # ticks since power-on
         self._boot_k = 0  # tick of the last (re)start: the MCU clock counts from here
         self._rx = bytearray()
@@ -238,11 +268,39 @@ class VirtualMcu:
         self.last: TickRecord | None = None
         self.last_state: McuState | None = None  # what the law computed at the last tick, MCU mode
         self._init_control()
+        self._boot_counts = (0, 0, 0)  # cmd_duplicates, cmd_reordered, cmd_replayed at the last (re)start
+        self._fw: FirmwareMcu | None = None  # --law firmware: the compiled MCU does steps 1-3
+        self._fw_base: dict[str, int] = dict.fromkeys(_FW_COUNTERS, 0)  # its counts before its last boot
+        if options.law is LawSource.FIRMWARE:
+            from ftsm_crane_bridge.firmware import FirmwareMcu  # builds the library once per content
+
+            self._fw = FirmwareMcu(self._fw_settings())
+
+    def _fw_settings(self) -> FirmwareMcuSettings:
+        from ftsm_crane_bridge.firmware import FirmwareMcuSettings
+
+        o = self.options
+        # The C output stage's limit is the compile-time FTSM_HW_VOLTAGE_LIMIT_MV (10 V) at most.
+        return FirmwareMcuSettings(
+            period_us=o.period_us, watchdog_timeout_us=o.watchdog_timeout_us, host_timeout_us=o.host_timeout_us,
+            status_period=o.status_period, boot_id=self._boot_id,
+            hw_limit_mv=min(self._wd.config.hw_limit_mv, HW_VOLTAGE_LIMIT_MV), dac_bits=o.dac_bits,
+            dac_full_scale=self._u_sat)
+
+    @property
+    def counters(self) -> McuCounters:
+        """Since power-on (restarts included)."""
+        c = self._counters
+        if self._fw is not None:
+            now = self._fw.counters()
+            for name in _FW_COUNTERS:
+                setattr(c, name, self._fw_base[name] + now[name])
+        return c
 
     def _init_control(self) -> None:
         """MCU-control state as at boot: host mode, no configuration, law disabled."""
         self._law: FirmwareLaw | None = None
-        if self.options.law is LawSource.FIRMWARE:
+        if self.options.law is LawSource.PYTHON:
             from ftsm_crane_bridge.firmware import FirmwareLaw  # builds the library once per content
 
             self._law = FirmwareLaw()
@@ -260,6 +318,8 @@ class VirtualMcu:
 
     @property
     def mode(self) -> ControlMode:
+        if self._fw is not None:
+            return ControlMode(self._fw.control_mode)
         return self._mode
 
     @staticmethod
@@ -272,14 +332,21 @@ class VirtualMcu:
     @property
     def voltage_limit(self) -> float:
         """[V] the limit in force (the smaller of u_sat and what the host's HELLO asked for)."""
+        if self._fw is not None:
+            return self._fw.voltage_limit_mv / 1000.0
         return self._wd.limit
 
     @property
-    def decoder(self) -> FrameDecoder:
+    def decoder(self) -> FrameDecoder | _RxView:
+        """What decodes the host's bytes (its `counters`)."""
+        if self._fw is not None:
+            return _RxView(self._fw)
         return self._decoder
 
     @property
     def watchdog_mode(self) -> WatchdogMode:
+        if self._fw is not None:
+            return WatchdogMode(self._fw.output().wd_mode)
         return self._wd.mode
 
     @property
@@ -302,6 +369,7 @@ class VirtualMcu:
         self._rx.clear()
         self._decoder = FrameDecoder()
         self._rx_errors_seen = 0
+        self._clamped_seen = 0  # the new watchdog counts from 0: no CLAMPED without a clamp
         self._wd = Watchdog(self._wd.config)
         self._window = SequenceWindow()
         self._host_session = None
@@ -311,11 +379,18 @@ class VirtualMcu:
         self._hello_due = True
         self._tripped = False
         self._init_control()
-        self.counters.restarts += 1
+        self._boot_counts = (self._counters.cmd_duplicates, self._counters.cmd_reordered, self._counters.cmd_replayed)
+        if self._fw is not None:
+            c = self.counters  # synced: the C counters start again from 0
+            self._fw_base = {name: getattr(c, name) for name in _FW_COUNTERS}
+            self._fw.boot(self._fw_settings())
+        self._counters.restarts += 1
 
     def tick(self) -> bytes:
         """One sampling period: returns the bytes the MCU sends (after fault injection)."""
-        c = self.counters
+        if self._fw is not None:
+            return self._fw_tick(self._fw)
+        c = self._counters
         now_us = ((self.k - self._boot_k) * self.options.period_us) % _CLOCK_MODULUS
         fresh = False
         data = bytes(self._rx)
@@ -373,7 +448,11 @@ class VirtualMcu:
         if self._mode is ControlMode.MCU and self._law is not None:
             volts, flags, state = self._law_tick(self._law, now_us, cart, swing)
         else:
-            volts = self.dac(out.voltage)
+            volts = out.voltage
+            if self._zero_ticks:  # a mode switch passes through 0 V for one period, to host mode too (sec. 11)
+                volts = 0.0
+                self._zero_ticks -= 1
+            volts = self.dac(volts)
             flags = out.flags
         if not self._synced:
             flags |= StatusFlags.UNSYNCED
@@ -461,9 +540,12 @@ class VirtualMcu:
         self.counters.acks += 1
 
     def _apply(self, law: FirmwareLaw, msg: ConfigApply) -> AckStatus:
+        """The checks in docs/protocol.md sec. 11's order: CRC, unpacking, period, limit, the law's own."""
         if not self._staging.matches(msg.crc):
             return AckStatus.CRC_MISMATCH
         values = self._staging.values
+        if not law.values_usable(values):
+            return AckStatus.BAD_FIELD
         if values[_TS_INDEX] != self.options.period_us * 1e-6:
             return AckStatus.PERIOD_MISMATCH
         if values[_U_MAX_INDEX] > self._wd.limit:
@@ -508,9 +590,44 @@ class VirtualMcu:
 
     def status(self) -> Status:
         """The STATUS frame's counters (since boot, u32)."""
-        d, c, m = self._decoder.counters, self.counters, 0xFFFF_FFFF
-        return Status(d.frames_ok & m, d.crc_errors & m, (d.framing_errors + d.oversize) & m, c.cmd_duplicates & m,
-                      c.cmd_reordered & m, c.cmd_replayed & m, self._wd.clamped & m, self._wd.trips & m)
+        if self._fw is not None:
+            return Status(*self._fw.status())
+        d, c, m = self._decoder.counters, self._counters, 0xFFFF_FFFF
+        dup, reo, rep = (now - then for now, then in zip((c.cmd_duplicates, c.cmd_reordered, c.cmd_replayed),
+                                                         self._boot_counts, strict=True))
+        return Status(d.frames_ok & m, d.crc_errors & m, (d.framing_errors + d.oversize) & m, dup & m, reo & m,
+                      rep & m, self._wd.clamped & m, self._wd.trips & m)
+
+    def _fw_tick(self, fw: FirmwareMcu) -> bytes:
+        """`tick` with the compiled MCU: it gets this tick's bytes and counts, the plant gets its DAC output."""
+        c = self._counters
+        now_us = ((self.k - self._boot_k) * self.options.period_us) % _CLOCK_MODULUS
+        before = fw.commands
+        fw.receive(now_us, bytes(self._rx))
+        self._rx.clear()
+        fresh = fw.commands != before
+        if fresh and self.first_command_k is None:
+            self.first_command_k = self.k
+        if self.first_command_k is not None:  # the on-time share: a virtual-MCU diagnostic, kept here
+            c.ticks_controlled += 1
+            c.ticks_fresh_command += fresh
+        st = self.plant.state
+        sens = self.sensors
+        nx, nt = self._noise.next() if sens.noise_counts else (0.0, 0.0)
+        cart = sens.cart.to_raw(st.x, nx)
+        swing = sens.swing.to_raw(st.theta, nt)
+        out_bytes = fw.tick(now_us, cart, swing)
+        o = fw.output()
+        law = o.law
+        self.last_state = None if law is None else McuState(now_us, law.x_dot, law.theta_dot, law.x_ref, law.s1,
+                                                            law.s2, law.S, law.guard & 0xFFFF, o.config_version)
+        volts = o.applied_v
+        self.last = TickRecord(self.t, now_us, st.x, st.theta, st.x_dot, st.theta_dot, cart, swing, volts,
+                               o.flags, o.wd_mode, self._fw_base["commands"] + fw.commands)
+        self.plant.step(volts)
+        self.k += 1
+        c.ticks += 1
+        return self._impair(out_bytes)
 
     def _impair(self, data: bytes) -> bytes:
         o = self.options
@@ -919,9 +1036,11 @@ def build_parser() -> argparse.ArgumentParser:
                    help="when this process falls further behind its deadlines than this (a loaded machine), "
                         "the crane pauses instead of racing through the missed ticks (default 10)")
     p.add_argument("--law", choices=[s.value for s in LawSource], default=LawSource.NONE.value,
-                   help="what runs when the host hands the MCU the loop (SET_CONTROL mode MCU, docs/protocol.md "
-                        "sec. 11): 'firmware' = the compiled firmware/ftsm_law.c; 'none' (default) ignores "
-                        "MCU-control messages")
+                   help="the MCU that runs and what it does when the host hands it the loop (SET_CONTROL mode MCU, "
+                        "docs/protocol.md sec. 11): 'firmware' = the whole MCU is the compiled C firmware "
+                        "(firmware/ftsm_mcu.c with its law); 'python' = this program's Python MCU around the "
+                        "compiled law (the reference); 'none' (default) = the Python MCU, MCU-control messages "
+                        "ignored")
     p.add_argument("--host-timeout-ms", type=float, default=250.0, metavar="MS",
                    help="MCU mode: no frame from the host for this long stops the law (0 V, latched until the host "
                         "enables it again; default 250)")
