@@ -11,14 +11,24 @@ from __future__ import annotations
 import itertools
 import math
 import random
+import shutil
+import subprocess
 from dataclasses import asdict, replace
+from pathlib import Path
 
 import numpy as np
 import pytest
 
+from ftsm_crane_bridge import firmware
 from ftsm_crane_bridge.bridge_core import BridgeSettings
 from ftsm_crane_bridge.errors import BridgeError
-from ftsm_crane_bridge.firmware import FirmwareLawSettings, FirmwareMcu, FirmwareMcuSettings, config_values
+from ftsm_crane_bridge.firmware import (
+    FirmwareError,
+    FirmwareLawSettings,
+    FirmwareMcu,
+    FirmwareMcuSettings,
+    config_values,
+)
 from ftsm_crane_bridge.mcu_control import ConfigState, McuSupervisor, config_chunks, config_crc
 from ftsm_crane_bridge.protocol import (
     Ack,
@@ -48,6 +58,7 @@ from ftsm_crane_sim.sensors import SensorOptions
 pytestmark = pytest.mark.timeout(300)
 
 MS = 1_000_000  # [ns]
+FIRMWARE = Path(__file__).resolve().parents[1] / "firmware"
 BRIDGE = BridgeSettings()
 SETTINGS = FirmwareLawSettings(velocity=VelocitySource.ESTIMATED)  # the MCU has no tachometers
 
@@ -264,3 +275,46 @@ def test_a_small_transmit_buffer_keeps_the_rest_for_the_next_tick() -> None:
     acks = [m.acked_seq for m in got if isinstance(m, Ack)]
     assert acks == [0, 1, 2, 3, 4] and sum(isinstance(m, Sample) for m in got) == 4
     assert any(isinstance(m, Hello) for m in got), "the boot HELLO went out once there was room"
+
+
+# --- what the object file needs: the firmware's rules, checked on the symbols ----------------
+
+ALLOWED_EXTERNALS = {"fabs", "memcpy", "memset"}  # ftsm_mcu.c itself; ftsm_law.c adds pow, sin, cos
+OWN = {"ftsm_decoder_init", "ftsm_decoder_push", "ftsm_seq_init", "ftsm_seq_reset", "ftsm_seq_check", "ftsm_wd_init",
+       "ftsm_wd_set_limit", "ftsm_wd_command", "ftsm_wd_update", "ftsm_encode", "ftsm_crc32", "ftsm_law_init",
+       "ftsm_law_configure", "ftsm_law_update", "ftsm_law_config_from_values", "ftsm_law_enable",
+       "ftsm_law_set_target", "ftsm_law_step_adc", "ftsm_volts_to_mv"}
+
+
+def undefined_symbols(cc: list[str], flags: list[str], tmp_path: Path) -> set[str]:
+    name = Path(cc[0]).name
+    nm = shutil.which(name[: -len("gcc")] + "nm" if name.endswith("-gcc") else "nm")  # arm-none-eabi-nm
+    if nm is None:
+        pytest.skip("no nm to list the object's symbols")
+    obj = tmp_path / "ftsm_mcu.o"
+    subprocess.run([*cc, *flags, "-I", str(FIRMWARE), "-c", str(FIRMWARE / "ftsm_mcu.c"), "-o", str(obj)],
+                   check=True, capture_output=True, text=True)
+    out = subprocess.run([nm, "-u", str(obj)], check=True, capture_output=True, text=True).stdout
+    return {line.split()[-1] for line in out.splitlines() if line.strip()} - OWN
+
+
+def test_the_mcu_uses_no_malloc_and_from_libm_only_fabs(tmp_path: Path) -> None:
+    try:
+        cc = firmware.find_compiler()
+    except FirmwareError as exc:
+        pytest.skip(str(exc))
+    # -O0 -fno-builtin: every call the source makes stays a call
+    flags = [*firmware.CFLAGS, "-Wconversion", "-O0", "-fno-builtin", "-fno-stack-protector"]
+    needed = undefined_symbols(cc, flags, tmp_path)
+    assert needed <= ALLOWED_EXTERNALS, needed - ALLOWED_EXTERNALS
+    assert "fabs" in needed  # the check sees the calls it is meant to see
+
+
+def test_the_mcu_builds_for_a_cortex_m4f_without_other_externals(tmp_path: Path) -> None:
+    cc = shutil.which("arm-none-eabi-gcc")
+    if cc is None:
+        pytest.skip("arm-none-eabi-gcc not installed (Debian: gcc-arm-none-eabi)")
+    flags = [*firmware.CFLAGS, "-Wconversion", "-Os", "-mcpu=cortex-m4", "-mthumb", "-mfpu=fpv4-sp-d16",
+             "-mfloat-abi=hard"]
+    needed = undefined_symbols([cc], flags, tmp_path)
+    assert {s for s in needed if not s.startswith("__aeabi_")} <= ALLOWED_EXTERNALS  # __aeabi_*: libgcc doubles

@@ -44,6 +44,12 @@ def values(settings: FirmwareLawSettings = SETTINGS) -> list[float]:
     return list(config_values(settings, BRIDGE.cart, BRIDGE.swing))
 
 
+@pytest.fixture(params=[LawSource.FIRMWARE, LawSource.PYTHON], ids=lambda s: s.value)
+def law(request: pytest.FixtureRequest) -> LawSource:
+    """Every scenario on the compiled MCU (ftsm_mcu.c) and on the Python one it is checked against."""
+    return request.param  # type: ignore[no-any-return]
+
+
 class Loop:
     """Host session + virtual MCU, one millisecond per step."""
 
@@ -96,8 +102,8 @@ class Loop:
         return out
 
 
-def test_after_the_handshake_the_mcu_runs_the_confirmed_configuration() -> None:
-    loop = Loop()
+def test_after_the_handshake_the_mcu_runs_the_confirmed_configuration(law: LawSource) -> None:
+    loop = Loop(law=law)
     loop.step(20)
     assert loop.s.state is LinkState.CONNECTED and loop.sup.state is ConfigState.CONFIRMED
     assert loop.sup.confirmed_version == 1 and loop.events() == [  # SET_CONTROL first: the MCU takes the loop
@@ -105,8 +111,8 @@ def test_after_the_handshake_the_mcu_runs_the_confirmed_configuration() -> None:
     assert loop.mcu.mode.name == "MCU" and loop.mcu.last_state is not None
 
 
-def test_the_papers_step_with_the_host_only_observing() -> None:
-    loop = Loop()
+def test_the_papers_step_with_the_host_only_observing(law: LawSource) -> None:
+    loop = Loop(law=law)
     loop.step(20)
     loop.send(loop.sup.enable(True) + loop.sup.target(RefKind.STEP, 1.5))
     loop.step(10_000)
@@ -121,8 +127,8 @@ def test_the_papers_step_with_the_host_only_observing() -> None:
         assert PAPER[f"step.{name}"].agrees(getattr(m, name)), (name, getattr(m, name))
 
 
-def test_a_run_time_change_is_confirmed_and_names_every_later_tick() -> None:
-    loop = Loop()
+def test_a_run_time_change_is_confirmed_and_names_every_later_tick(law: LawSource) -> None:
+    loop = Loop(law=law)
     loop.step(20)
     loop.events()
     new = values(replace(SETTINGS, swing_limit=0.8))
@@ -132,7 +138,7 @@ def test_a_run_time_change_is_confirmed_and_names_every_later_tick() -> None:
     assert loop.mcu.last_state is not None and loop.mcu.last_state.config_version == 2
 
 
-def test_a_lost_chunk_is_staged_again_and_then_confirmed() -> None:
+def test_a_lost_chunk_is_staged_again_and_then_confirmed(law: LawSource) -> None:
     dropped: list[int] = []
 
     def drop_first_chunk_5(m: Message) -> bool:
@@ -141,13 +147,13 @@ def test_a_lost_chunk_is_staged_again_and_then_confirmed() -> None:
             return True
         return False
 
-    loop = Loop(drop_host=drop_first_chunk_5)
+    loop = Loop(law=law, drop_host=drop_first_chunk_5)
     loop.step(30)
     assert dropped and loop.sup.state is ConfigState.CONFIRMED and loop.sup.confirmed_version == 1
 
 
-def test_a_refused_configuration_keeps_the_old_one_and_says_why() -> None:
-    loop = Loop()
+def test_a_refused_configuration_keeps_the_old_one_and_says_why(law: LawSource) -> None:
+    loop = Loop(law=law)
     loop.step(20)
     loop.events()
     bad = values()
@@ -165,8 +171,8 @@ def test_an_mcu_without_the_law_never_confirms() -> None:
     assert any("no ACK from the MCU for ConfigApply after 6 tries" in e for e in loop.events())
 
 
-def test_a_link_loss_during_a_move_stops_the_law_and_latches_the_host() -> None:
-    loop = Loop()
+def test_a_link_loss_during_a_move_stops_the_law_and_latches_the_host(law: LawSource) -> None:
+    loop = Loop(law=law)
     loop.step(20)
     loop.send(loop.sup.enable(True) + loop.sup.target(RefKind.STEP, 1.5))
     loop.step(500)

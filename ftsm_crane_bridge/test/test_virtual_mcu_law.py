@@ -14,6 +14,7 @@ from ftsm_crane_bridge.mcu_control import config_chunks, config_crc
 from ftsm_crane_bridge.protocol import (
     Ack,
     AckStatus,
+    Command,
     ConfigApply,
     ControlMode,
     FrameDecoder,
@@ -26,6 +27,7 @@ from ftsm_crane_bridge.protocol import (
     Sample,
     SetControl,
     SetTarget,
+    Status,
     StatusFlags,
     encode,
     next_seq,
@@ -96,9 +98,15 @@ class Host:
         return next(a for a in self.acks if a.acked_seq == seq)
 
 
-def start(**options: object) -> Host:
+@pytest.fixture(params=[LawSource.FIRMWARE, LawSource.PYTHON], ids=lambda s: s.value)
+def law(request: pytest.FixtureRequest) -> LawSource:
+    """Every scenario on the compiled MCU (ftsm_mcu.c) and on the Python one it is checked against."""
+    return request.param  # type: ignore[no-any-return]
+
+
+def start(law: LawSource, **options: object) -> Host:
     mcu = VirtualMcu(CraneParams(), PlantOptions(dac_bits=12), SENSORS,
-                     McuOptions(law=LawSource.FIRMWARE, **options))  # type: ignore[arg-type]
+                     McuOptions(law=law, **options))  # type: ignore[arg-type]
     host = Host(mcu)
     host.send(Hello(session_id=5, voltage_limit=10.0))
     host.tick()
@@ -109,8 +117,8 @@ def test_layout_indices_used_by_the_mcu() -> None:
     assert CONFIG_FIELDS[_TS_INDEX] == "ts" and CONFIG_FIELDS[_U_MAX_INDEX] == "u_max"
 
 
-def test_configuration_is_acked_with_version_and_crc_and_every_tick_names_it() -> None:
-    host = start()
+def test_configuration_is_acked_with_version_and_crc_and_every_tick_names_it(law: LawSource) -> None:
+    host = start(law)
     ack = host.configure()
     v = config_values(SETTINGS, SENSORS.cart, SENSORS.swing)
     assert ack == Ack(MsgType.CONFIG_APPLY, ack.acked_seq, AckStatus.OK, 1, config_crc(v))
@@ -123,8 +131,8 @@ def test_configuration_is_acked_with_version_and_crc_and_every_tick_names_it() -
     assert host.samples[-1].flags & StatusFlags.ENABLED
 
 
-def test_staged_chunks_without_apply_change_nothing_and_a_lost_chunk_is_refused() -> None:
-    host = start()
+def test_staged_chunks_without_apply_change_nothing_and_a_lost_chunk_is_refused(law: LawSource) -> None:
+    host = start(law)
     host.configure()
     new = list(config_values(replace(SETTINGS, swing_limit=0.8), SENSORS.cart, SENSORS.swing))
     chunks = config_chunks(new)
@@ -149,8 +157,9 @@ def test_staged_chunks_without_apply_change_nothing_and_a_lost_chunk_is_refused(
         ("p1", 0.5, AckStatus.BAD_FIELD),
     ],
 )
-def test_a_refused_configuration_is_named_in_the_ack(field: str, value: float, status: AckStatus) -> None:
-    host = start()
+def test_a_refused_configuration_is_named_in_the_ack(field: str, value: float, status: AckStatus,
+                                                     law: LawSource) -> None:
+    host = start(law)
     host.configure()
     v = list(config_values(SETTINGS, SENSORS.cart, SENSORS.swing))
     v[CONFIG_FIELDS.index(field)] = value
@@ -158,8 +167,8 @@ def test_a_refused_configuration_is_named_in_the_ack(field: str, value: float, s
     assert ack.status is status and ack.config_version == 1
 
 
-def test_a_target_before_any_configuration_or_off_the_track_is_refused() -> None:
-    host = start()
+def test_a_target_before_any_configuration_or_off_the_track_is_refused(law: LawSource) -> None:
+    host = start(law)
     (a,) = host.send(SetTarget(RefKind.STEP, 1.0, 1))
     host.tick()
     host.configure()
@@ -169,8 +178,8 @@ def test_a_target_before_any_configuration_or_off_the_track_is_refused() -> None
     assert status[a] is AckStatus.TARGET_REFUSED and status[b] is AckStatus.TARGET_REFUSED
 
 
-def test_a_duplicate_is_answered_again_but_not_acted_on() -> None:
-    host = start()
+def test_a_duplicate_is_answered_again_but_not_acted_on(law: LawSource) -> None:
+    host = start(law)
     host.configure()
     frame = encode(SetTarget(RefKind.STEP, 1.0, 1), host.seq)
     host.seq = next_seq(host.seq)
@@ -183,8 +192,8 @@ def test_a_duplicate_is_answered_again_but_not_acted_on() -> None:
     assert host.mcu.counters.acks == 13 + 1 + 1  # chunks, apply, one target: the duplicate not counted
 
 
-def test_a_silent_host_gets_0_v_latched_until_it_enables_again() -> None:
-    host = start(host_timeout_us=50_000)
+def test_a_silent_host_gets_0_v_latched_until_it_enables_again(law: LawSource) -> None:
+    host = start(law, host_timeout_us=50_000)
     host.configure()
     host.send(SetControl(ControlMode.MCU, True), SetTarget(RefKind.STEP, 1.5, 1))
     host.tick(49)
@@ -199,9 +208,9 @@ def test_a_silent_host_gets_0_v_latched_until_it_enables_again() -> None:
     assert host.samples[-1].applied_voltage != 0.0 and host.mcu.counters.host_silent_trips == 1
 
 
-def test_mcu_runs_the_compiled_law_on_its_counts_and_does_the_papers_step() -> None:
+def test_mcu_runs_the_compiled_law_on_its_counts_and_does_the_papers_step(law: LawSource) -> None:
     """10 s: the 1.5 m step with the MCU closing the loop; a twin FirmwareLaw fed the same counts agrees."""
-    host = start()
+    host = start(law)
     host.configure()
     host.send(SetControl(ControlMode.MCU, True), SetTarget(RefKind.STEP, 1.5, 1))
     twin = FirmwareLaw(SETTINGS)
@@ -229,8 +238,8 @@ def test_mcu_runs_the_compiled_law_on_its_counts_and_does_the_papers_step() -> N
     assert ControllerConfig().u_max >= max(abs(u))
 
 
-def test_a_silent_host_trips_nothing_while_the_law_is_disabled() -> None:
-    host = start(host_timeout_us=50_000)
+def test_a_silent_host_trips_nothing_while_the_law_is_disabled(law: LawSource) -> None:
+    host = start(law, host_timeout_us=50_000)
     host.configure()
     host.send(SetControl(ControlMode.MCU, False))
     host.tick(200)
@@ -238,3 +247,46 @@ def test_a_silent_host_trips_nothing_while_the_law_is_disabled() -> None:
     host.send(SetControl(ControlMode.MCU, True), SetTarget(RefKind.STEP, 1.5, 1))
     host.tick(3)
     assert host.samples[-1].applied_voltage != 0.0, "enabled at once: nothing was latched"
+
+
+def test_apply_checks_in_the_documents_order_unpacking_before_period_and_limit(law: LawSource) -> None:
+    """docs/protocol.md sec. 11, 2.: unpack (BAD_FIELD), then ts (PERIOD_MISMATCH), then u_max (LIMIT)."""
+    host = start(law)
+    v = list(config_values(SETTINGS, SENSORS.cart, SENSORS.swing))
+    v[CONFIG_FIELDS.index("p1")] = 0.5
+    v[CONFIG_FIELDS.index("ts")] = 2e-3
+    v[CONFIG_FIELDS.index("u_max")] = 12.0
+    assert host.configure(values=v).status is AckStatus.BAD_FIELD
+    v[CONFIG_FIELDS.index("p1")] = 5.0
+    assert host.configure(values=v).status is AckStatus.PERIOD_MISMATCH
+    v[CONFIG_FIELDS.index("ts")] = 1e-3
+    assert host.configure(values=v).status is AckStatus.LIMIT_ABOVE_HANDSHAKE
+
+
+def test_a_switch_back_to_host_mode_passes_through_0_v_for_one_period(law: LawSource) -> None:
+    host = start(law)
+    host.configure()
+    host.send(Command(3.0, True))
+    host.tick(2)
+    assert host.samples[-1].applied_voltage == pytest.approx(3.0, abs=5e-3)
+    host.send(SetControl(ControlMode.MCU, True), SetTarget(RefKind.STEP, 1.0, 1))
+    host.tick(3)
+    host.send(SetControl(ControlMode.HOST, False), Command(3.0, True))
+    host.tick(2)
+    assert host.mcu.mode is ControlMode.HOST
+    assert [s.applied_voltage for s in host.samples[-2:]] == [0.0, pytest.approx(3.0, abs=5e-3)]
+
+
+def test_after_a_restart_nothing_is_flagged_or_counted_that_happened_before(law: LawSource) -> None:
+    """STATUS counts since boot (docs/protocol.md STATUS); CLAMPED only for a clamp since boot."""
+    host = start(law)
+    seq = host.seq
+    host.send(Command(12.0, True))  # beyond the 10 V limit: clamped
+    host.mcu.receive(encode(Command(1.0, True), seq))  # a duplicate
+    host.tick(2)
+    assert host.samples[-2].flags & StatusFlags.CLAMPED and host.mcu.status().cmd_duplicates == 1
+    host.mcu.restart()
+    host.tick()
+    assert not host.samples[-1].flags & StatusFlags.CLAMPED
+    assert host.mcu.status() == Status(0, 0, 0, 0, 0, 0, 0, 0)
+    assert host.mcu.counters.cmd_duplicates == 1 and host.mcu.counters.restarts == 1  # the run's: since power-on
