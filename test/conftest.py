@@ -47,8 +47,10 @@ def _domain_range() -> tuple[int, int]:
         lo, hi = (int(v) for v in text.split("-"))
     except ValueError:
         raise pytest.UsageError(f"FTSM_TEST_DOMAINS must look like 40-59, got {text!r}") from None
-    if not 1 <= lo <= hi <= 101:
-        raise pytest.UsageError(f"FTSM_TEST_DOMAINS must lie within 1-101, got {text!r}")
+    # 102-232 are valid DDS domains too (their ports may meet Linux's ephemeral range, rarely): parallel
+    # runs on one machine need more ids than 1-101 leaves them.
+    if not 1 <= lo <= hi <= 232:
+        raise pytest.UsageError(f"FTSM_TEST_DOMAINS must lie within 1-232, got {text!r}")
     return lo, hi
 
 

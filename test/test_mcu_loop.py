@@ -1,9 +1,10 @@
 """control_on: mcu over a real pseudo-terminal: virtual_mcu --law firmware <-pty-> serial_bridge, ROS observing.
 
-The MCU's compiled firmware law closes the loop; the bridge configures it from the controller's
-parameter file, starts the paper's 1.5 m step (enabled: true, initial_target: 1.5), publishes what
-the MCU computed on the host controller's topics, and confirms a run-time parameter change with the
-MCU's ACK. Assertions on physics from the MCU's own tick log; waits are deadlines, not durations.
+The compiled MCU (firmware/ftsm_mcu.c with its law; and, as the reference, --law python) closes the
+loop; the bridge configures it from the controller's parameter file, starts the paper's 1.5 m step
+(enabled: true, initial_target: 1.5), publishes what the MCU computed on the host controller's
+topics, and confirms a run-time parameter change with the MCU's ACK. Assertions on physics from the
+MCU's own tick log; waits are deadlines, not durations.
 """
 
 from __future__ import annotations
@@ -38,10 +39,11 @@ def set_param(probe: Any, name: str, value: ParameterValue) -> Any:
     return probe.call(SetParameters, "/serial_bridge/set_parameters", req).results[0]
 
 
-def test_the_mcu_closes_the_loop_and_ros_observes(start_node: Any, probe: Any, tmp_path: Path) -> None:
+@pytest.mark.parametrize("law", ["firmware", "python"])  # the compiled MCU, and the Python one it is checked against
+def test_the_mcu_closes_the_loop_and_ros_observes(start_node: Any, probe: Any, tmp_path: Path, law: str) -> None:
     from test_hardware_path import VirtualMcu  # the program on a pty, with its tick log
 
-    mcu = VirtualMcu(tmp_path, "--law", "firmware", "--epoch", "boot", run=60.0)
+    mcu = VirtualMcu(tmp_path, "--law", law, "--epoch", "boot", run=60.0)
     js = probe.collect(JointState, "joint_states")
     cmd = probe.collect(Float64, "voltage_cmd")
     state = probe.collect(Float64MultiArray, "controller_state")
