@@ -45,6 +45,7 @@ from ftsm_crane_bridge.protocol import (
     Sample,
     SetControl,
     SetTarget,
+    StatusFlags,
     encode,
 )
 from ftsm_crane_bridge.session import LinkConfig, LinkState, SerialSession
@@ -318,3 +319,15 @@ def test_the_mcu_builds_for_a_cortex_m4f_without_other_externals(tmp_path: Path)
              "-mfloat-abi=hard"]
     needed = undefined_symbols([cc], flags, tmp_path)
     assert {s for s in needed if not s.startswith("__aeabi_")} <= ALLOWED_EXTERNALS  # __aeabi_*: libgcc doubles
+
+
+@pytest.mark.parametrize("bit", [StatusFlags.LIMIT_SWITCH, StatusFlags.FAULT])
+def test_a_hardware_interlock_forces_0_v_and_is_reported(bit: StatusFlags) -> None:
+    fw = FirmwareMcu(FirmwareMcuSettings())
+    fw.receive(0, encode(Hello(session_id=9, voltage_limit=10.0), 0) + encode(Command(3.0, True), 1))
+    dec = FrameDecoder()
+    free = [d.msg for d in dec.feed(fw.tick(0, 2000, 2048))]
+    held = [d.msg for d in dec.feed(fw.tick(1000, 2000, 2048, int(bit)))]
+    s0, s1 = (next(m for m in ms if isinstance(m, Sample)) for ms in (free, held))
+    assert s0.applied_voltage == pytest.approx(3.0, abs=5e-3) and not s0.flags & bit
+    assert s1.applied_voltage == 0.0 and s1.flags & bit and fw.output().dac_code == 2048
