@@ -13,8 +13,10 @@ import math
 import random
 import shutil
 import subprocess
+from collections.abc import Callable
 from dataclasses import asdict, replace
 from pathlib import Path
+from typing import Protocol
 
 import numpy as np
 import pytest
@@ -49,7 +51,7 @@ from ftsm_crane_bridge.protocol import (
     encode,
 )
 from ftsm_crane_bridge.session import LinkConfig, LinkState, SerialSession
-from ftsm_crane_bridge.virtual_mcu import LawSource, McuOptions, VirtualMcu
+from ftsm_crane_bridge.virtual_mcu import LawSource, McuCounters, McuOptions, VirtualMcu
 from ftsm_crane_control.estimation import VelocitySource
 from ftsm_crane_control.model import CraneParams
 from ftsm_crane_sim import kernel
@@ -73,17 +75,32 @@ def same(a: object, b: object) -> bool:
     return a == b
 
 
+def make_mcu(law: LawSource, **options: object) -> VirtualMcu:
+    return VirtualMcu(CraneParams(), PlantOptions(dac_bits=12), SensorOptions(noise_counts=1.0),
+                      McuOptions(law=law, **options))  # type: ignore[arg-type]
+
+
+class Sink(Protocol):
+    """What the random host talks to."""
+
+    def receive(self, data: bytes) -> None: ...
+    def restart(self) -> None: ...
+    def tick(self) -> bytes: ...
+    @property
+    def counters(self) -> McuCounters: ...
+
+
 class Twin:
     """Two MCUs, Python and C, on twin plants: every tick must come out the same."""
 
     def __init__(self, **options: object) -> None:
-        def make(law: LawSource) -> VirtualMcu:
-            return VirtualMcu(CraneParams(), PlantOptions(dac_bits=12), SensorOptions(noise_counts=1.0),
-                              McuOptions(law=law, **options))  # type: ignore[arg-type]
-
-        self.py = make(LawSource.PYTHON)
-        self.fw = make(LawSource.FIRMWARE)
+        self.py = make_mcu(LawSource.PYTHON, **options)
+        self.fw = make_mcu(LawSource.FIRMWARE, **options)
         self.ticks = 0
+
+    @property
+    def counters(self) -> McuCounters:
+        return self.fw.counters
 
     def receive(self, data: bytes) -> None:
         self.py.receive(data)
@@ -122,10 +139,10 @@ def config(rng: random.Random) -> list[float]:
     return v
 
 
-def random_traffic(seed: int, ticks: int) -> set[AckStatus]:
-    """Every host message in random order and timing, with the link's faults, into both MCUs."""
+def random_traffic(seed: int, ticks: int, sink: Callable[..., Sink] = Twin) -> set[AckStatus]:
+    """Every host message in random order and timing, with the link's faults, into the MCU(s)."""
     rng = random.Random(seed)
-    twin = Twin(host_timeout_us=rng.choice((20_000, 250_000)), watchdog_timeout_us=rng.choice((5_000, 50_000)),
+    twin = sink(host_timeout_us=rng.choice((20_000, 250_000)), watchdog_timeout_us=rng.choice((5_000, 50_000)),
                 status_period=rng.choice((7, 100)))
     seq = 0
     sent: list[bytes] = []  # for duplicates and replays
@@ -184,7 +201,7 @@ def random_traffic(seed: int, ticks: int) -> set[AckStatus]:
         for d in FrameDecoder().feed(twin.tick()):
             if isinstance(d.msg, Ack):
                 statuses.add(d.msg.status)
-    c = twin.fw.counters
+    c = twin.counters
     assert c.commands > 100 and c.law_ticks > 100 and c.acks > 50 and c.cmd_duplicates + c.cmd_replayed > 0, c
     return statuses
 
@@ -195,6 +212,92 @@ def test_random_traffic_gives_the_same_bytes_every_tick(seed: int) -> None:
     c = statuses  # the mix reaches every answer and both control paths
     assert {AckStatus.OK, AckStatus.CRC_MISMATCH, AckStatus.TARGET_REFUSED, AckStatus.LIMIT_ABOVE_HANDSHAKE} <= c
     assert AckStatus.BAD_FIELD in c and any(1 <= s <= 11 for s in c), "and refusals by the law's own checks"
+
+
+class Recorder:
+    """The Python MCU alone, its bytes in and out written as a trace for test/test_ftsm_mcu.c."""
+
+    def __init__(self, **options: object) -> None:
+        self.mcu = make_mcu(LawSource.PYTHON, **options)
+        self.lines: list[str] = []
+        self.rx = b""
+        self._boot()
+
+    def _boot(self) -> None:
+        s = self.mcu._fw_settings()  # the C settings of this Python MCU (boot id included)
+        self.lines.append(f"BOOT {s.period_us} {s.watchdog_timeout_us} {s.host_timeout_us} {s.status_period} "
+                          f"{s.boot_id} {s.hw_limit_mv} {s.dac_bits} {s.dac_full_scale!r}")
+
+    @property
+    def counters(self) -> McuCounters:
+        return self.mcu.counters
+
+    def receive(self, data: bytes) -> None:
+        self.mcu.receive(data)
+        self.rx += data
+
+    def restart(self) -> None:
+        self.mcu.restart()
+        self.rx = b""  # a restart loses what the RX ring held
+        self._boot()
+
+    def tick(self) -> bytes:
+        out = self.mcu.tick()
+        r = self.mcu.last
+        assert r is not None
+        self.lines.append(f"TICK {r.t_us} {r.cart_adc} {r.swing_adc} {self.rx.hex() or '-'} {out.hex() or '-'}")
+        self.rx = b""
+        return out
+
+
+@pytest.fixture(scope="module")
+def mcu_test(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """test/test_ftsm_mcu.c built as the firmware tests build theirs (-Wconversion on top)."""
+    try:
+        cc = firmware.find_compiler()
+    except FirmwareError as exc:
+        pytest.skip(str(exc))
+    exe = tmp_path_factory.mktemp("mcutest") / "test_ftsm_mcu"
+    cmd = [*cc, *firmware.CFLAGS, "-Wconversion", "-I", str(FIRMWARE),
+           *(str(FIRMWARE / name) for name in firmware.FIRMWARE_SOURCES), str(FIRMWARE / "test" / "test_ftsm_mcu.c"),
+           "-o", str(exe), "-lm"]
+    result = subprocess.run(cmd, capture_output=True, text=True, check=False)
+    assert result.returncode == 0, f"{' '.join(cmd)}\n{result.stderr}"
+    assert result.stderr == "", f"compiler warnings:\n{result.stderr}"
+    return exe
+
+
+def record(tmp_path: Path, seed: int) -> Path:
+    sinks: list[Recorder] = []
+
+    def make(**options: object) -> Recorder:
+        sinks.append(Recorder(**options))
+        return sinks[-1]
+
+    random_traffic(seed, 3000, make)
+    path = tmp_path / f"trace_{seed}.txt"
+    path.write_text("\n".join(sinks[0].lines) + "\n")
+    return path
+
+
+@pytest.mark.parametrize("seed", [10, 11])
+def test_the_c_program_replays_a_python_trace_byte_for_byte(mcu_test: Path, tmp_path: Path, seed: int) -> None:
+    path = record(tmp_path, seed)
+    result = subprocess.run([str(mcu_test), str(path)], capture_output=True, text=True, timeout=120, check=False)
+    assert result.returncode == 0, result.stderr[-2000:]
+    assert result.stdout.strip() == "checks=3000 failures=0"
+
+
+def test_the_c_program_sees_one_changed_byte(mcu_test: Path, tmp_path: Path) -> None:
+    path = record(tmp_path, 10)
+    lines = path.read_text().splitlines()
+    k = next(i for i, line in enumerate(lines) if line.startswith("TICK") and len(line.split()[5]) > 200)
+    head, tx = lines[k].rsplit(" ", 1)
+    lines[k] = f"{head} {tx[:-8]}{int(tx[-8:-6], 16) ^ 1:02x}{tx[-6:]}"  # a bit of the last frame's CRC
+    path.write_text("\n".join(lines) + "\n")
+    result = subprocess.run([str(mcu_test), str(path)], capture_output=True, text=True, timeout=120, check=False)
+    assert result.returncode == 1 and result.stdout.strip() == "checks=3000 failures=1", result.stdout
+    assert f"trace line {k + 1}: C sent" in result.stderr
 
 
 def test_the_papers_step_under_the_supervisor_is_the_same_on_both_mcus() -> None:
