@@ -144,7 +144,7 @@ class McuOptions:
     drop: float = 0.0  # fraction of outgoing bytes dropped
     seed: int = 0  # noise and fault-injection seed
     status_period: int = 100  # [ticks] a STATUS frame every this many SAMPLEs (10 Hz at 1 kHz)
-    law: LawSource = LawSource.NONE  # the law it runs in MCU control mode
+    law: LawSource = LawSource.NONE  # which MCU runs (Python or the compiled firmware) and whether it has the law
     host_timeout_us: int = 250_000  # MCU mode: no NEW host frame for this long -> law off, 0 V, latched [µs]
 
     def __post_init__(self) -> None:
