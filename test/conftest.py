@@ -47,8 +47,10 @@ def _domain_range() -> tuple[int, int]:
         lo, hi = (int(v) for v in text.split("-"))
     except ValueError:
         raise pytest.UsageError(f"FTSM_TEST_DOMAINS must look like 40-59, got {text!r}") from None
-    if not 1 <= lo <= hi <= 101:
-        raise pytest.UsageError(f"FTSM_TEST_DOMAINS must lie within 1-101, got {text!r}")
+    # 232 is Fast DDS's highest domain; ids 102-214 put DDS ports inside Linux's ephemeral range, which
+    # works unless an ephemeral port happens to be taken, so the default stays 1-101.
+    if not 1 <= lo <= hi <= 232:
+        raise pytest.UsageError(f"FTSM_TEST_DOMAINS must lie within 1-232, got {text!r}")
     return lo, hi
 
 

@@ -14,9 +14,11 @@ ftsm_crane_bridge/test/test_session.py.
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import json
 import os
+import random
 import select
 import signal
 import subprocess
@@ -24,6 +26,7 @@ import sys
 import threading
 import time
 import tty
+from collections import Counter
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -37,7 +40,7 @@ from rclpy.qos import QoSProfile, ReliabilityPolicy
 from std_msgs.msg import Float64
 from std_srvs.srv import Trigger
 
-from ftsm_crane_bridge.protocol import Command, FrameDecoder, Sample, StatusFlags
+from ftsm_crane_bridge.protocol import DELIMITER, Command, FrameDecoder, Sample, StatusFlags
 from ftsm_crane_bridge.watchdog import WatchdogMode
 from ftsm_crane_control.metrics import Metrics, compute_metrics
 from ftsm_crane_control.model import CraneParams
@@ -382,7 +385,9 @@ def test_nan_inf_and_too_large_commands_never_reach_the_motor(start_node: Any, p
 
 class Relay:
     """A man in the middle on real ptys: opens the MCU's pty as the host would, offers the bridge a pty
-    of its own, and forwards both ways, each direction through a fault (bytes read, when -> bytes to send)."""
+    of its own, and forwards both ways, each direction through a fault (bytes read, when -> bytes to send).
+    What the MCU sends before the bridge first writes is dropped, as by a UART with nobody listening:
+    nothing of the MCU's boot is left in the pty, so the bridge's counters count only the faults."""
 
     def __init__(self, mcu_link: Path, bridge_link: Path, up: Any, down: Any) -> None:
         self.mcu_fd = os.open(mcu_link, os.O_RDWR | os.O_NOCTTY | os.O_NONBLOCK)
@@ -392,6 +397,7 @@ class Relay:
         os.set_blocking(self.master, False)
         bridge_link.symlink_to(os.ttyname(self.slave))
         self.up, self.down = up, down
+        self.host_spoke = False
         self.stop = threading.Event()
         self.thread = threading.Thread(target=self._run, daemon=True)
         self.thread.start()
@@ -406,8 +412,13 @@ class Relay:
                 except (BlockingIOError, OSError):
                     continue
                 t = time.monotonic() - t0
-                out, to = (self.up(t, data), self.master) if fd == self.mcu_fd else (self.down(t, data), self.mcu_fd)
-                self._write_all(to, out)
+                if fd == self.mcu_fd:
+                    out = self.up(t, data)  # seen by the fault even when dropped: it keeps track of frames
+                    if self.host_spoke:
+                        self._write_all(self.master, out)
+                else:
+                    self.host_spoke = True
+                    self._write_all(self.mcu_fd, self.down(t, data))
 
     def _write_all(self, fd: int, data: bytes) -> None:
         """Every byte, waiting while the reader is slow: a relay that drops bytes would test less."""
@@ -461,6 +472,187 @@ def twice(t: float, data: bytes) -> bytes:
     return data + data
 
 
+def message_type(run: bytes) -> type | None:
+    """The message class of one run of bytes between delimiters, None if it is no valid frame."""
+    found = FrameDecoder().feed(DELIMITER + run + DELIMITER)
+    return type(found[0].msg) if found else None
+
+
+class FrameFault:
+    """A fault that sees whole frames, as the issue's campaign did: cuts one direction's bytes at the
+    delimiters (a frame split across reads waits for its end) and hands each run between delimiters to
+    `fault`, active from `start` to `end` [s] after the first COMMAND (the move's start, seen by the
+    host -> MCU direction and shared through `moved`); outside that window frames pass unchanged. The
+    window ends well before the MCU's run does, so every faulted byte reaches a receiver that counts it.
+    `broken` counts active runs that arrived as no valid frame (bytes an overflowing pty dropped)."""
+
+    def __init__(self, moved: dict[str, float], start: float, end: float, seed: int) -> None:
+        self.moved = moved
+        self.start, self.end = start, end
+        self.rnd = random.Random(seed)
+        self._tail = b""
+        self.frames = 0  # frames seen while active
+        self.broken = 0
+        self.broken_bytes = 0
+
+    def __call__(self, t: float, data: bytes) -> bytes:
+        runs = (self._tail + data).split(DELIMITER)
+        self._tail = runs.pop()
+        out = bytearray()
+        for run in runs:
+            if not run:
+                continue
+            kind = message_type(run)
+            if "t" not in self.moved and kind is Command:
+                self.moved["t"] = t
+            first = self.moved.get("t")
+            active = first is not None and first + self.start <= t < first + self.end
+            if active:
+                self.frames += 1
+                if kind is None:
+                    self.broken += 1
+                    self.broken_bytes += len(run)
+            out += self.fault(run, kind, active)
+        return bytes(out)
+
+    def fault(self, run: bytes, kind: type | None, active: bool) -> bytes:
+        return DELIMITER + run + DELIMITER
+
+
+class Reorder(FrameFault):
+    """Swaps `share` of adjacent frames: a frame held back is sent right after the next one. `swaps`
+    counts (held frame's type, type of the frame sent before it)."""
+
+    def __init__(self, moved: dict[str, float], start: float, end: float, seed: int, share: float = 0.2) -> None:
+        super().__init__(moved, start, end, seed)
+        self.share = share
+        self.held: tuple[bytes, type | None] | None = None
+        self.swaps: Counter[tuple[type | None, type | None]] = Counter()
+
+    def fault(self, run: bytes, kind: type | None, active: bool) -> bytes:
+        wire = DELIMITER + run + DELIMITER
+        if self.held is not None:  # also after the window: a held frame always goes out
+            held, held_kind = self.held
+            self.held = None
+            self.swaps[held_kind, kind] += 1
+            return wire + DELIMITER + held + DELIMITER
+        if active and self.rnd.random() < self.share:
+            self.held = run, kind
+            return b""
+        return wire
+
+    def held_back(self, kind: type) -> int:
+        return sum(n for (held, _), n in self.swaps.items() if held is kind)
+
+    def sent_first(self, kind: type) -> int:
+        return sum(n for (_, first), n in self.swaps.items() if first is kind)
+
+
+class Corrupt(FrameFault):
+    """Replaces `share` of the bytes (delimiters included) by any other value, 0x00 too (seeded).
+    Knows what a receiver must discard: every non-delimiter byte sent except those of the frames
+    that arrived valid and left unchanged."""
+
+    def __init__(self, moved: dict[str, float], start: float, end: float, seed: int, share: float = 0.05) -> None:
+        super().__init__(moved, start, end, seed)
+        self.share = share
+        self.bytes_corrupted = 0
+        self.ruined: Counter[type | None] = Counter()
+        self.intact: Counter[type | None] = Counter()
+        self.discard = 0  # [bytes] a receiver must drop of what this sent while active
+
+    def fault(self, run: bytes, kind: type | None, active: bool) -> bytes:
+        wire = DELIMITER + run + DELIMITER
+        if not active:
+            return wire
+        rnd = self.rnd
+        out = bytes(b ^ rnd.randrange(1, 256) if rnd.random() < self.share else b for b in wire)
+        changed = sum(a != b for a, b in zip(wire, out, strict=True))
+        self.bytes_corrupted += changed
+        self.discard += len(out) - out.count(0)
+        if changed or kind is None:
+            self.ruined[kind] += 1
+        else:
+            self.intact[kind] += 1
+            self.discard -= len(run)
+        return out
+
+
+class Garbage(FrameFault):
+    """Before `share` of the frames, a burst of 1-80 random bytes (its last byte not 0x00) or of 0x00
+    bytes, never with a trailing delimiter. Knows what a receiver must count: each non-empty run of the
+    bursts is one bad run (CRC, framing or oversize) and its bytes discarded; the 0x00 bursts cost nothing."""
+
+    def __init__(self, moved: dict[str, float], start: float, end: float, seed: int, share: float = 0.05) -> None:
+        super().__init__(moved, start, end, seed)
+        self.share = share
+        self.bursts: Counter[str] = Counter()
+        self.bad_runs = 0
+        self.discard = 0  # [bytes]
+
+    def fault(self, run: bytes, kind: type | None, active: bool) -> bytes:
+        wire = DELIMITER + run + DELIMITER
+        if not active or self.rnd.random() >= self.share:
+            return wire
+        n = self.rnd.randint(1, 80)
+        if self.rnd.random() < 0.5:
+            burst = self.rnd.randbytes(n - 1) + bytes([self.rnd.randrange(1, 256)])
+            self.bursts["random"] += 1
+        else:
+            burst = bytes(n)
+            self.bursts["zeros"] += 1
+        pieces = [p for p in burst.split(DELIMITER) if p]
+        self.bad_runs += len(pieces)
+        self.discard += sum(map(len, pieces))
+        return burst + wire
+
+
+class Blackout(FrameFault):
+    """Drops every frame while active; counts the frames and bytes dropped."""
+
+    def __init__(self, moved: dict[str, float], start: float, seconds: float) -> None:
+        super().__init__(moved, start, start + seconds, seed=0)
+        self.dropped_bytes = 0
+
+    def fault(self, run: bytes, kind: type | None, active: bool) -> bytes:
+        if active:
+            self.dropped_bytes += len(run) + 2
+            return b""
+        return DELIMITER + run + DELIMITER
+
+
+@contextlib.contextmanager
+def relayed_loop(start_node: Any, probe: Any, mcu: VirtualMcu, tmp_path: Path, up: Any, down: Any,
+                 **bridge: object) -> Iterator[tuple[Diagnostics, Any, Any]]:
+    """The relay between the MCU's pty and the bridge's, bridge (an 8 V limit asked of the MCU) and
+    controller; runs the body, then waits for the MCU's run to end."""
+    relay = Relay(mcu.link, tmp_path / "relay", up, down)
+    try:
+        diag = Diagnostics(probe)
+        b = start_bridge(start_node, mcu, **{"port": str(tmp_path / "relay"), "voltage_min": -8.0,
+                                             "voltage_max": 8.0, "auto_rearm": True, **bridge})
+        c = start_node("ftsm_controller", params_file=FTSM_YAML, params={"enabled": True, "initial_target": TARGET})
+        yield diag, b, c
+        run_to_end(probe, mcu, b, c)
+    finally:
+        relay.close()
+
+
+def assert_safe_and_settled(log: McuLog) -> None:
+    """Issue 13's bounds: never past the target by more than 2 %, never above the 8 V asked for, and
+    the move finished: at the target and at rest over the last half second."""
+    i = log.start
+    assert np.max(log.x[i:]) <= TARGET * 1.02, f"the cart passed the target: peak {np.max(log.x[i:])} m"
+    assert np.max(np.abs(log.u)) <= 8.0 + LSB, "the MCU applied more than the limit the bridge asked for"
+    assert abs(log.x[-1] - TARGET) < 0.02 * TARGET, f"the move did not finish: x = {log.x[-1]} m"
+    assert np.ptp(log.x[-500:]) < 0.005 and np.max(np.abs(log.theta[-500:])) < 0.03, "not at rest at the end"
+
+
+def total(report: dict[str, str], *names: str) -> int:
+    """The sum of the bridge's counters `names` (without _total) in one /diagnostics report."""
+    return sum(int(report[f"{n}_total"]) for n in names)
+
+
 @pytest.mark.parametrize("fault", ["replay", "duplicate"])
 def test_faults_through_a_relay_on_real_ptys_never_pass_the_target(start_node: Any, probe: Any, mcu_factory: Any,
                                                                    tmp_path: Path, fault: str) -> None:
@@ -470,16 +662,8 @@ def test_faults_through_a_relay_on_real_ptys_never_pass_the_target(start_node: A
     moved: dict[str, float] = {}
     up, down = ((ReplaySecond(1.5, Sample, moved), ReplaySecond(1.5, Command, moved)) if fault == "replay"
                 else (twice, twice))
-    relay = Relay(mcu.link, tmp_path / "relay", up, down)
-    try:
-        diag = Diagnostics(probe)
-        bridge = start_bridge(start_node, mcu, port=str(tmp_path / "relay"), voltage_min=-8.0, voltage_max=8.0,
-                              auto_rearm=True)
-        ctrl = start_node("ftsm_controller", params_file=FTSM_YAML, params={"enabled": True,
-                                                                            "initial_target": TARGET})
-        run_to_end(probe, mcu, bridge, ctrl)
-    finally:
-        relay.close()
+    with relayed_loop(start_node, probe, mcu, tmp_path, up, down) as (diag, _, _):
+        pass
     log = mcu.log()
     i = log.start
     assert np.max(log.x[i:]) <= TARGET * 1.02, f"the cart passed the target: peak {np.max(log.x[i:])} m"
@@ -500,3 +684,126 @@ def test_faults_through_a_relay_on_real_ptys_never_pass_the_target(start_node: A
         assert int(b["samples_duplicate_total"]) >= 0.95 * int(b["samples_total"]), b
         assert st["cmd_duplicates"] >= 0.99 * st["commands"] > 0, st
     assert b["mcu_restarts_total"] == "0", "old samples are not taken for a restart"
+
+
+def test_reordered_frames_through_a_relay_are_dropped_as_late_not_taken_for_restarts(
+        start_node: Any, probe: Any, mcu_factory: Any, tmp_path: Path) -> None:
+    """20 % of adjacent frames swapped both ways for the first 4.5 s of the move (before the fix: 325
+    false MCU restarts). Each swap delivers a frame after its successor: that frame is dropped as
+    reordered, and its successor counts it as lost."""
+    mcu = mcu_factory()
+    moved: dict[str, float] = {}
+    up, down = Reorder(moved, 0.0, 4.5, seed=11), Reorder(moved, 0.0, 4.5, seed=12)
+    with relayed_loop(start_node, probe, mcu, tmp_path, up, down) as (diag, _, _):
+        pass
+    log = mcu.log()
+    assert_safe_and_settled(log)
+    last = diag.last("/serial_bridge", state="connected")
+    st = mcu.stats()
+    assert up.held_back(Sample) > 100 and down.held_back(Command) > 100, (up.swaps, down.swaps)
+    assert up.broken == down.broken == 0, "the relay got every frame whole"
+    assert total(last, "samples_reordered") == up.held_back(Sample), (up.swaps, last)
+    assert total(last, "frames_lost") == total(last, "sequence_gaps") == up.sent_first(Sample)
+    assert total(last, "samples_duplicate", "samples_replayed", "mcu_restarts", "adc_out_of_range") == 0
+    assert st["cmd_reordered"] == down.held_back(Command), (down.swaps, st)
+    assert st["cmd_duplicates"] == st["cmd_replayed"] == st["restarts"] == 0
+    assert int(last["mcu_cmd_reordered_total"]) > 0, "the MCU's STATUS told the bridge"
+    assert diag.last("/ftsm_controller")["stamp_backwards_total"] == "0"
+
+
+def test_five_percent_corrupted_bytes_through_a_relay_are_all_discarded(start_node: Any, probe: Any,
+                                                                        mcu_factory: Any, tmp_path: Path) -> None:
+    """5 % of the bytes replaced both ways (seeded) for the first 5 s of the move: about two of three
+    SAMPLEs and half the COMMANDs are ruined. Every receiver discards exactly the bytes of the ruined
+    frames and no more: no corrupted frame is taken (CRC-32), no good one lost beside it."""
+    mcu = mcu_factory(run=8.0)
+    moved: dict[str, float] = {}
+    up, down = Corrupt(moved, 0.0, 5.0, seed=21), Corrupt(moved, 0.0, 5.0, seed=22)
+    with relayed_loop(start_node, probe, mcu, tmp_path, up, down) as (diag, _, _):
+        pass
+    log = mcu.log()
+    assert_safe_and_settled(log)
+    last = diag.last("/serial_bridge", state="connected")
+    st, rx = mcu.stats(), mcu.stats()["rx"]
+    assert up.ruined[Sample] > 500 and down.ruined[Command] > 500, (up.ruined, down.ruined)
+    assert total(last, "bytes_discarded") == up.discard, (up.discard, last)
+    assert total(last, "crc_errors") > 0 and total(last, "framing_errors") > 0
+    assert total(last, "frames_lost") > 0 and total(last, "sequence_gaps") > 0
+    assert total(last, "samples_duplicate", "samples_reordered", "samples_replayed", "mcu_restarts",
+                    "adc_out_of_range") == 0, "nothing forged got through"
+    assert rx["bytes_discarded"] == down.discard, (down.discard, rx)
+    assert rx["crc_errors"] > 0 and rx["framing_errors"] > 0
+    assert st["cmd_duplicates"] == st["cmd_reordered"] == st["cmd_replayed"] == 0, "nothing forged got through"
+    assert int(last["mcu_rx_crc_errors_total"]) > 0, "the MCU's STATUS told the bridge"
+
+
+def test_garbage_between_frames_through_a_relay_costs_no_good_frame(start_node: Any, probe: Any,
+                                                                    mcu_factory: Any, tmp_path: Path) -> None:
+    """Before 5 % of the frames, both ways, for the first 4.5 s of the move: a burst of random bytes
+    without a trailing delimiter, or of 0x00 (before protocol v2 the next good frame was always lost).
+    The receivers count exactly the bursts' runs and bytes, and no SAMPLE is missing."""
+    mcu = mcu_factory()
+    moved: dict[str, float] = {}
+    up, down = Garbage(moved, 0.0, 4.5, seed=31), Garbage(moved, 0.0, 4.5, seed=32)
+    with relayed_loop(start_node, probe, mcu, tmp_path, up, down) as (diag, _, _):
+        pass
+    log = mcu.log()
+    assert_safe_and_settled(log)
+    last = diag.last("/serial_bridge", state="connected")
+    rx = mcu.stats()["rx"]
+    assert min(up.bursts["random"], up.bursts["zeros"], down.bursts["random"], down.bursts["zeros"]) >= 20, \
+        (up.bursts, down.bursts)
+    assert up.broken == down.broken == 0, "the relay got every frame whole"
+    assert total(last, "bytes_discarded") == up.discard, (up.discard, last)
+    assert total(last, "crc_errors", "framing_errors", "oversize") == up.bad_runs, (up.bad_runs, last)
+    assert total(last, "frames_lost", "sequence_gaps") == 0, "every SAMPLE after a burst arrived"
+    assert total(last, "samples_duplicate", "samples_reordered", "samples_replayed", "mcu_restarts") == 0
+    assert rx["bytes_discarded"] == down.discard and rx["frames_ok"] > 0, (down.discard, rx)
+    assert rx["crc_errors"] + rx["framing_errors"] + rx["oversize"] == down.bad_runs, (down.bad_runs, rx)
+
+
+@pytest.mark.timeout(150)
+@pytest.mark.parametrize("auto_rearm", [False, True])
+def test_a_blackout_through_a_relay_latches_until_rearm(start_node: Any, probe: Any, mcu_factory: Any,
+                                                        tmp_path: Path, auto_rearm: bool) -> None:
+    """The relay drops everything both ways for 3 s from 1 s into the move (before the fix the move
+    resumed by itself at full voltage). The MCU's watchdog stops the motor; the bridge latches; with
+    auto_rearm false the crane stays at 0 V until the test calls ~/rearm, then the move completes."""
+    mcu = mcu_factory(run=18.0 if not auto_rearm else 12.0)
+    moved: dict[str, float] = {}
+    up, down = Blackout(moved, 1.0, 3.0), Blackout(moved, 1.0, 3.0)
+    latched = 200  # 0 V COMMANDs the bridge sends after the link came back before the test re-arms it
+    with relayed_loop(start_node, probe, mcu, tmp_path, up, down, auto_rearm=auto_rearm) as (diag, bridge, _):
+        if not auto_rearm:
+            probe.spin_until(lambda: any(d["state"] == "connected" and d["latched"] == "true" and
+                                         int(d["trips_total"]) >= 1 and int(d["commands_latched_total"]) >= latched
+                                         for d in diag.of("/serial_bridge")),
+                             60, "the bridge, connected again after the blackout and latched",
+                             lambda: bridge.output[-2000:])
+            resp = probe.call(Trigger, "/serial_bridge/rearm", Trigger.Request())
+            assert resp.success, resp.message
+    log = mcu.log()
+    assert_safe_and_settled(log)
+    assert up.dropped_bytes > 0 and down.dropped_bytes > 0 and up.broken == down.broken == 0
+    got = np.nonzero(np.diff(log.commands) > 0)[0] + 1  # rows at which a new COMMAND arrived
+    k = int(np.argmax(np.diff(log.t[got])))
+    last_cmd, back = int(got[k]), int(got[k + 1])  # the last COMMAND before the blackout, the first after
+    assert log.t[back] - log.t[last_cmd] > 1.0 and log.t[last_cmd] > log.t[log.start], "silent mid-move"
+    trip = last_cmd + int(np.argmax(log.flags[last_cmd:] & TRIPPED))
+    assert log.flags[trip] & TRIPPED and log.t[trip] - log.t[last_cmd] <= 0.051, "the MCU watchdog stopped the motor"
+    assert np.all(log.u[trip:back] == 0.0)
+    after = np.arange(back, len(log.t))
+    resumed = after[log.mode[after] == WatchdogMode.ENABLED]
+    assert len(resumed), "the move resumed"
+    held = slice(back, int(resumed[0]))
+    assert np.all(log.u[held] == 0.0), "no voltage between the link's return and the re-arm"
+    st = mcu.stats()
+    assert st["watchdog_trips"] >= 1 and st["restarts"] == 0
+    b = diag.last("/serial_bridge", state="connected", latched="false")
+    assert int(b["trips_total"]) >= 1 and int(b["rearms_total"]) >= 1 and int(b["mcu_watchdog_trips_total"]) >= 1
+    assert any(d["state"] != "connected" for d in diag.of("/serial_bridge")), "the silence was reported"
+    if auto_rearm:
+        assert b["commands_latched_total"] == "0" and b["rearms_total"] == b["trips_total"], b
+    else:
+        assert log.commands[int(resumed[0])] - log.commands[back] >= latched, "0 V COMMANDs came until re-armed"
+        assert int(b["commands_latched_total"]) >= latched

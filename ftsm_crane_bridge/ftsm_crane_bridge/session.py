@@ -747,7 +747,9 @@ class SerialSession:
                 return self._hello(now)
         elif state is LinkState.CONNECTED:
             if now - self._t_last_sample > cfg.sample_timeout * _NS:
-                self._trip(now)
+                # Judged at the moment the timeout fell due, not when this poll ran: a bridge thread
+                # stalled past it (a loaded machine) must not let a move resume unlatched.
+                self._trip(self._t_last_sample + round(cfg.sample_timeout * _NS))
                 self._commanding = False
                 self._start_handshake(now, f"no SAMPLE for sample_timeout={cfg.sample_timeout} s; handshake again")
                 return self._hello(now)

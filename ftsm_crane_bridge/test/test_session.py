@@ -266,13 +266,24 @@ def test_silence_hands_over_to_a_new_handshake_latched_and_auto_rearm_resumes() 
         assert s.command(1.0, 261 * MS)[0] is (CommandResult.SENT if auto else CommandResult.LATCHED)
 
 
+def test_silence_noticed_late_by_a_stalled_poll_still_latches_the_move() -> None:
+    """The loss is judged when sample_timeout fell due, not when a poll (a bridge thread stalled on a
+    loaded machine) got round to it: found by the relay blackout on real ptys (test_hardware_path)."""
+    s, mcu = connected(sample_timeout=0.25, command_timeout=0.04)
+    s.receive(mcu.frame(sample(1)), 2 * MS)
+    s.command(1.0, 3 * MS)  # a move under way
+    s.poll(2 * MS + 400 * MS)  # first poll 0.4 s later: past sample_timeout + command_timeout after the command
+    assert s.state is LinkState.HANDSHAKE and s.latched and s.counters.trips == 1
+
+
 def test_a_link_loss_while_idle_latches_nothing() -> None:
     s, mcu = connected(sample_timeout=0.25, command_timeout=0.04)
     s.command(1.0, 2 * MS)
     s.receive(mcu.frame(sample(1)), 3 * MS)
-    s.poll(2 * MS + 300 * MS)  # the move ended long before (> sample_timeout + command_timeout)
-    s.receive(mcu.frame(sample(2)), 300 * MS)
-    s.poll(600 * MS)  # no SAMPLE for 0.3 s: handshake again, but no move was under way
+    s.receive(mcu.frame(sample(2)), 200 * MS)  # samples go on while the move ends
+    s.poll(201 * MS)  # no voltage since 2 ms: 0 V once
+    s.receive(mcu.frame(sample(3)), 300 * MS)
+    s.poll(600 * MS)  # no SAMPLE for 0.3 s: handshake again, but the move had ended long before
     assert s.state is LinkState.HANDSHAKE and not s.latched and s.counters.trips == 0
     s.closed(700 * MS, "port lost")
     assert not s.latched and s.counters.link_losses == 1
