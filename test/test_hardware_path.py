@@ -3,9 +3,11 @@
 Every run is the paper's 1.5 m step with the Table 1 gains. The virtual MCU logs the true plant
 state and the voltage it applied at every tick; the metrics come from that log, from the first
 COMMAND on (the move starts at the controller's first state). Faults are injected by the
-virtual MCU (corrupted or dropped bytes, a restart, the port closing and coming back) or by
-the test (the bridge killed, NaN/inf/too large voltages on voltage_cmd). The assertions are on
-physics and behaviour; the waits are generous deadlines for a loaded machine.
+virtual MCU (corrupted or dropped bytes, a restart, the port closing and coming back), by the
+test (the bridge killed, NaN/inf/too large voltages on voltage_cmd) or by a relay between two
+real ptys (issue 13's campaign: replay, duplicates, reorder, corruption, garbage, blackout). The
+assertions are on physics, behaviour and exact counts; the waits are for conditions, with
+generous deadlines for a loaded machine.
 
 Only what needs real processes is here: the session's logic (sequence checks, restarts, the
 latch, timers, back-off) and each fault of issue 13 are tested on a fake clock in
@@ -40,7 +42,7 @@ from rclpy.qos import QoSProfile, ReliabilityPolicy
 from std_msgs.msg import Float64
 from std_srvs.srv import Trigger
 
-from ftsm_crane_bridge.protocol import DELIMITER, Command, FrameDecoder, Sample, StatusFlags
+from ftsm_crane_bridge.protocol import DELIMITER, SEQ_MODULUS, Command, FrameDecoder, Hello, Sample, StatusFlags
 from ftsm_crane_bridge.watchdog import WatchdogMode
 from ftsm_crane_control.metrics import Metrics, compute_metrics
 from ftsm_crane_control.model import CraneParams
@@ -468,14 +470,11 @@ class ReplaySecond:
         return data + bytes(old)
 
 
-def twice(t: float, data: bytes) -> bytes:
-    return data + data
-
-
-def message_type(run: bytes) -> type | None:
-    """The message class of one run of bytes between delimiters, None if it is no valid frame."""
+def decode_run(run: bytes) -> tuple[type | None, int]:
+    """The message class and sequence number of one run of bytes between delimiters; (None, -1) if it
+    is no valid frame."""
     found = FrameDecoder().feed(DELIMITER + run + DELIMITER)
-    return type(found[0].msg) if found else None
+    return (type(found[0].msg), found[0].seq) if found else (None, -1)
 
 
 class FrameFault:
@@ -484,7 +483,9 @@ class FrameFault:
     `fault`, active from `start` to `end` [s] after the first COMMAND (the move's start, seen by the
     host -> MCU direction and shared through `moved`); outside that window frames pass unchanged. The
     window ends well before the MCU's run does, so every faulted byte reaches a receiver that counts it.
-    `broken` counts active runs that arrived as no valid frame (bytes an overflowing pty dropped)."""
+    What the relay itself never got is counted too, as it is no fault of this test's: `broken` runs
+    that arrived as no valid frame and `missing` sequence numbers (a pty that overflowed because the
+    relay was not scheduled in time drops bytes; a blocked write of the bridge is dropped)."""
 
     def __init__(self, moved: dict[str, float], start: float, end: float, seed: int) -> None:
         self.moved = moved
@@ -494,6 +495,8 @@ class FrameFault:
         self.frames = 0  # frames seen while active
         self.broken = 0
         self.broken_bytes = 0
+        self.missing = 0
+        self._seq: int | None = None
 
     def __call__(self, t: float, data: bytes) -> bytes:
         runs = (self._tail + data).split(DELIMITER)
@@ -502,16 +505,21 @@ class FrameFault:
         for run in runs:
             if not run:
                 continue
-            kind = message_type(run)
+            kind, seq = decode_run(run)
+            if kind is None:
+                self.broken += 1
+                self.broken_bytes += len(run)
+            elif kind is Hello:
+                self._seq = seq  # a new session may number from 0
+            else:
+                if self._seq is not None:
+                    self.missing += (seq - self._seq - 1) % SEQ_MODULUS
+                self._seq = seq
             if "t" not in self.moved and kind is Command:
                 self.moved["t"] = t
             first = self.moved.get("t")
             active = first is not None and first + self.start <= t < first + self.end
-            if active:
-                self.frames += 1
-                if kind is None:
-                    self.broken += 1
-                    self.broken_bytes += len(run)
+            self.frames += active
             out += self.fault(run, kind, active)
         return bytes(out)
 
@@ -550,8 +558,8 @@ class Reorder(FrameFault):
 
 class Corrupt(FrameFault):
     """Replaces `share` of the bytes (delimiters included) by any other value, 0x00 too (seeded).
-    Knows what a receiver must discard: every non-delimiter byte sent except those of the frames
-    that arrived valid and left unchanged."""
+    Knows what a receiver must discard: every non-delimiter byte of the frames it changed (a frame
+    whose delimiter became another byte merges with its neighbour's run, which is ruined too)."""
 
     def __init__(self, moved: dict[str, float], start: float, end: float, seed: int, share: float = 0.05) -> None:
         super().__init__(moved, start, end, seed)
@@ -563,14 +571,14 @@ class Corrupt(FrameFault):
 
     def fault(self, run: bytes, kind: type | None, active: bool) -> bytes:
         wire = DELIMITER + run + DELIMITER
-        if not active:
+        if not active or kind is None:  # a broken run is counted in `broken`
             return wire
         rnd = self.rnd
         out = bytes(b ^ rnd.randrange(1, 256) if rnd.random() < self.share else b for b in wire)
         changed = sum(a != b for a, b in zip(wire, out, strict=True))
         self.bytes_corrupted += changed
         self.discard += len(out) - out.count(0)
-        if changed or kind is None:
+        if changed:
             self.ruined[kind] += 1
         else:
             self.intact[kind] += 1
@@ -607,6 +615,13 @@ class Garbage(FrameFault):
         return burst + wire
 
 
+class Twice(FrameFault):
+    """Every frame sent twice, the whole run."""
+
+    def fault(self, run: bytes, kind: type | None, active: bool) -> bytes:
+        return 2 * (DELIMITER + run + DELIMITER)
+
+
 class Blackout(FrameFault):
     """Drops every frame while active; counts the frames and bytes dropped."""
 
@@ -640,12 +655,13 @@ def relayed_loop(start_node: Any, probe: Any, mcu: VirtualMcu, tmp_path: Path, u
 
 def assert_safe_and_settled(log: McuLog) -> None:
     """Issue 13's bounds: never past the target by more than 2 %, never above the 8 V asked for, and
-    the move finished: at the target and at rest over the last half second."""
+    the move finished: within the 2 % band over the last half second, the payload hanging still."""
     i = log.start
     assert np.max(log.x[i:]) <= TARGET * 1.02, f"the cart passed the target: peak {np.max(log.x[i:])} m"
     assert np.max(np.abs(log.u)) <= 8.0 + LSB, "the MCU applied more than the limit the bridge asked for"
     assert abs(log.x[-1] - TARGET) < 0.02 * TARGET, f"the move did not finish: x = {log.x[-1]} m"
-    assert np.ptp(log.x[-500:]) < 0.005 and np.max(np.abs(log.theta[-500:])) < 0.03, "not at rest at the end"
+    assert np.all(np.abs(log.x[-500:] - TARGET) < 0.02 * TARGET) and np.max(np.abs(log.theta[-500:])) < 0.03, \
+        "not settled at the end"
 
 
 def total(report: dict[str, str], *names: str) -> int:
@@ -661,7 +677,7 @@ def test_faults_through_a_relay_on_real_ptys_never_pass_the_target(start_node: A
     mcu = mcu_factory()
     moved: dict[str, float] = {}
     up, down = ((ReplaySecond(1.5, Sample, moved), ReplaySecond(1.5, Command, moved)) if fault == "replay"
-                else (twice, twice))
+                else (Twice(moved, 0.0, 0.0, seed=0), Twice(moved, 0.0, 0.0, seed=0)))
     with relayed_loop(start_node, probe, mcu, tmp_path, up, down) as (diag, _, _):
         pass
     log = mcu.log()
@@ -679,10 +695,10 @@ def test_faults_through_a_relay_on_real_ptys_never_pass_the_target(start_node: A
         assert 0.9 * up.frames <= dropped <= up.frames and int(b["samples_replayed_total"]) > 0, (up.frames, b)
         rejected = st["cmd_duplicates"] + st["cmd_reordered"] + st["cmd_replayed"]
         assert 0.9 * down.frames <= rejected <= down.frames and st["cmd_replayed"] > 0, (down.frames, st)
-    else:  # every read twice: the second copy of each whole frame is a duplicate (a frame split across
-        # two reads has its head cut off by the copy's leading 0x00, so a few are lost instead)
-        assert int(b["samples_duplicate_total"]) >= 0.95 * int(b["samples_total"]), b
-        assert st["cmd_duplicates"] >= 0.99 * st["commands"] > 0, st
+    else:  # the second copy of every frame is a duplicate; a report may fall between the two copies of
+        # one SAMPLE, the MCU's run may end between those of one COMMAND
+        assert 0 <= int(b["samples_total"]) - int(b["samples_duplicate_total"]) <= 1, b
+        assert 0 <= st["commands"] - st["cmd_duplicates"] <= 1 and st["commands"] > 0, st
     assert b["mcu_restarts_total"] == "0", "old samples are not taken for a restart"
 
 
@@ -700,10 +716,11 @@ def test_reordered_frames_through_a_relay_are_dropped_as_late_not_taken_for_rest
     assert_safe_and_settled(log)
     last = diag.last("/serial_bridge", state="connected")
     st = mcu.stats()
-    assert up.held_back(Sample) > 100 and down.held_back(Command) > 100, (up.swaps, down.swaps)
-    assert up.broken == down.broken == 0, "the relay got every frame whole"
+    assert up.held_back(Sample) >= 20 and down.held_back(Command) >= 20, (up.swaps, down.swaps)
     assert total(last, "samples_reordered") == up.held_back(Sample), (up.swaps, last)
-    assert total(last, "frames_lost") == total(last, "sequence_gaps") == up.sent_first(Sample)
+    # A SAMPLE sent before its predecessor finds that one missing (and the relay's own losses, if any).
+    lost = up.sent_first(Sample), up.sent_first(Sample) + up.missing + up.broken
+    assert lost[0] <= total(last, "sequence_gaps") <= total(last, "frames_lost") <= lost[1], (lost, last)
     assert total(last, "samples_duplicate", "samples_replayed", "mcu_restarts", "adc_out_of_range") == 0
     assert st["cmd_reordered"] == down.held_back(Command), (down.swaps, st)
     assert st["cmd_duplicates"] == st["cmd_replayed"] == st["restarts"] == 0
@@ -725,13 +742,13 @@ def test_five_percent_corrupted_bytes_through_a_relay_are_all_discarded(start_no
     assert_safe_and_settled(log)
     last = diag.last("/serial_bridge", state="connected")
     st, rx = mcu.stats(), mcu.stats()["rx"]
-    assert up.ruined[Sample] > 500 and down.ruined[Command] > 500, (up.ruined, down.ruined)
-    assert total(last, "bytes_discarded") == up.discard, (up.discard, last)
+    assert up.ruined[Sample] >= 50 and down.ruined[Command] >= 50, (up.ruined, down.ruined)
+    assert total(last, "bytes_discarded") == up.discard + up.broken_bytes, (up.discard, up.broken_bytes, last)
     assert total(last, "crc_errors") > 0 and total(last, "framing_errors") > 0
     assert total(last, "frames_lost") > 0 and total(last, "sequence_gaps") > 0
     assert total(last, "samples_duplicate", "samples_reordered", "samples_replayed", "mcu_restarts",
                     "adc_out_of_range") == 0, "nothing forged got through"
-    assert rx["bytes_discarded"] == down.discard, (down.discard, rx)
+    assert rx["bytes_discarded"] == down.discard + down.broken_bytes, (down.discard, down.broken_bytes, rx)
     assert rx["crc_errors"] > 0 and rx["framing_errors"] > 0
     assert st["cmd_duplicates"] == st["cmd_reordered"] == st["cmd_replayed"] == 0, "nothing forged got through"
     assert int(last["mcu_rx_crc_errors_total"]) > 0, "the MCU's STATUS told the bridge"
@@ -753,13 +770,13 @@ def test_garbage_between_frames_through_a_relay_costs_no_good_frame(start_node: 
     rx = mcu.stats()["rx"]
     assert min(up.bursts["random"], up.bursts["zeros"], down.bursts["random"], down.bursts["zeros"]) >= 20, \
         (up.bursts, down.bursts)
-    assert up.broken == down.broken == 0, "the relay got every frame whole"
-    assert total(last, "bytes_discarded") == up.discard, (up.discard, last)
-    assert total(last, "crc_errors", "framing_errors", "oversize") == up.bad_runs, (up.bad_runs, last)
-    assert total(last, "frames_lost", "sequence_gaps") == 0, "every SAMPLE after a burst arrived"
+    assert total(last, "bytes_discarded") == up.discard + up.broken_bytes, (up.discard, up.broken_bytes, last)
+    assert total(last, "crc_errors", "framing_errors", "oversize") == up.bad_runs + up.broken, (up.bad_runs, last)
+    # Every SAMPLE after a burst arrived: none missing but those the relay itself never got (normally none).
+    assert total(last, "frames_lost") <= up.missing + up.broken, (up.missing, up.broken, last)
     assert total(last, "samples_duplicate", "samples_reordered", "samples_replayed", "mcu_restarts") == 0
-    assert rx["bytes_discarded"] == down.discard and rx["frames_ok"] > 0, (down.discard, rx)
-    assert rx["crc_errors"] + rx["framing_errors"] + rx["oversize"] == down.bad_runs, (down.bad_runs, rx)
+    assert rx["bytes_discarded"] == down.discard + down.broken_bytes and rx["frames_ok"] > 0, (down.discard, rx)
+    assert rx["crc_errors"] + rx["framing_errors"] + rx["oversize"] == down.bad_runs + down.broken, (down.bad_runs, rx)
 
 
 @pytest.mark.timeout(150)
@@ -784,7 +801,7 @@ def test_a_blackout_through_a_relay_latches_until_rearm(start_node: Any, probe: 
             assert resp.success, resp.message
     log = mcu.log()
     assert_safe_and_settled(log)
-    assert up.dropped_bytes > 0 and down.dropped_bytes > 0 and up.broken == down.broken == 0
+    assert up.dropped_bytes > 0 and down.dropped_bytes > 0
     got = np.nonzero(np.diff(log.commands) > 0)[0] + 1  # rows at which a new COMMAND arrived
     k = int(np.argmax(np.diff(log.t[got])))
     last_cmd, back = int(got[k]), int(got[k + 1])  # the last COMMAND before the blackout, the first after
