@@ -177,7 +177,9 @@ def test_bad_commands_are_applied_safely_and_reported(start_node: Any, probe: An
 def test_realtime_runs_its_duration_and_pauses(start_node: Any, probe: Any) -> None:
     drv = Driver(probe)
     duration = 1.5
-    sim = start_node("crane_sim", params_file=SIM_YAML, params={"duration": duration, "qos_depth": 100})
+    # A history deeper than the run's 1500 samples: a reliable writer then never overwrites one that a
+    # probe stalled by a loaded machine has not taken yet, so the count below does not depend on scheduling.
+    sim = start_node("crane_sim", params_file=SIM_YAML, params={"duration": duration, "qos_depth": 2000})
     probe.spin_until(lambda: len(drv.states) >= 0.2 * duration / PERIOD, 15.0, "samples", sim.describe)
     t_paused = _pause(probe, drv, sim.describe)
     n_paused = len(drv.states)
