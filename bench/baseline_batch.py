@@ -2,7 +2,7 @@
 
 Many closed-loop runs at once: numpy over a population of scenarios (members), in lockstep.
 
-Each member is a `Scenario` and its trajectory is the one `ftsm_crane_sim.simulator.simulate`
+Each member is a `Scenario` and its trajectory is the one `ftsm_crane_sim.core.simulator.simulate`
 gives for it: same model, control law (guards included), zero-order hold, RK4 substeps, input
 chain (DAC, saturation, deadband), LuGre friction, disturbance pulses, potentiometers and velocity
 estimate. One control period costs one pass of array operations for the whole population.
@@ -27,11 +27,11 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
-from ftsm_crane_control.estimation import VelocitySource
-from ftsm_crane_control.law import Guard, Law, Switching
-from ftsm_crane_control.metrics import Metrics, compute_metrics
-from ftsm_crane_control.reference import ReferenceKind
-from ftsm_crane_sim.simulator import CSV_COLUMNS, Scenario, SimResult  # noqa: F401
+from ftsm_crane_control.core.estimation import VelocitySource
+from ftsm_crane_control.core.law import Guard, Law, Switching
+from ftsm_crane_control.core.metrics import Metrics, compute_metrics
+from ftsm_crane_control.core.reference import ReferenceKind
+from ftsm_crane_sim.core.simulator import CSV_COLUMNS, Scenario, SimResult  # noqa: F401
 
 __all__ = ["BatchSummary", "BatchResult", "simulate_batch", "SHARED_FIELDS"]
 
@@ -84,7 +84,7 @@ class _Members:
         self.k1l = _col([x.k1 * mm.l for x, mm in zip(g, m, strict=True)])
         self.den_min = _col([c.singularity_margin * k1l for c, k1l in zip(cfg, self.k1l.tolist(), strict=True)])
         self.u_max = _col([c.u_max for c in cfg])
-        # the controller's model (ftsm_crane_control.model.terms_function)
+        # the controller's model (ftsm_crane_control.core.model.terms_function)
         self.m_mp = _col([p.mp for p in m])
         self.m_mc = _col([p.mc for p in m])
         self.m_l = _col([p.l for p in m])
@@ -149,7 +149,7 @@ class _Members:
 
 @dataclass(frozen=True)
 class BatchSummary:
-    """Figures per member (arrays of length N), with `ftsm_crane_control.metrics` definitions.
+    """Figures per member (arrays of length N), with `ftsm_crane_control.core.metrics` definitions.
 
     From the recorded signals when the batch records them, else accumulated while running
     (trapezoidal rule on the same grid, so equal up to rounding).
@@ -210,7 +210,7 @@ def _check_shared(scs: Sequence[Scenario]) -> None:
 
 
 class _Reference:
-    """The scalar references (ftsm_crane_control.reference) over all members at once; t0 = 0."""
+    """The scalar references (ftsm_crane_control.core.reference) over all members at once; t0 = 0."""
 
     def __init__(self, sc: Scenario, start: F64, target: F64) -> None:
         self.kind = sc.reference

@@ -14,12 +14,12 @@ from typing import NamedTuple
 
 import numpy as np
 
-from ftsm_crane_control.estimation import VelocitySource
-from ftsm_crane_control.law import ControllerConfig, Guard, Law, Switching
-from ftsm_crane_control.model import CraneParams
-from ftsm_crane_control.reference import ReferenceKind
-from ftsm_crane_sim.plant import PlantOptions, PlantState
-from ftsm_crane_sim.simulator import CSV_COLUMNS, Scenario
+from ftsm_crane_control.core.estimation import VelocitySource
+from ftsm_crane_control.core.law import ControllerConfig, Guard, Law, Switching
+from ftsm_crane_control.core.model import CraneParams
+from ftsm_crane_control.core.reference import ReferenceKind
+from ftsm_crane_sim.core.plant import PlantOptions, PlantState
+from ftsm_crane_sim.core.simulator import CSV_COLUMNS, Scenario
 
 
 def terms_function(p: CraneParams) -> Callable[[float, float, float], tuple[float, float, float, float]]:

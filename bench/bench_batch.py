@@ -21,12 +21,12 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 import baseline_batch  # noqa: E402
 
-from ftsm_crane_control.law import ControllerConfig  # noqa: E402
-from ftsm_crane_control.model import CraneParams  # noqa: E402
-from ftsm_crane_sim.batch import simulate_batch  # noqa: E402
-from ftsm_crane_sim.kernel import warm_up  # noqa: E402
-from ftsm_crane_sim.plant import PlantOptions  # noqa: E402
-from ftsm_crane_sim.simulator import Scenario, simulate  # noqa: E402
+from ftsm_crane_control.core.law import ControllerConfig  # noqa: E402
+from ftsm_crane_control.core.model import CraneParams  # noqa: E402
+from ftsm_crane_sim.core.batch import simulate_batch  # noqa: E402
+from ftsm_crane_sim.core.kernel import warm_up  # noqa: E402
+from ftsm_crane_sim.core.plant import PlantOptions  # noqa: E402
+from ftsm_crane_sim.core.simulator import Scenario, simulate  # noqa: E402
 
 MEMBERS = 300
 DURATION = 10.0

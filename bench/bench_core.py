@@ -19,11 +19,11 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 import baseline_simulator as baseline  # noqa: E402
 
-from ftsm_crane_control.law import ControllerConfig, SlidingModeController  # noqa: E402
-from ftsm_crane_control.loop import ControlLoop, LoopConfig  # noqa: E402
-from ftsm_crane_control.reference import ReferenceKind  # noqa: E402
-from ftsm_crane_sim.kernel import warm_up  # noqa: E402
-from ftsm_crane_sim.simulator import Scenario, simulate  # noqa: E402
+from ftsm_crane_control.core.law import ControllerConfig, SlidingModeController  # noqa: E402
+from ftsm_crane_control.core.loop import ControlLoop, LoopConfig  # noqa: E402
+from ftsm_crane_control.core.reference import ReferenceKind  # noqa: E402
+from ftsm_crane_sim.core.kernel import warm_up  # noqa: E402
+from ftsm_crane_sim.core.simulator import Scenario, simulate  # noqa: E402
 
 DURATION = 10.0
 DT = 1e-3

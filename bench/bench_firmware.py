@@ -14,12 +14,12 @@ import timeit
 from collections.abc import Callable
 from pathlib import Path
 
-from ftsm_crane_bridge import firmware
-from ftsm_crane_bridge.firmware import FirmwareLaw, FirmwareLawSettings
-from ftsm_crane_control.law import ControllerConfig, SlidingModeController
-from ftsm_crane_control.reference import ReferenceKind
-from ftsm_crane_sim.plant import Plant
-from ftsm_crane_sim.simulator import Scenario, simulate
+from ftsm_crane_bridge.core import firmware
+from ftsm_crane_bridge.core.firmware import FirmwareLaw, FirmwareLawSettings
+from ftsm_crane_control.core.law import ControllerConfig, SlidingModeController
+from ftsm_crane_control.core.reference import ReferenceKind
+from ftsm_crane_sim.core.plant import Plant
+from ftsm_crane_sim.core.simulator import Scenario, simulate
 
 N = 20000
 # A native timing loop: ftsm_law_step with estimated velocities on a moving trapezoid reference.

@@ -28,7 +28,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from ftsm_crane_bridge.protocol import Command, FrameDecoder, Sample, StatusFlags, encode
+from ftsm_crane_bridge.core.protocol import Command, FrameDecoder, Sample, StatusFlags, encode
 
 FRAMES = 10_000_000
 SHARE = 0.05

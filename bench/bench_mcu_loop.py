@@ -30,11 +30,11 @@ import time
 from pathlib import Path
 from typing import Any
 
-from ftsm_crane_bridge.bridge_core import BridgeSettings, SampleConverter, mcu_configuration
-from ftsm_crane_bridge.link import ReceivedSample, SerialLink
-from ftsm_crane_bridge.mcu_control import ConfigState, McuSupervisor
-from ftsm_crane_bridge.protocol import McuState, RefKind
-from ftsm_crane_control.law import ControllerConfig, SlidingModeController
+from ftsm_crane_bridge.core.bridge_core import BridgeSettings, SampleConverter, mcu_configuration
+from ftsm_crane_bridge.core.mcu_control import ConfigState, McuSupervisor
+from ftsm_crane_bridge.core.protocol import McuState, RefKind
+from ftsm_crane_bridge.nodes.link import ReceivedSample, SerialLink
+from ftsm_crane_control.core.law import ControllerConfig, SlidingModeController
 
 RUN_S = float(os.environ.get("BENCH_MCU_RUN_S", "8"))
 TARGET = 1.5  # [m]

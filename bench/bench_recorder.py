@@ -28,8 +28,8 @@ def reader(kind: str, bag: str, expect: int) -> None:
     from rclpy.qos import QoSProfile
     from sensor_msgs.msg import JointState
 
-    from ftsm_crane_sim.bag import BagWriter
-    from ftsm_crane_sim.recorder_node import RecorderNode
+    from ftsm_crane_control.nodes.recorder_node import RecorderNode
+    from ftsm_crane_control.tools.bag_writer import BagWriter
 
     rclpy.init(args=["reader", "--ros-args", "-p", f"bag:={bag}", "-p", "topics:=[joint_states]"])
     if kind == "drain":

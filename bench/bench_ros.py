@@ -11,7 +11,7 @@ Not a test: prints figures measured now on this machine, with the load average b
    of ticks with a command newer than the previous tick, its late ticks, samples in the bag, CPU.
 4. Baselines, this run: a bare rclpy ping-pong between two processes (Float64 bounced, no work),
    once with `SingleThreadedExecutor.spin_once` on both ends and once with the loop's reused wait
-   set and direct take (ftsm_crane_control.hot_path). The loop cannot beat the second.
+   set and direct take (ftsm_crane_control.nodes.hot_path). The loop cannot beat the second.
 Usage: bench_ros.py [--duration S] [--periods 0.005,0.002,0.001] [--lockstep-duration S] [--rt-priority N]
 """
 
@@ -33,7 +33,7 @@ from rclpy.context import Context
 from rclpy.executors import SingleThreadedExecutor
 from std_msgs.msg import Float64
 
-from ftsm_crane_control.interface import CONTROL_PERIOD
+from ftsm_crane_control.core.interface import CONTROL_PERIOD
 
 REALTIME_S = 60.0
 PERIODS = (0.005, 0.002, 0.001)  # [s], slowest first (at 10 ms the paper's step moves by > 1 %)
@@ -61,8 +61,8 @@ def demo(mode: str, period: float, duration: float, out: Path, rt_priority: int 
 
 def hardware(period: float, duration: float, tmp: Path, rt_priority: int = 0) -> dict[str, Any]:
     """virtual_mcu + serial_bridge + ftsm_controller + crane_recorder at `period` for `duration` s."""
-    from ftsm_crane_sim.bag import read_trace
-    from ftsm_crane_sim.cmd_demo import CpuMeter, NodeProcess
+    from ftsm_crane_control.tools.bag_writer import read_trace
+    from ftsm_crane_sim.tools.cmd_demo import CpuMeter, NodeProcess
 
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     tmp.mkdir(parents=True, exist_ok=True)
@@ -108,7 +108,7 @@ def hardware(period: float, duration: float, tmp: Path, rt_priority: int = 0) ->
 
 
 def _ctrl_yaml() -> Path:
-    from ftsm_crane_control.resources import config_path
+    from ftsm_crane_control.core.resources import config_path
 
     return config_path("ftsm_crane_control", "ftsm.yaml")
 
@@ -137,7 +137,7 @@ def echo(style: str) -> int:
 
 
 def _lean_echo(node: Any, pub: Any) -> None:
-    from ftsm_crane_control.hot_path import HOT_PATH, LoopStopped, Waiter
+    from ftsm_crane_control.nodes.hot_path import HOT_PATH, LoopStopped, Waiter
 
     sub = node.create_subscription(Float64, "ping", lambda m: None, 1, callback_group=HOT_PATH)
     waiter = Waiter(node.context, [sub])
@@ -152,7 +152,7 @@ def _lean_echo(node: Any, pub: Any) -> None:
 
 def ping_pong(style: str) -> float:
     """Round trips per second between this process and an echo child, both in `style`."""
-    from ftsm_crane_control.hot_path import HOT_PATH, Waiter
+    from ftsm_crane_control.nodes.hot_path import HOT_PATH, Waiter
 
     child = subprocess.Popen([sys.executable, __file__, "--echo", style])
     context = Context()

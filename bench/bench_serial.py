@@ -48,8 +48,8 @@ from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64
 
-from ftsm_crane_bridge.protocol import PROTOCOL_VERSION, Command, FrameDecoder, Hello, Sample, StatusFlags, encode
-from ftsm_crane_control.resources import config_path
+from ftsm_crane_bridge.core.protocol import PROTOCOL_VERSION, Command, FrameDecoder, Hello, Sample, StatusFlags, encode
+from ftsm_crane_control.core.resources import config_path
 
 BRIDGE_S = 30.0
 RATES = (2000, 4000, 8000, 16000)  # [SAMPLE/s]

@@ -14,9 +14,9 @@ import sys
 import tempfile
 
 NODES = {
-    "ftsm_controller": "from ftsm_crane_control.loop import warm_up; warm_up()",
-    "crane_sim, virtual_mcu": "from ftsm_crane_sim.kernel import warm_up; warm_up()",
-    "simulate_batch (tuning, results)": "from ftsm_crane_sim.kernel import warm_up; warm_up(batch=True)",
+    "ftsm_controller": "from ftsm_crane_control.core.loop import warm_up; warm_up()",
+    "crane_sim, virtual_mcu": "from ftsm_crane_sim.core.kernel import warm_up; warm_up()",
+    "simulate_batch (tuning, results)": "from ftsm_crane_sim.core.kernel import warm_up; warm_up(batch=True)",
 }
 PROBE = "import json, time; t = time.perf_counter(); {code}; print(json.dumps(time.perf_counter() - t))"
 

@@ -29,8 +29,8 @@ setup(
     license='Apache-2.0',
     entry_points={
         'console_scripts': [
-            'serial_bridge = ftsm_crane_bridge.bridge_node:main',
-            'virtual_mcu = ftsm_crane_bridge.virtual_mcu:main',
+            'serial_bridge = ftsm_crane_bridge.nodes.bridge_node:main',
+            'virtual_mcu = ftsm_crane_sim.nodes.virtual_mcu:main',
         ],
     },
 )

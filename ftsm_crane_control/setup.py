@@ -25,7 +25,7 @@ setup(
     license='Apache-2.0',
     entry_points={
         'console_scripts': [
-            'ftsm_controller = ftsm_crane_control.controller_node:main',
+            'ftsm_controller = ftsm_crane_control.nodes.controller_node:main',
         ],
     },
 )

@@ -28,9 +28,9 @@ setup(
     license='Apache-2.0',
     entry_points={
         'console_scripts': [
-            'ftsm-crane = ftsm_crane_sim.cli:main',
-            'crane_sim = ftsm_crane_sim.sim_node:main',
-            'crane_recorder = ftsm_crane_sim.recorder_node:main',
+            'ftsm-crane = ftsm_crane_sim.tools.cli:main',
+            'crane_sim = ftsm_crane_sim.nodes.sim_node:main',
+            'crane_recorder = ftsm_crane_control.nodes.recorder_node:main',
         ],
     },
 )

@@ -21,10 +21,10 @@ from rclpy.qos import QoSProfile
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64, Float64MultiArray, MultiArrayDimension, MultiArrayLayout
 
-from ftsm_crane_control.interface import CONTROLLER_STATE_LABEL
-from ftsm_crane_control.metrics import compute_metrics
-from ftsm_crane_sim.cli import main as cli
-from ftsm_crane_sim.simulator import CSV_COLUMNS, Scenario, SimResult, simulate
+from ftsm_crane_control.core.interface import CONTROLLER_STATE_LABEL
+from ftsm_crane_control.core.metrics import compute_metrics
+from ftsm_crane_sim.core.simulator import CSV_COLUMNS, Scenario, SimResult, simulate
+from ftsm_crane_sim.tools.cli import main as cli
 
 
 def _replay(probe: Any, res: SimResult, ns: str) -> None:
@@ -99,7 +99,7 @@ def test_analysis_of_recorded_bags_equals_the_live_metrics(
 
 def test_whole_versus_move(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     """--whole keeps the lead-in before the move; the default starts at the step (no ROS needed)."""
-    from ftsm_crane_sim.bag import BagWriter, typestore
+    from ftsm_crane_control.tools.bag_writer import BagWriter, typestore
 
     res = simulate(Scenario(duration=6.0))
     ts = typestore()

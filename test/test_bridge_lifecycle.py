@@ -22,7 +22,7 @@ from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64
 
-from ftsm_crane_control.resources import config_path
+from ftsm_crane_control.core.resources import config_path
 
 pytestmark = [pytest.mark.ros, pytest.mark.timeout(120)]
 

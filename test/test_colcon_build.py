@@ -24,7 +24,7 @@ from diagnostic_msgs.msg import DiagnosticArray
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64
 
-from ftsm_crane_control.config import load_ros_params
+from ftsm_crane_control.core.config import load_ros_params
 
 pytestmark = [pytest.mark.ros]
 
@@ -129,8 +129,8 @@ def test_nodes_run_from_the_installed_layout(install: Path, installed_env: dict[
         return str(install / pkg / "share" / pkg / "config" / name)
 
     # The installed packages are the ones imported, and they find their installed parameter files.
-    where = subprocess.run([sys.executable, "-c", "import ftsm_crane_bridge, ftsm_crane_sim.bag as b; "
-                            "from ftsm_crane_control.resources import config_path as c; "
+    where = subprocess.run([sys.executable, "-c", "import ftsm_crane_bridge, ftsm_crane_control.tools.bag_writer as b; "
+                            "from ftsm_crane_control.core.resources import config_path as c; "
                             "print(b.__file__); print(c('ftsm_crane_control', 'ftsm.yaml'))"],
                            env=env, capture_output=True, text=True, timeout=60)
     assert where.returncode == 0, where.stderr

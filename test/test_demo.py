@@ -14,11 +14,11 @@ import pytest
 import yaml
 from numpy.testing import assert_allclose
 
-from ftsm_crane_control.paper import PAPER
-from ftsm_crane_control.resources import config_path
-from ftsm_crane_sim.bag import read_trace
-from ftsm_crane_sim.config import SIM_SCHEMA
-from ftsm_crane_sim.simulator import Scenario, simulate
+from ftsm_crane_control.core.paper import PAPER
+from ftsm_crane_control.core.resources import config_path
+from ftsm_crane_control.tools.bag_writer import read_trace
+from ftsm_crane_sim.core.config import SIM_SCHEMA
+from ftsm_crane_sim.core.simulator import Scenario, simulate
 
 pytestmark = [pytest.mark.ros]
 
@@ -96,7 +96,7 @@ def test_demo_fails_with_the_nodes_reason_and_stops_everything(ros_env: dict[str
 
 
 def test_demo_rejects_bad_options(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    from ftsm_crane_sim.cli import main
+    from ftsm_crane_sim.tools.cli import main
 
     assert main(["demo", "--duration", "0", "--out", str(tmp_path / "d")]) == 2
     assert "--duration must be in [0.5, 600], got 0.0" in capsys.readouterr().err

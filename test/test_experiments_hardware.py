@@ -1,5 +1,5 @@
 """One of the paper's experiments as the lab ran it: virtual_mcu + serial_bridge + ftsm_controller
-over ROS, recorded to a bag by crane_recorder (ftsm_crane_sim.experiments.run_on_hardware_path)."""
+over ROS, recorded to a bag by crane_recorder (ftsm_crane_sim.tools.experiments.run_on_hardware_path)."""
 
 from __future__ import annotations
 
@@ -8,8 +8,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from ftsm_crane_control.reference import ReferenceKind
-from ftsm_crane_sim.experiments import lab_crane_file, run_on_hardware_path
+from ftsm_crane_control.core.reference import ReferenceKind
+from ftsm_crane_sim.tools.experiments import lab_crane_file, run_on_hardware_path
 
 pytestmark = [pytest.mark.ros, pytest.mark.timeout(180)]
 

@@ -37,13 +37,13 @@ from rclpy.qos import QoSProfile, ReliabilityPolicy
 from std_msgs.msg import Float64
 from std_srvs.srv import Trigger
 
-from ftsm_crane_bridge.protocol import Command, FrameDecoder, Sample, StatusFlags
-from ftsm_crane_bridge.watchdog import WatchdogMode
-from ftsm_crane_control.metrics import Metrics, compute_metrics
-from ftsm_crane_control.model import CraneParams
-from ftsm_crane_control.paper import PAPER
-from ftsm_crane_control.resources import config_path
-from ftsm_crane_sim.simulator import Scenario, simulate
+from ftsm_crane_bridge.core.protocol import Command, FrameDecoder, Sample, StatusFlags
+from ftsm_crane_bridge.core.watchdog import WatchdogMode
+from ftsm_crane_control.core.metrics import Metrics, compute_metrics
+from ftsm_crane_control.core.model import CraneParams
+from ftsm_crane_control.core.paper import PAPER
+from ftsm_crane_control.core.resources import config_path
+from ftsm_crane_sim.core.simulator import Scenario, simulate
 
 pytestmark = [pytest.mark.ros, pytest.mark.timeout(90)]
 

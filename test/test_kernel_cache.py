@@ -19,7 +19,7 @@ import ftsm_crane_sim
 PROBE = """
 import json, sys, time
 t = time.perf_counter()
-from ftsm_crane_control import kernel
+from ftsm_crane_control.core import kernel
 if sys.argv[1] == "warm":
     kernel.warm_up()
 s = kernel.loop_step.stats

@@ -20,10 +20,10 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64, Float64MultiArray
 from std_srvs.srv import SetBool
 
-from ftsm_crane_bridge.protocol import StatusFlags
-from ftsm_crane_control.metrics import compute_metrics
-from ftsm_crane_control.paper import PAPER
-from ftsm_crane_control.resources import config_path
+from ftsm_crane_bridge.core.protocol import StatusFlags
+from ftsm_crane_control.core.metrics import compute_metrics
+from ftsm_crane_control.core.paper import PAPER
+from ftsm_crane_control.core.resources import config_path
 
 pytestmark = [pytest.mark.ros, pytest.mark.timeout(120)]
 

@@ -16,14 +16,14 @@ from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 
-from ftsm_crane_control import interface as itf
-from ftsm_crane_control.estimation import VelocitySource
-from ftsm_crane_control.metrics import compute_metrics
-from ftsm_crane_control.paper import PAPER
-from ftsm_crane_control.resources import config_path
-from ftsm_crane_sim.config import SIM_SCHEMA
-from ftsm_crane_sim.sampled_plant import SampledPlant
-from ftsm_crane_sim.simulator import Scenario, simulate
+from ftsm_crane_control.core import interface as itf
+from ftsm_crane_control.core.estimation import VelocitySource
+from ftsm_crane_control.core.metrics import compute_metrics
+from ftsm_crane_control.core.paper import PAPER
+from ftsm_crane_control.core.resources import config_path
+from ftsm_crane_sim.core.config import SIM_SCHEMA
+from ftsm_crane_sim.core.sampled_plant import SampledPlant
+from ftsm_crane_sim.core.simulator import Scenario, simulate
 
 pytestmark = [pytest.mark.ros]
 

@@ -23,11 +23,11 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64, Float64MultiArray
 from std_srvs.srv import SetBool, Trigger
 
-from ftsm_crane_control import interface as itf
-from ftsm_crane_control.config import controller_config_from_params, load_ros_params
-from ftsm_crane_control.law import Guard, SlidingModeController
-from ftsm_crane_control.reference import make_reference
-from ftsm_crane_control.resources import config_path
+from ftsm_crane_control.core import interface as itf
+from ftsm_crane_control.core.config import controller_config_from_params, load_ros_params
+from ftsm_crane_control.core.law import Guard, SlidingModeController
+from ftsm_crane_control.core.reference import make_reference
+from ftsm_crane_control.core.resources import config_path
 
 pytestmark = [pytest.mark.ros]
 

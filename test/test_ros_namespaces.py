@@ -18,7 +18,7 @@ from rcl_interfaces.srv import GetParameters
 from rclpy.parameter import Parameter
 from sensor_msgs.msg import JointState
 
-from ftsm_crane_control.resources import config_path
+from ftsm_crane_control.core.resources import config_path
 
 pytestmark = [pytest.mark.ros]
 

@@ -15,11 +15,11 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64
 from std_srvs.srv import SetBool, Trigger
 
-from ftsm_crane_control import interface as itf
-from ftsm_crane_control.model import CraneParams
-from ftsm_crane_control.resources import config_path
-from ftsm_crane_sim.config import SIM_SCHEMA, plant_from_params, sensors_from_params
-from ftsm_crane_sim.sampled_plant import SampledPlant
+from ftsm_crane_control.core import interface as itf
+from ftsm_crane_control.core.model import CraneParams
+from ftsm_crane_control.core.resources import config_path
+from ftsm_crane_sim.core.config import SIM_SCHEMA, plant_from_params, sensors_from_params
+from ftsm_crane_sim.core.sampled_plant import SampledPlant
 
 pytestmark = [pytest.mark.ros]
 

@@ -8,7 +8,7 @@
  * and ftsm_crane_bridge/test/test_firmware_law.py check them against vectors made by Python.
  * Do not build it with -ffast-math: the non-finite guards need IEEE semantics.
  *
- * State conventions (as ftsm_crane_control/model.py):
+ * State conventions (as ftsm_crane_control/core/model.py):
  *   x [m] cart position, theta [rad] swing (0 hanging down), x_dot [m/s], theta_dot [rad/s],
  *   u [V] motor voltage. Errors e1 = x - x_d, e2 = theta.
  */
@@ -30,7 +30,7 @@ extern "C" {
 #define FTSM_GUARD_NONFINITE_INPUT 0x0002u  /* NaN or inf in state or reference: 0 V */
 #define FTSM_GUARD_SINGULAR 0x0004u         /* condition (14) margin not met: 0 V */
 #define FTSM_GUARD_NONFINITE_OUTPUT 0x0008u /* arithmetic overflow: 0 V */
-/* ... then the loop's (ftsm_crane_control/interface.py GUARD_*), same numbers ... */
+/* ... then the loop's (ftsm_crane_control/core/interface.py GUARD_*), same numbers ... */
 #define FTSM_GUARD_DISABLED 0x0010u    /* law disabled: 0 V */
 #define FTSM_GUARD_TRACK_LIMIT 0x0040u /* cart outside [track_min, track_max]: 0 V */
 /* ... and the MCU's own. */

@@ -2,7 +2,7 @@
  * ftsm_proto: host <-> MCU serial protocol, version 2 (see docs/protocol.md).
  *
  * Portable C99: no malloc, no mutable globals, no HAL. Every buffer belongs to the caller
- * or lives in a struct the caller owns. Mirrors ftsm_crane_bridge/protocol.py and
+ * or lives in a struct the caller owns. Mirrors ftsm_crane_bridge/core/protocol.py and
  * watchdog.py byte for byte; test/test_ftsm_proto.c checks it against vectors made by the
  * Python codec.
  *

@@ -28,7 +28,7 @@ from launch_ros.actions import LifecycleNode, Node
 from launch_ros.event_handlers import OnStateTransition
 from launch_ros.events.lifecycle import ChangeState
 
-from ftsm_crane_control.launch_support import (
+from ftsm_crane_control.tools.launch_support import (
     choice,
     flag,
     fully_qualified,
@@ -37,8 +37,8 @@ from ftsm_crane_control.launch_support import (
     parameter_file,
     shut_down_with_any,
 )
-from ftsm_crane_sim.rsp import robot_state_publisher
-from ftsm_crane_sim.urdf import urdf_from_controller_file
+from ftsm_crane_control.tools.rsp import robot_state_publisher
+from ftsm_crane_control.tools.urdf import urdf_from_controller_file
 
 # Default parameter files: (package, file in share/<package>/config/).
 CONTROLLER_FILES = {

@@ -7,9 +7,9 @@ from typing import Any
 
 import pytest
 
-from ftsm_crane_bridge.bridge_core import BridgeSettings, SampleConverter
-from ftsm_crane_bridge.link import ReceivedSample
-from ftsm_crane_bridge.protocol import Sample, StatusFlags
+from ftsm_crane_bridge.core.bridge_core import BridgeSettings, SampleConverter
+from ftsm_crane_bridge.core.protocol import Sample, StatusFlags
+from ftsm_crane_bridge.nodes.link import ReceivedSample
 
 MS = 1_000_000  # [ns]
 EPOCH = 5_000 * MS  # host monotonic time of the first sample

@@ -20,14 +20,14 @@ from rclpy.executors import SingleThreadedExecutor
 from rclpy.lifecycle import TransitionCallbackReturn
 from rclpy.parameter import Parameter
 
-from ftsm_crane_bridge.bridge_core import CALIBRATION_KEYS, BridgeSettings
-from ftsm_crane_bridge.bridge_node import BRIDGE_SPECS, BridgeNode
-from ftsm_crane_control.config import load_ros_params
-from ftsm_crane_control.resources import config_path
-from ftsm_crane_control.ros_params import init_rclpy
-from ftsm_crane_sim import cmd_calibrate
-from ftsm_crane_sim.cli import main as cli_main
-from ftsm_crane_sim.sensors import SensorOptions
+from ftsm_crane_bridge.core.bridge_core import CALIBRATION_KEYS, BridgeSettings
+from ftsm_crane_bridge.nodes.bridge_node import BRIDGE_SPECS, BridgeNode
+from ftsm_crane_control.core.config import load_ros_params
+from ftsm_crane_control.core.resources import config_path
+from ftsm_crane_control.nodes.ros_params import init_rclpy
+from ftsm_crane_sim.core.sensors import SensorOptions
+from ftsm_crane_sim.tools import cmd_calibrate
+from ftsm_crane_sim.tools.cli import main as cli_main
 
 pytestmark = [pytest.mark.ros, pytest.mark.timeout(60)]
 

@@ -21,8 +21,8 @@ from types import ModuleType
 
 import pytest
 
-from ftsm_crane_bridge import protocol
-from ftsm_crane_bridge.protocol import (
+from ftsm_crane_bridge.core import protocol
+from ftsm_crane_bridge.core.protocol import (
     DELIMITER,
     Ack,
     AckStatus,
@@ -47,7 +47,7 @@ from ftsm_crane_bridge.protocol import (
     StatusFlags,
     encode,
 )
-from ftsm_crane_bridge.watchdog import (
+from ftsm_crane_bridge.core.watchdog import (
     DEFAULT_TIMEOUT_US,
     HW_VOLTAGE_LIMIT_MV,
     Watchdog,

@@ -13,9 +13,9 @@ from pathlib import Path
 
 import pytest
 
-from ftsm_crane_bridge import firmware
-from ftsm_crane_bridge.firmware import FIRMWARE_HEADERS, FIRMWARE_SOURCES, FirmwareError
-from ftsm_crane_control.law import ControllerConfig, SlidingModeController
+from ftsm_crane_bridge.core import firmware
+from ftsm_crane_bridge.core.firmware import FIRMWARE_HEADERS, FIRMWARE_SOURCES, FirmwareError
+from ftsm_crane_control.core.law import ControllerConfig, SlidingModeController
 
 PKG_DIR = Path(__file__).resolve().parents[1]
 
@@ -124,7 +124,7 @@ def test_an_installed_wheel_builds_from_its_share_files(tmp_path: Path, compiler
         import sys
         sys.path.insert(0, {str(site)!r})
         sys.prefix = {str(prefix)!r}
-        from ftsm_crane_bridge import firmware
+        from ftsm_crane_bridge.core import firmware
         assert firmware.__file__.startswith({str(site)!r}), firmware.__file__
         print(firmware.firmware_dir())
         law = firmware.FirmwareLaw(firmware.FirmwareLawSettings())

@@ -24,8 +24,8 @@ import numpy as np
 import numpy.typing as npt
 import pytest
 
-from ftsm_crane_bridge import firmware
-from ftsm_crane_bridge.firmware import (
+from ftsm_crane_bridge.core import firmware
+from ftsm_crane_bridge.core.firmware import (
     GUARD_SWING_LIMIT,
     GUARD_UNCONFIGURED,
     FirmwareError,
@@ -35,15 +35,15 @@ from ftsm_crane_bridge.firmware import (
     reference_eval,
     volts_to_mv,
 )
-from ftsm_crane_control import interface as itf
-from ftsm_crane_control.estimation import VelocitySource
-from ftsm_crane_control.law import ControllerConfig, Gains, Guard, Law, Switching
-from ftsm_crane_control.metrics import compute_metrics
-from ftsm_crane_control.model import CraneParams
-from ftsm_crane_control.reference import ReferenceKind
-from ftsm_crane_sim.plant import Plant, PlantOptions, PlantState
-from ftsm_crane_sim.sensors import Potentiometer, SensorOptions
-from ftsm_crane_sim.simulator import Scenario, SimResult, simulate
+from ftsm_crane_control.core import interface as itf
+from ftsm_crane_control.core.estimation import VelocitySource
+from ftsm_crane_control.core.law import ControllerConfig, Gains, Guard, Law, Switching
+from ftsm_crane_control.core.metrics import compute_metrics
+from ftsm_crane_control.core.model import CraneParams
+from ftsm_crane_control.core.reference import ReferenceKind
+from ftsm_crane_sim.core.plant import Plant, PlantOptions, PlantState
+from ftsm_crane_sim.core.sensors import Potentiometer, SensorOptions
+from ftsm_crane_sim.core.simulator import Scenario, SimResult, simulate
 
 FIRMWARE = Path(__file__).resolve().parents[1] / "firmware"
 VECTORS = Path(__file__).parent / "vectors"

@@ -21,18 +21,7 @@ import serial
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from ftsm_crane_bridge.link import (
-    Backoff,
-    ClockMapper,
-    CommandResult,
-    LinkConfig,
-    LinkState,
-    ReceivedSample,
-    SerialLink,
-    open_serial,
-    sanitize_command,
-)
-from ftsm_crane_bridge.protocol import (
+from ftsm_crane_bridge.core.protocol import (
     DELIMITER,
     PROTOCOL_VERSION,
     Command,
@@ -46,6 +35,17 @@ from ftsm_crane_bridge.protocol import (
     cobs_decode,
     cobs_encode,
     encode,
+)
+from ftsm_crane_bridge.nodes.link import (
+    Backoff,
+    ClockMapper,
+    CommandResult,
+    LinkConfig,
+    LinkState,
+    ReceivedSample,
+    SerialLink,
+    open_serial,
+    sanitize_command,
 )
 
 pytestmark = pytest.mark.timeout(60)

@@ -8,13 +8,13 @@ from dataclasses import replace
 
 import pytest
 
-from ftsm_crane_bridge.firmware import CONFIG_FIELDS, FirmwareLaw, FirmwareLawSettings, config_values
-from ftsm_crane_bridge.mcu_control import CONFIG_COUNT, ConfigStaging, config_bytes, config_chunks, config_crc
-from ftsm_crane_bridge.protocol import AckStatus, FrameDecoder, encode
-from ftsm_crane_control.estimation import VelocitySource
-from ftsm_crane_control.law import Gains
-from ftsm_crane_control.reference import ReferenceKind
-from ftsm_crane_sim.sensors import Potentiometer
+from ftsm_crane_bridge.core.firmware import CONFIG_FIELDS, FirmwareLaw, FirmwareLawSettings, config_values
+from ftsm_crane_bridge.core.mcu_control import CONFIG_COUNT, ConfigStaging, config_bytes, config_chunks, config_crc
+from ftsm_crane_bridge.core.protocol import AckStatus, FrameDecoder, encode
+from ftsm_crane_control.core.estimation import VelocitySource
+from ftsm_crane_control.core.law import Gains
+from ftsm_crane_control.core.reference import ReferenceKind
+from ftsm_crane_sim.core.sensors import Potentiometer
 
 CART = Potentiometer(gain=1500.0, offset=200.0)
 SWING = Potentiometer(gain=800.0, offset=2048.0)

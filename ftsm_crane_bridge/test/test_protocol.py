@@ -1,4 +1,4 @@
-"""Codec, framing and streaming decoder of ftsm_crane_bridge.protocol."""
+"""Codec, framing and streaming decoder of ftsm_crane_bridge.core.protocol."""
 
 from __future__ import annotations
 
@@ -14,7 +14,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from ftsm_crane_bridge.protocol import (
+from ftsm_crane_bridge.core.protocol import (
     DELIMITER,
     FRAME_LEN,
     MAX_FRAME_LEN,

@@ -16,8 +16,8 @@ from typing import Any
 
 import pytest
 
-from ftsm_crane_bridge.bridge_core import BridgeSettings, SampleConverter
-from ftsm_crane_bridge.protocol import (
+from ftsm_crane_bridge.core.bridge_core import BridgeSettings, SampleConverter
+from ftsm_crane_bridge.core.protocol import (
     DELIMITER,
     PROTOCOL_VERSION,
     Command,
@@ -31,7 +31,7 @@ from ftsm_crane_bridge.protocol import (
     StatusFlags,
     encode,
 )
-from ftsm_crane_bridge.session import (
+from ftsm_crane_bridge.core.session import (
     Backoff,
     ClockMapper,
     CommandResult,
@@ -40,12 +40,12 @@ from ftsm_crane_bridge.session import (
     SerialSession,
     sanitize_command,
 )
-from ftsm_crane_bridge.virtual_mcu import McuOptions, VirtualMcu
-from ftsm_crane_control.law import ControllerConfig, SlidingModeController
-from ftsm_crane_control.model import CraneParams
-from ftsm_crane_control.reference import StepReference
-from ftsm_crane_sim.plant import PlantOptions
-from ftsm_crane_sim.sensors import SensorOptions
+from ftsm_crane_control.core.law import ControllerConfig, SlidingModeController
+from ftsm_crane_control.core.model import CraneParams
+from ftsm_crane_control.core.reference import StepReference
+from ftsm_crane_sim.core.plant import PlantOptions
+from ftsm_crane_sim.core.sensors import SensorOptions
+from ftsm_crane_sim.nodes.virtual_mcu import McuOptions, VirtualMcu
 
 MS = 1_000_000  # [ns]
 BOOT = 0xB007

@@ -14,10 +14,10 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from ftsm_crane_bridge.bridge_core import BridgeSettings
-from ftsm_crane_bridge.firmware import CONFIG_FIELDS, FirmwareLawSettings, config_values
-from ftsm_crane_bridge.mcu_control import ConfigState, McuSupervisor
-from ftsm_crane_bridge.protocol import (
+from ftsm_crane_bridge.core.bridge_core import BridgeSettings
+from ftsm_crane_bridge.core.firmware import CONFIG_FIELDS, FirmwareLawSettings, config_values
+from ftsm_crane_bridge.core.mcu_control import ConfigState, McuSupervisor
+from ftsm_crane_bridge.core.protocol import (
     ConfigChunk,
     FrameDecoder,
     Message,
@@ -25,14 +25,14 @@ from ftsm_crane_bridge.protocol import (
     StatusFlags,
     encode,
 )
-from ftsm_crane_bridge.session import LinkConfig, LinkState, SerialSession
-from ftsm_crane_bridge.virtual_mcu import LawSource, McuOptions, VirtualMcu
-from ftsm_crane_control.estimation import VelocitySource
-from ftsm_crane_control.metrics import compute_metrics
-from ftsm_crane_control.model import CraneParams
-from ftsm_crane_control.paper import PAPER
-from ftsm_crane_sim.plant import PlantOptions
-from ftsm_crane_sim.sensors import SensorOptions
+from ftsm_crane_bridge.core.session import LinkConfig, LinkState, SerialSession
+from ftsm_crane_control.core.estimation import VelocitySource
+from ftsm_crane_control.core.metrics import compute_metrics
+from ftsm_crane_control.core.model import CraneParams
+from ftsm_crane_control.core.paper import PAPER
+from ftsm_crane_sim.core.plant import PlantOptions
+from ftsm_crane_sim.core.sensors import SensorOptions
+from ftsm_crane_sim.nodes.virtual_mcu import LawSource, McuOptions, VirtualMcu
 
 pytestmark = pytest.mark.timeout(120)
 MS = 1_000_000  # [ns]

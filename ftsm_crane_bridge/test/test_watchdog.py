@@ -1,4 +1,4 @@
-"""MCU-side command watchdog of ftsm_crane_bridge.watchdog."""
+"""MCU-side command watchdog of ftsm_crane_bridge.core.watchdog."""
 
 from __future__ import annotations
 
@@ -9,8 +9,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from ftsm_crane_bridge.protocol import Command, StatusFlags
-from ftsm_crane_bridge.watchdog import (
+from ftsm_crane_bridge.core.protocol import Command, StatusFlags
+from ftsm_crane_bridge.core.watchdog import (
     DEFAULT_TIMEOUT_US,
     Watchdog,
     WatchdogConfig,

@@ -12,8 +12,8 @@ import importlib
 from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:
-    from ftsm_crane_control.estimation import VelocityEstimator, VelocitySource
-    from ftsm_crane_control.law import (
+    from ftsm_crane_control.core.estimation import VelocityEstimator, VelocitySource
+    from ftsm_crane_control.core.law import (
         ControllerConfig,
         ControlOutput,
         Gains,
@@ -22,10 +22,10 @@ if TYPE_CHECKING:
         SlidingModeController,
         Switching,
     )
-    from ftsm_crane_control.loop import ControlLoop, LoopConfig, LoopOutput
-    from ftsm_crane_control.metrics import Metrics, compute_metrics
-    from ftsm_crane_control.model import CraneParams, accelerations, crane_terms
-    from ftsm_crane_control.reference import ReferenceKind, StepReference, TrapezoidReference, make_reference
+    from ftsm_crane_control.core.loop import ControlLoop, LoopConfig, LoopOutput
+    from ftsm_crane_control.core.metrics import Metrics, compute_metrics
+    from ftsm_crane_control.core.model import CraneParams, accelerations, crane_terms
+    from ftsm_crane_control.core.reference import ReferenceKind, StepReference, TrapezoidReference, make_reference
 
 __all__ = ["CraneParams", "crane_terms", "accelerations", "Law", "Switching", "Guard", "Gains", "ControllerConfig",
            "ControlOutput", "SlidingModeController", "ControlLoop", "LoopConfig", "LoopOutput", "ReferenceKind",

@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 from builtin_interfaces.msg import Time
 
-from ftsm_crane_control.diagnostics import LatencyHistogram, Level, format_value, make_array, make_status
-from ftsm_crane_control.law import Law
+from ftsm_crane_control.core.law import Law
+from ftsm_crane_control.nodes.diagnostics import LatencyHistogram, Level, format_value, make_array, make_status
 
 
 @pytest.mark.parametrize("p", [50.0, 90.0, 99.0, 100.0])

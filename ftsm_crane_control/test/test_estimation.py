@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from ftsm_crane_control.estimation import VelocityEstimator
+from ftsm_crane_control.core.estimation import VelocityEstimator
 
 
 def test_estimate_converges_to_a_constant_velocity() -> None:

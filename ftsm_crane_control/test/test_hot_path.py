@@ -15,7 +15,7 @@ from rclpy.node import Node
 from std_msgs.msg import Float64
 from std_srvs.srv import Trigger
 
-from ftsm_crane_control.hot_path import HOT_PATH, LoopStopped, SideExecutor, Waiter
+from ftsm_crane_control.nodes.hot_path import HOT_PATH, LoopStopped, SideExecutor, Waiter
 
 pytestmark = [pytest.mark.ros]
 

@@ -8,8 +8,9 @@ from pathlib import Path
 import pytest
 import yaml
 
-from ftsm_crane_control.config import load_ros_params
-from ftsm_crane_control.launch_support import (
+from ftsm_crane_control.core.config import load_ros_params
+from ftsm_crane_control.core.resources import config_path
+from ftsm_crane_control.tools.launch_support import (
     flag,
     fully_qualified,
     node_parameters,
@@ -17,7 +18,6 @@ from ftsm_crane_control.launch_support import (
     parameter_file,
     section_matches,
 )
-from ftsm_crane_control.resources import config_path
 
 
 @pytest.mark.parametrize(("text", "value"), [("1.5", 1.5), (".nan", math.nan), ("nan", math.nan), ("NaN", math.nan),

@@ -6,8 +6,8 @@ import math
 
 import pytest
 
-from ftsm_crane_control.law import ControllerConfig, Gains, Guard, Law, SlidingModeController, Switching
-from ftsm_crane_control.model import CraneParams, crane_terms
+from ftsm_crane_control.core.law import ControllerConfig, Gains, Guard, Law, SlidingModeController, Switching
+from ftsm_crane_control.core.model import CraneParams, crane_terms
 
 TABLE1 = ControllerConfig()
 TSM = Gains(law=Law.TSM, beta1=0.7, k1=9.5, beta2=0.03, k2=4.4)

@@ -6,11 +6,11 @@ import math
 
 import pytest
 
-from ftsm_crane_control import kernel
-from ftsm_crane_control.estimation import VelocityEstimator, VelocitySource
-from ftsm_crane_control.law import ControllerConfig, Guard, SlidingModeController
-from ftsm_crane_control.loop import ControlLoop, LoopConfig
-from ftsm_crane_control.reference import ReferenceKind, make_reference
+from ftsm_crane_control.core import kernel
+from ftsm_crane_control.core.estimation import VelocityEstimator, VelocitySource
+from ftsm_crane_control.core.law import ControllerConfig, Guard, SlidingModeController
+from ftsm_crane_control.core.loop import ControlLoop, LoopConfig
+from ftsm_crane_control.core.reference import ReferenceKind, make_reference
 
 DT = 1e-3
 

@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from ftsm_crane_control.metrics import compute_metrics
+from ftsm_crane_control.core.metrics import compute_metrics
 
 
 def test_settling_time_is_the_last_exit_from_the_2_percent_band() -> None:

@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from ftsm_crane_control.metrics import Metrics, compute_metrics
+from ftsm_crane_control.core.metrics import Metrics, compute_metrics
 
 
 def _run(x: np.ndarray, u: np.ndarray, t: np.ndarray, theta: np.ndarray | None = None) -> Metrics:

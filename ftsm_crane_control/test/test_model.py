@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from numpy.testing import assert_allclose
 
-from ftsm_crane_control.model import CraneParams, accelerations, crane_terms
+from ftsm_crane_control.core.model import CraneParams, accelerations, crane_terms
 
 P = CraneParams()
 

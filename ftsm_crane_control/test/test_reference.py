@@ -3,7 +3,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from ftsm_crane_control.reference import StepReference, TrapezoidReference, make_reference
+from ftsm_crane_control.core.reference import StepReference, TrapezoidReference, make_reference
 
 
 def test_table3_trapezoid_reaches_1_5_m_with_the_paper_acceleration() -> None:

@@ -16,13 +16,13 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, ReliabilityPolicy
 
-from ftsm_crane_control.config import controller_config_from_params, load_ros_params
-from ftsm_crane_control.controller_node import ControllerNode
+from ftsm_crane_control.core.config import controller_config_from_params, load_ros_params
+from ftsm_crane_control.core.law import Gains, Law
+from ftsm_crane_control.core.model import CraneParams
+from ftsm_crane_control.core.resources import config_path
 from ftsm_crane_control.errors import ControlError
-from ftsm_crane_control.law import Gains, Law
-from ftsm_crane_control.model import CraneParams
-from ftsm_crane_control.resources import config_path
-from ftsm_crane_control.ros_params import (
+from ftsm_crane_control.nodes.controller_node import ControllerNode
+from ftsm_crane_control.nodes.ros_params import (
     CONTROLLER_SCHEMA,
     CONTROLLER_SPECS,
     ControllerNodeSettings,

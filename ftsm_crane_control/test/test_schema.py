@@ -7,11 +7,11 @@ from pathlib import Path
 
 import pytest
 
-from ftsm_crane_control.config import CONTROLLER_SCHEMA
+from ftsm_crane_control.core.config import CONTROLLER_SCHEMA
+from ftsm_crane_control.core.law import Law
+from ftsm_crane_control.core.resources import config_path
+from ftsm_crane_control.core.schema import check_joint_names, parse_ros_args, section_for
 from ftsm_crane_control.errors import ControlError
-from ftsm_crane_control.law import Law
-from ftsm_crane_control.resources import config_path
-from ftsm_crane_control.schema import check_joint_names, parse_ros_args, section_for
 
 
 def _file(tmp_path: Path, text: str) -> Path:

@@ -1,6 +1,6 @@
 # The lab crane: Table 1 crane + LuGre friction, deadband, weaker drive, pivot damping,
 # potentiometers on a 12-bit ADC with noise, 12-bit DAC, 1 kHz. For crane_sim, virtual_mcu and
-# `ftsm-crane simulate --sim-params`. Written by `python -m ftsm_crane_sim.experiments --fit`:
+# `ftsm-crane simulate --sim-params`. Written by `python -m ftsm_crane_sim.tools.experiments --fit`:
 # plant.u_sat = 3.1968, crane.Ra = 1.2352, plant.friction_fc = 0.11192, plant.swing_damping = 0.0085134 fitted by least squares to the
 # paper's experiment figures; they give ftsm_settling 4.064, peak_speed 0.7098, peak_swing 0.1558, residual_swing 0.006943, tsm_settling 5.417, smc_settling 4.26.
 crane_sim:

@@ -12,11 +12,11 @@ import importlib
 from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:
-    from ftsm_crane_sim.batch import BatchResult, BatchSummary, simulate_batch
-    from ftsm_crane_sim.plant import Plant, PlantOptions, PlantState
-    from ftsm_crane_sim.sampled_plant import SampledPlant
-    from ftsm_crane_sim.sensors import Potentiometer, SensorNoise, SensorOptions
-    from ftsm_crane_sim.simulator import Scenario, SimResult, simulate
+    from ftsm_crane_sim.core.batch import BatchResult, BatchSummary, simulate_batch
+    from ftsm_crane_sim.core.plant import Plant, PlantOptions, PlantState
+    from ftsm_crane_sim.core.sampled_plant import SampledPlant
+    from ftsm_crane_sim.core.sensors import Potentiometer, SensorNoise, SensorOptions
+    from ftsm_crane_sim.core.simulator import Scenario, SimResult, simulate
 
 __all__ = ["Scenario", "SimResult", "simulate", "simulate_batch", "BatchResult", "BatchSummary", "Plant",
            "PlantOptions", "PlantState", "SampledPlant", "SensorOptions", "SensorNoise", "Potentiometer"]

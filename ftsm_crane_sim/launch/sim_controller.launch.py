@@ -22,7 +22,7 @@ from launch import LaunchContext, LaunchDescription
 from launch.actions import DeclareLaunchArgument, OpaqueFunction
 from launch_ros.actions import Node
 
-from ftsm_crane_control.launch_support import (
+from ftsm_crane_control.tools.launch_support import (
     choice,
     flag,
     fully_qualified,
@@ -31,8 +31,8 @@ from ftsm_crane_control.launch_support import (
     parameter_file,
     shut_down_with_any,
 )
-from ftsm_crane_sim.rsp import robot_state_publisher
-from ftsm_crane_sim.urdf import urdf_from_files
+from ftsm_crane_control.tools.rsp import robot_state_publisher
+from ftsm_crane_control.tools.urdf import urdf_from_files
 
 # Default parameter files: (package, file in share/<package>/config/).
 CONTROLLER_FILES = {

@@ -3,7 +3,7 @@
      "ROS2 Topic Subscriber" or open a bag (its NAME_0.mcap) with "Data > Load". Series names are
      PlotJuggler's: JointState by joint name (/joint_states/<joint>/position), arrays by index.
      controller_state data: [0] stamp [1] x_ref [2] x_ref_dot [3] s1 [4] s2 [5] S [6] u [7] guard
-     (ftsm_crane_control.interface.CONTROLLER_STATE_LAYOUT). For a namespaced crane, PlotJuggler
+     (ftsm_crane_control.core.interface.CONTROLLER_STATE_LAYOUT). For a namespaced crane, PlotJuggler
      offers to pick the matching series when the layout's topics are missing. -->
 <root>
  <tabbed_widget name="Main Window" parent="main_window">

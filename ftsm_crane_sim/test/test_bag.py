@@ -18,10 +18,10 @@ from numpy.testing import assert_allclose, assert_array_equal
 from rosbags.highlevel import AnyReader
 from rosbags.interfaces import Qos
 
-from ftsm_crane_control.interface import CONTROLLER_STATE_LABEL, GUARD_DISABLED
-from ftsm_crane_control.metrics import Metrics, compute_metrics
-from ftsm_crane_control.reference import ReferenceKind, make_reference
-from ftsm_crane_sim.bag import (
+from ftsm_crane_control.core.interface import CONTROLLER_STATE_LABEL, GUARD_DISABLED
+from ftsm_crane_control.core.metrics import Metrics, compute_metrics
+from ftsm_crane_control.core.reference import ReferenceKind, make_reference
+from ftsm_crane_control.tools.bag_writer import (
     CRANE_TOPIC_TYPES,
     BagWriter,
     Storage,
@@ -32,7 +32,7 @@ from ftsm_crane_sim.bag import (
     resolve_topic,
     typestore,
 )
-from ftsm_crane_sim.simulator import CSV_COLUMNS, Scenario, SimResult, simulate
+from ftsm_crane_sim.core.simulator import CSV_COLUMNS, Scenario, SimResult, simulate
 
 MS = 1_000_000  # ns
 

@@ -8,10 +8,10 @@ from pathlib import Path
 import pytest
 import yaml
 
-from ftsm_crane_control.config import load_ros_params
-from ftsm_crane_sim.cli import main
-from ftsm_crane_sim.cmd_calibrate import BRIDGE_NODE, calibrate, read_readings
-from ftsm_crane_sim.sensors import Potentiometer
+from ftsm_crane_control.core.config import load_ros_params
+from ftsm_crane_sim.core.sensors import Potentiometer
+from ftsm_crane_sim.tools.cli import main
+from ftsm_crane_sim.tools.cmd_calibrate import BRIDGE_NODE, calibrate, read_readings
 
 CART = Potentiometer(gain=1765.0, offset=143.0)
 SWING = Potentiometer(gain=-902.0, offset=2101.0)  # a pot mounted the other way round

@@ -10,10 +10,10 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from ftsm_crane_control.interface import CONTROLLER_STATE_LABEL
-from ftsm_crane_sim.bag import BagWriter, typestore
-from ftsm_crane_sim.cli import main
-from ftsm_crane_sim.simulator import Scenario, SimResult, simulate
+from ftsm_crane_control.core.interface import CONTROLLER_STATE_LABEL
+from ftsm_crane_control.tools.bag_writer import BagWriter, typestore
+from ftsm_crane_sim.core.simulator import Scenario, SimResult, simulate
+from ftsm_crane_sim.tools.cli import main
 
 ORANGE = np.array([255, 127, 14])  # matplotlib tab:orange, the payload
 BLUE = np.array([31, 119, 180])  # tab:blue, the cart

@@ -5,10 +5,10 @@ from pathlib import Path
 
 import numpy as np
 
-from ftsm_crane_control.paper import PAPER, verdict
-from ftsm_crane_sim.cli import main
-from ftsm_crane_sim.cmd_reproduce import deadband_sentence, law_order_sentence, rope_sentence
-from ftsm_crane_sim.simulator import Scenario, simulate
+from ftsm_crane_control.core.paper import PAPER, verdict
+from ftsm_crane_sim.core.simulator import Scenario, simulate
+from ftsm_crane_sim.tools.cli import main
+from ftsm_crane_sim.tools.cmd_reproduce import deadband_sentence, law_order_sentence, rope_sentence
 
 
 def test_reproduce_writes_every_figure_and_a_table(tmp_path: Path) -> None:

@@ -11,12 +11,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from ftsm_crane_control.estimation import VelocitySource
-from ftsm_crane_control.reference import ReferenceKind
-from ftsm_crane_sim import cmd_simulate
-from ftsm_crane_sim.cli import build_parser, main
-from ftsm_crane_sim.cmd_simulate import scenario_from_args
-from ftsm_crane_sim.simulator import Scenario
+from ftsm_crane_control.core.estimation import VelocitySource
+from ftsm_crane_control.core.reference import ReferenceKind
+from ftsm_crane_sim.core.simulator import Scenario
+from ftsm_crane_sim.tools import cmd_simulate
+from ftsm_crane_sim.tools.cli import build_parser, main
+from ftsm_crane_sim.tools.cmd_simulate import scenario_from_args
 
 BIN = Path(sys.executable).parent / "ftsm-crane"
 

@@ -10,13 +10,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from ftsm_crane_control.interface import CONTROLLER_STATE_LABEL
-from ftsm_crane_control.law import ControllerConfig, Gains, Law
-from ftsm_crane_control.metrics import compute_metrics
-from ftsm_crane_sim.cli import main
-from ftsm_crane_sim.cmd_compare import TABLE_COLUMNS, metrics_table
-from ftsm_crane_sim.runs import load_run, read_csv
-from ftsm_crane_sim.simulator import CSV_COLUMNS, Scenario, SimResult, simulate
+from ftsm_crane_control.core.interface import CONTROLLER_STATE_LABEL
+from ftsm_crane_control.core.law import ControllerConfig, Gains, Law
+from ftsm_crane_control.core.metrics import compute_metrics
+from ftsm_crane_sim.core.simulator import CSV_COLUMNS, Scenario, SimResult, simulate
+from ftsm_crane_sim.tools.cli import main
+from ftsm_crane_sim.tools.cmd_compare import TABLE_COLUMNS, metrics_table
+from ftsm_crane_sim.tools.runs import load_run, read_csv
 
 LAWS = {
     "ftsm": ControllerConfig(),
@@ -119,7 +119,7 @@ def test_metrics_table_marks_undefined_values() -> None:
 
 def _write_bag(path: Path, res: SimResult) -> None:
     """The run as the nodes publish it: state k, then its command and controller state (1 ms apart)."""
-    from ftsm_crane_sim.bag import CRANE_TOPIC_TYPES, BagWriter, typestore
+    from ftsm_crane_control.tools.bag_writer import CRANE_TOPIC_TYPES, BagWriter, typestore
 
     ts = typestore()
 

@@ -8,10 +8,10 @@ import math
 import numpy as np
 import pytest
 
-from ftsm_crane_bridge.virtual_mcu import load_setup
-from ftsm_crane_control.reference import ReferenceKind
-from ftsm_crane_sim.cli import main
-from ftsm_crane_sim.experiments import (
+from ftsm_crane_control.core.reference import ReferenceKind
+from ftsm_crane_sim.nodes.virtual_mcu import load_setup
+from ftsm_crane_sim.tools.cli import main
+from ftsm_crane_sim.tools.experiments import (
     LAWS,
     PAPER,
     Experiment,
@@ -21,7 +21,7 @@ from ftsm_crane_sim.experiments import (
     lab_params,
     run_in_process,
 )
-from ftsm_crane_sim.runs import run_from_columns
+from ftsm_crane_sim.tools.runs import run_from_columns
 
 
 def test_the_lab_crane_preset_has_what_a_bench_crane_adds_and_the_mcu_loads_it() -> None:

@@ -11,14 +11,14 @@ import pytest
 import yaml
 from test_bag import write_run
 
-from ftsm_crane_control.config import load_ros_params
-from ftsm_crane_control.model import CraneParams
-from ftsm_crane_sim.cli import main
-from ftsm_crane_sim.config import plant_from_params
-from ftsm_crane_sim.identify import Recording, identify, recording_from_columns, replay
-from ftsm_crane_sim.plant import PlantOptions
-from ftsm_crane_sim.sensors import SensorOptions
-from ftsm_crane_sim.simulator import Scenario, SimResult, simulate
+from ftsm_crane_control.core.config import load_ros_params
+from ftsm_crane_control.core.model import CraneParams
+from ftsm_crane_sim.core.config import plant_from_params
+from ftsm_crane_sim.core.plant import PlantOptions
+from ftsm_crane_sim.core.sensors import SensorOptions
+from ftsm_crane_sim.core.simulator import Scenario, SimResult, simulate
+from ftsm_crane_sim.tools.cli import main
+from ftsm_crane_sim.tools.identify import Recording, identify, recording_from_columns, replay
 
 HIDDEN = CraneParams(l=0.83, mp=1.7, mc=3.1)  # the crane the recordings come from
 HIDDEN_PLANT = PlantOptions(friction=True, friction_fc=0.6, friction_fs=0.8, deadband=0.4, dac_bits=12)
@@ -96,7 +96,7 @@ def test_friction_from_a_run_that_never_stops_is_not_identifiable() -> None:
     res = simulate(Scenario(plant=HIDDEN_PLANT, duration=2.0, dt=2e-3))
     cols = res.columns()
     t = cols["t"]
-    from ftsm_crane_sim.plant import Plant
+    from ftsm_crane_sim.core.plant import Plant
 
     plant = Plant(CraneParams(), HIDDEN_PLANT, dt=2e-3)
     states = [plant.state] + [plant.step(3.0) for _ in t[1:]]

@@ -9,8 +9,8 @@ import pytest
 from numpy.testing import assert_allclose
 from scipy.integrate import solve_ivp
 
-from ftsm_crane_control.model import CraneParams, accelerations
-from ftsm_crane_sim.plant import Plant, PlantOptions, PlantState
+from ftsm_crane_control.core.model import CraneParams, accelerations
+from ftsm_crane_sim.core.plant import Plant, PlantOptions, PlantState
 
 P = CraneParams()
 

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pytest
 
-from ftsm_crane_control.interface import (
+from ftsm_crane_control.core.interface import (
     CART_JOINT,
     CONTROLLER_STATE,
     CONTROLLER_STATE_LAYOUT,
@@ -16,7 +16,7 @@ from ftsm_crane_control.interface import (
     SWING_JOINT,
     VOLTAGE_CMD,
 )
-from ftsm_crane_sim.bag import CRANE_TOPIC_TYPES
+from ftsm_crane_control.tools.bag_writer import CRANE_TOPIC_TYPES
 
 LAYOUT = Path(__file__).resolve().parents[1] / "plotjuggler" / "crane.xml"
 

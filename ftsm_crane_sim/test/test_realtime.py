@@ -6,7 +6,7 @@ from dataclasses import dataclass, field
 
 import pytest
 
-from ftsm_crane_sim.realtime import DeadlineSchedule, RealtimeStats, run_realtime
+from ftsm_crane_sim.core.realtime import DeadlineSchedule, RealtimeStats, run_realtime
 
 T = 1_000_000  # control period [ns]
 

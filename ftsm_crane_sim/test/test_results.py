@@ -7,8 +7,8 @@ from pathlib import Path
 
 import pytest
 
-from ftsm_crane_control.config import controller_config_from_params, load_ros_params
-from ftsm_crane_sim.cli import main
+from ftsm_crane_control.core.config import controller_config_from_params, load_ros_params
+from ftsm_crane_sim.tools.cli import main
 
 
 @pytest.mark.timeout(120)

@@ -7,12 +7,12 @@ import numpy as np
 import pytest
 from numpy.testing import assert_array_equal
 
-from ftsm_crane_control.estimation import VelocitySource
-from ftsm_crane_control.loop import ControlLoop
-from ftsm_crane_sim.plant import PlantOptions
-from ftsm_crane_sim.sampled_plant import SampledPlant
-from ftsm_crane_sim.sensors import SensorOptions
-from ftsm_crane_sim.simulator import Scenario, simulate
+from ftsm_crane_control.core.estimation import VelocitySource
+from ftsm_crane_control.core.loop import ControlLoop
+from ftsm_crane_sim.core.plant import PlantOptions
+from ftsm_crane_sim.core.sampled_plant import SampledPlant
+from ftsm_crane_sim.core.sensors import SensorOptions
+from ftsm_crane_sim.core.simulator import Scenario, simulate
 
 
 @pytest.mark.parametrize("scenario", [

@@ -5,14 +5,14 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from ftsm_crane_control.law import ControllerConfig, Gains, Law
-from ftsm_crane_control.metrics import Metrics, compute_metrics
-from ftsm_crane_control.model import CraneParams
-from ftsm_crane_control.paper import PAPER
-from ftsm_crane_control.reference import ReferenceKind
-from ftsm_crane_sim.plant import PlantOptions
-from ftsm_crane_sim.sensors import SensorOptions
-from ftsm_crane_sim.simulator import Scenario, SimResult, VelocitySource, simulate
+from ftsm_crane_control.core.law import ControllerConfig, Gains, Law
+from ftsm_crane_control.core.metrics import Metrics, compute_metrics
+from ftsm_crane_control.core.model import CraneParams
+from ftsm_crane_control.core.paper import PAPER
+from ftsm_crane_control.core.reference import ReferenceKind
+from ftsm_crane_sim.core.plant import PlantOptions
+from ftsm_crane_sim.core.sensors import SensorOptions
+from ftsm_crane_sim.core.simulator import Scenario, SimResult, VelocitySource, simulate
 
 TSM = ControllerConfig(gains=Gains(law=Law.TSM, beta1=0.7, k1=9.5, beta2=0.03, k2=4.4))
 SMC = ControllerConfig(gains=Gains(law=Law.SMC, alpha1=1.45, alpha2=0.05, k1=4.2, k2=2.9))

@@ -10,14 +10,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from ftsm_crane_control.config import controller_config_from_params, load_ros_params
-from ftsm_crane_control.law import ControllerConfig, Gains, Law
-from ftsm_crane_control.metrics import compute_metrics
-from ftsm_crane_control.model import CraneParams
-from ftsm_crane_sim.cli import main
-from ftsm_crane_sim.plant import PlantOptions
-from ftsm_crane_sim.simulator import Scenario, simulate
-from ftsm_crane_sim.tuning import (
+from ftsm_crane_control.core.config import controller_config_from_params, load_ros_params
+from ftsm_crane_control.core.law import ControllerConfig, Gains, Law
+from ftsm_crane_control.core.metrics import compute_metrics
+from ftsm_crane_control.core.model import CraneParams
+from ftsm_crane_sim.core.plant import PlantOptions
+from ftsm_crane_sim.core.simulator import Scenario, simulate
+from ftsm_crane_sim.tools.cli import main
+from ftsm_crane_sim.tools.tuning import (
     INVALID_FITNESS,
     LIMIT_WEIGHT,
     SWING_BAND,
@@ -65,7 +65,7 @@ def test_seeded_tuning_from_poor_gains_beats_the_start_and_table_1(tmp_path: Pat
 
 def _assert_the_controller_node_accepts(params: dict[str, object]) -> None:
     """Every written parameter is one the node declares, within its declared range or choices."""
-    from ftsm_crane_control.ros_params import CONTROLLER_SPECS, build_controller
+    from ftsm_crane_control.nodes.ros_params import CONTROLLER_SPECS, build_controller
 
     specs = {spec.name: spec for spec in CONTROLLER_SPECS}
     for name, value in params.items():

@@ -24,7 +24,7 @@ _PKG_ROOT = Path(__file__).resolve().parents[2]
 if str(_PKG_ROOT) not in sys.path:  # run from a source checkout without installing
     sys.path.insert(0, str(_PKG_ROOT))
 
-from ftsm_crane_bridge.protocol import (  # noqa: E402
+from ftsm_crane_bridge.core.protocol import (  # noqa: E402
     CRC_LEN,
     DELIMITER,
     PROTOCOL_VERSION,
@@ -51,7 +51,7 @@ from ftsm_crane_bridge.protocol import (  # noqa: E402
     crc32,
     encode,
 )
-from ftsm_crane_bridge.watchdog import Watchdog, WatchdogConfig  # noqa: E402
+from ftsm_crane_bridge.core.watchdog import Watchdog, WatchdogConfig  # noqa: E402
 
 VECTORS_PATH = Path(__file__).with_name("protocol_vectors.json")
 

@@ -1,0 +1,1 @@
+"""The pure core: no rclpy, no plotting; everything here is tested without ROS."""

@@ -1,0 +1,1 @@
+"""Tools over the core: command line, files, launch helpers."""
