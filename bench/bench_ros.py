@@ -61,7 +61,7 @@ def demo(mode: str, period: float, duration: float, out: Path, rt_priority: int 
 
 def hardware(period: float, duration: float, tmp: Path, rt_priority: int = 0) -> dict[str, Any]:
     """virtual_mcu + serial_bridge + ftsm_controller + crane_recorder at `period` for `duration` s."""
-    from ftsm_crane_control.tools.bag_writer import read_trace
+    from ftsm_crane_sim.tools.bag_reader import read_trace
     from ftsm_crane_sim.tools.cmd_demo import CpuMeter, NodeProcess
 
     env = dict(os.environ, PYTHONUNBUFFERED="1")

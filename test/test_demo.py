@@ -16,9 +16,9 @@ from numpy.testing import assert_allclose
 
 from ftsm_crane_control.core.paper import PAPER
 from ftsm_crane_control.core.resources import config_path
-from ftsm_crane_control.tools.bag_writer import read_trace
 from ftsm_crane_sim.core.config import SIM_SCHEMA
 from ftsm_crane_sim.core.simulator import Scenario, simulate
+from ftsm_crane_sim.tools.bag_reader import read_trace
 
 pytestmark = [pytest.mark.ros]
 

@@ -36,13 +36,14 @@ from ftsm_crane_bridge.core.firmware import (
     volts_to_mv,
 )
 from ftsm_crane_control.core import interface as itf
+from ftsm_crane_control.core.calibration import Potentiometer
 from ftsm_crane_control.core.estimation import VelocitySource
 from ftsm_crane_control.core.law import ControllerConfig, Gains, Guard, Law, Switching
 from ftsm_crane_control.core.metrics import compute_metrics
 from ftsm_crane_control.core.model import CraneParams
 from ftsm_crane_control.core.reference import ReferenceKind
 from ftsm_crane_sim.core.plant import Plant, PlantOptions, PlantState
-from ftsm_crane_sim.core.sensors import Potentiometer, SensorOptions
+from ftsm_crane_sim.core.sensors import SensorOptions
 from ftsm_crane_sim.core.simulator import Scenario, SimResult, simulate
 
 FIRMWARE = Path(__file__).resolve().parents[1] / "firmware"

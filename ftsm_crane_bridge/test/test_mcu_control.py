@@ -11,10 +11,10 @@ import pytest
 from ftsm_crane_bridge.core.firmware import CONFIG_FIELDS, FirmwareLaw, FirmwareLawSettings, config_values
 from ftsm_crane_bridge.core.mcu_control import CONFIG_COUNT, ConfigStaging, config_bytes, config_chunks, config_crc
 from ftsm_crane_bridge.core.protocol import AckStatus, FrameDecoder, encode
+from ftsm_crane_control.core.calibration import Potentiometer
 from ftsm_crane_control.core.estimation import VelocitySource
 from ftsm_crane_control.core.law import Gains
 from ftsm_crane_control.core.reference import ReferenceKind
-from ftsm_crane_sim.core.sensors import Potentiometer
 
 CART = Potentiometer(gain=1500.0, offset=200.0)
 SWING = Potentiometer(gain=800.0, offset=2048.0)

@@ -15,19 +15,19 @@ if TYPE_CHECKING:
     from ftsm_crane_sim.core.batch import BatchResult, BatchSummary, simulate_batch
     from ftsm_crane_sim.core.plant import Plant, PlantOptions, PlantState
     from ftsm_crane_sim.core.sampled_plant import SampledPlant
-    from ftsm_crane_sim.core.sensors import Potentiometer, SensorNoise, SensorOptions
+    from ftsm_crane_sim.core.sensors import SensorNoise, SensorOptions
     from ftsm_crane_sim.core.simulator import Scenario, SimResult, simulate
 
 __all__ = ["Scenario", "SimResult", "simulate", "simulate_batch", "BatchResult", "BatchSummary", "Plant",
-           "PlantOptions", "PlantState", "SampledPlant", "SensorOptions", "SensorNoise", "Potentiometer"]
+           "PlantOptions", "PlantState", "SampledPlant", "SensorOptions", "SensorNoise"]
 
 _HOME = {"Scenario": "simulator", "SimResult": "simulator", "simulate": "simulator", "simulate_batch": "batch",
          "BatchResult": "batch", "BatchSummary": "batch", "Plant": "plant", "PlantOptions": "plant",
          "PlantState": "plant", "SampledPlant": "sampled_plant", "SensorOptions": "sensors",
-         "SensorNoise": "sensors", "Potentiometer": "sensors"}
+         "SensorNoise": "sensors"}
 
 
 def __getattr__(name: str) -> Any:
     if name in _HOME:
-        return getattr(importlib.import_module(f"{__name__}.{_HOME[name]}"), name)
+        return getattr(importlib.import_module(f"{__name__}.core.{_HOME[name]}"), name)
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

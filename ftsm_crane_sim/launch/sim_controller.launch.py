@@ -32,7 +32,7 @@ from ftsm_crane_control.tools.launch_support import (
     shut_down_with_any,
 )
 from ftsm_crane_control.tools.rsp import robot_state_publisher
-from ftsm_crane_control.tools.urdf import urdf_from_files
+from ftsm_crane_sim.tools.urdf import urdf_from_files
 
 # Default parameter files: (package, file in share/<package>/config/).
 CONTROLLER_FILES = {

@@ -25,14 +25,13 @@ from ftsm_crane_control.tools.bag_writer import (
     CRANE_TOPIC_TYPES,
     BagWriter,
     Storage,
-    bag_topics,
     parse_topic_spec,
     qos_from_policies,
-    read_trace,
     resolve_topic,
     typestore,
 )
 from ftsm_crane_sim.core.simulator import CSV_COLUMNS, Scenario, SimResult, simulate
+from ftsm_crane_sim.tools.bag_reader import bag_topics, read_trace
 
 MS = 1_000_000  # ns
 

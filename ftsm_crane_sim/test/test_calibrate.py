@@ -8,8 +8,8 @@ from pathlib import Path
 import pytest
 import yaml
 
+from ftsm_crane_control.core.calibration import Potentiometer
 from ftsm_crane_control.core.config import load_ros_params
-from ftsm_crane_sim.core.sensors import Potentiometer
 from ftsm_crane_sim.tools.cli import main
 from ftsm_crane_sim.tools.cmd_calibrate import BRIDGE_NODE, calibrate, read_readings
 

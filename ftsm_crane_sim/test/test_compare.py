@@ -15,7 +15,7 @@ from ftsm_crane_control.core.law import ControllerConfig, Gains, Law
 from ftsm_crane_control.core.metrics import compute_metrics
 from ftsm_crane_sim.core.simulator import CSV_COLUMNS, Scenario, SimResult, simulate
 from ftsm_crane_sim.tools.cli import main
-from ftsm_crane_sim.tools.cmd_compare import TABLE_COLUMNS, metrics_table
+from ftsm_crane_sim.tools.reports import TABLE_COLUMNS, metrics_table
 from ftsm_crane_sim.tools.runs import load_run, read_csv
 
 LAWS = {

@@ -11,7 +11,8 @@ import yourdfpy
 from numpy.testing import assert_allclose
 
 from ftsm_crane_control.core.config import load_ros_params
-from ftsm_crane_control.tools.urdf import DEFAULT_URDF, SWING_LIMIT, main, urdf_from_files
+from ftsm_crane_control.tools.urdf import SWING_LIMIT
+from ftsm_crane_sim.tools.urdf import DEFAULT_URDF, main, urdf_from_files
 
 ROOT = Path(__file__).resolve().parents[2]
 SIM_YAML = ROOT / "ftsm_crane_sim" / "config" / "crane_sim.yaml"

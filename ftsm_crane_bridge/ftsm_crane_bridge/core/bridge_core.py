@@ -1,7 +1,7 @@
 """The serial bridge without ROS: its settings, and MCU samples turned into joint states.
 
 Positions come from the raw ADC counts through the potentiometer calibration of eq. 41,
-`raw = zeta1 q + zeta2`, inverted (`ftsm_crane_sim.core.sensors.Potentiometer`); velocities from the
+`raw = zeta1 q + zeta2`, inverted (`ftsm_crane_control.core.calibration.Potentiometer`); velocities from the
 positions by backward difference and a first-order low-pass (paper sec. 5.1,
 `VelocityEstimator`), with the true sample spacing from the MCU clock. Stamps are the MCU's
 sample times mapped onto the host clock (`link.ClockMapper`), made strictly increasing.
@@ -15,20 +15,19 @@ from dataclasses import dataclass, fields
 from typing import TYPE_CHECKING
 
 from ftsm_crane_bridge.core.protocol import StatusFlags
+from ftsm_crane_bridge.core.session import LinkConfig, ReceivedSample
 from ftsm_crane_bridge.core.watchdog import DEFAULT_TIMEOUT_US
 from ftsm_crane_bridge.errors import BridgeError
-from ftsm_crane_bridge.nodes.link import LinkConfig, ReceivedSample
+from ftsm_crane_control.core.calibration import CART_POT, SWING_POT, Potentiometer
 from ftsm_crane_control.core.estimation import VelocityEstimator, VelocitySource
 from ftsm_crane_control.core.interface import CART_JOINT, SWING_JOINT
 from ftsm_crane_control.core.schema import check_joint_names
-from ftsm_crane_sim.core.sensors import Potentiometer, SensorOptions
 
 if TYPE_CHECKING:
     from ftsm_crane_control.core.config import ControllerNodeSettings
 
 __all__ = ["BridgeSettings", "JointSample", "SampleConverter", "CALIBRATION_KEYS", "ControlOn", "mcu_configuration"]
 
-_SENSORS = SensorOptions()  # the simulator's potentiometers: the bridge's defaults match the virtual MCU
 _LINK = LinkConfig()
 _MAX_GAP_PERIODS = 20  # a longer hole in the samples restarts the velocity estimate
 _MIN_STAMP_STEP_NS = 1000  # stamps advance by at least 1 µs
@@ -71,10 +70,11 @@ class BridgeSettings:
     port: str = _LINK.port
     baud: int = _LINK.baud
     sample_period_us: int = _LINK.sample_period_us
-    cart_gain: float = _SENSORS.cart.gain  # zeta1 of the cart potentiometer [counts/m]
-    cart_offset: float = _SENSORS.cart.offset  # zeta2 [counts]
-    swing_gain: float = _SENSORS.swing.gain  # zeta1 of the swing potentiometer [counts/rad]
-    swing_offset: float = _SENSORS.swing.offset  # zeta2 [counts]
+    # the shipped calibration, the simulator's too: the bridge's defaults match the virtual MCU
+    cart_gain: float = CART_POT.gain  # zeta1 of the cart potentiometer [counts/m]
+    cart_offset: float = CART_POT.offset  # zeta2 [counts]
+    swing_gain: float = SWING_POT.gain  # zeta1 of the swing potentiometer [counts/rad]
+    swing_offset: float = SWING_POT.offset  # zeta2 [counts]
     velocity_cutoff_hz: float = 50.0  # low-pass of the differentiated positions [Hz]
     cart_joint: str = CART_JOINT
     swing_joint: str = SWING_JOINT

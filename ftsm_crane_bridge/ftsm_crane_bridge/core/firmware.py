@@ -29,10 +29,10 @@ from pathlib import Path
 from typing import Final, NamedTuple
 
 from ftsm_crane_bridge.errors import BridgeError
+from ftsm_crane_control.core.calibration import Potentiometer
 from ftsm_crane_control.core.estimation import VelocitySource
 from ftsm_crane_control.core.law import ControllerConfig, ControlOutput, Guard, Law, Switching
 from ftsm_crane_control.core.reference import ReferenceKind
-from ftsm_crane_sim.core.sensors import Potentiometer
 
 __all__ = [
     "FirmwareError", "FIRMWARE_SOURCES", "FIRMWARE_HEADERS", "CFLAGS", "firmware_dir", "find_compiler",

@@ -19,11 +19,11 @@ from collections.abc import Iterator
 from dataclasses import dataclass, fields, replace
 from pathlib import Path
 
+from ftsm_crane_control.core.calibration import Potentiometer
 from ftsm_crane_control.core.estimation import VelocityEstimator, VelocitySource
 from ftsm_crane_control.core.law import ControllerConfig, ControlOutput, Gains, Law, SlidingModeController, Switching
 from ftsm_crane_control.core.model import CraneParams, crane_terms
 from ftsm_crane_control.core.reference import ReferenceKind, make_reference
-from ftsm_crane_sim.core.sensors import Potentiometer
 
 # Relative tolerance of every real number: |c - py| <= TOL * max(1, |py|). Why this size: the C
 # keeps the Python's operand order and no FMA contraction, so the only differences left are those

@@ -25,8 +25,8 @@ import numpy.typing as npt
 from numba.misc.appdirs import AppDirs
 
 __all__ = ["jit", "cache_dir", "warm_up", "crane_accel", "crane_terms_k", "law_eval", "reference_eval",
-           "estimator_update", "loop_step", "new_state", "LAW_SIZE", "LOOP_SIZE", "STATE_SIZE", "COUNTER_NAMES",
-           "GUARD_COMBINATIONS", "C_DT", "PENDING_MOVE"]
+           "estimator_update", "loop_step", "new_state", "to_raw", "LAW_SIZE", "LOOP_SIZE", "STATE_SIZE",
+           "COUNTER_NAMES", "GUARD_COMBINATIONS", "C_DT", "PENDING_MOVE"]
 
 F = TypeVar("F", bound=Callable[..., Any])
 F64 = npt.NDArray[np.float64]
@@ -305,6 +305,16 @@ def loop_step(L: F64, C: F64, st: F64, n: I64, stamp: float, x: float, theta: fl
         u = 0.0
         guard |= G_DISABLED
     return u, s1, s2, S, guard, xr, vr
+
+
+@jit
+def to_raw(gain: float, offset: float, full_scale: float, q: float, noise: float) -> float:
+    """ADC count of a potentiometer (eq. 41) for a true position q, noise in counts; rounded, clipped."""
+    raw = gain * q + offset + noise
+    if not math.isfinite(raw):
+        return 0.0
+    raw = np.rint(raw)
+    return 0.0 if raw < 0.0 else (full_scale if raw > full_scale else raw)
 
 
 @jit

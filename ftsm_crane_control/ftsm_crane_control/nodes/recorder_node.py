@@ -56,7 +56,6 @@ from ftsm_crane_control.tools.bag_writer import (
     qos_from_policies,
     typestore,
 )
-from ftsm_crane_sim.errors import SimError
 
 __all__ = ["RecorderSettings", "RECORDER_SCHEMA", "RecorderNode", "main"]
 
@@ -68,7 +67,7 @@ def _message_class(msgtype: str) -> Any:
     try:
         return getattr(importlib.import_module(f"{pkg}.msg"), name)
     except (ImportError, AttributeError):
-        raise SimError(f"message type {msgtype} is not installed for Python (no module {pkg}.msg.{name})") from None
+        raise ControlError(f"message type {msgtype} is not installed for Python (no module {pkg}.msg.{name})") from None
 
 
 def _qos_of(profile: Any) -> Any:
@@ -97,14 +96,14 @@ class RecorderSettings:
         object.__setattr__(self, "qos_reliability", as_enum(Reliability, self.qos_reliability, "qos_reliability"))
         object.__setattr__(self, "topics", tuple(self.topics))
         if not (math.isfinite(self.duration) and self.duration >= 0.0):
-            raise SimError(f"duration must be >= 0 s (0 = until a signal), got {self.duration!r}")
+            raise ControlError(f"duration must be >= 0 s (0 = until a signal), got {self.duration!r}")
         if not 1 <= self.qos_depth <= 100000:
-            raise SimError(f"qos_depth must be in 1..100000, got {self.qos_depth}")
+            raise ControlError(f"qos_depth must be in 1..100000, got {self.qos_depth}")
         if not self.topics:
-            raise SimError("topics is empty: name at least one topic to record")
+            raise ControlError("topics is empty: name at least one topic to record")
         for spec in self.topic_specs:
             if spec.msgtype not in typestore().fielddefs:
-                raise SimError(f"{spec.name}: {spec.msgtype} is not a ROS 2 Jazzy message type known to rosbags")
+                raise ControlError(f"{spec.name}: {spec.msgtype} is not a ROS 2 Jazzy message type known to rosbags")
 
     @property
     def topic_specs(self) -> list[TopicSpec]:

@@ -1,4 +1,4 @@
-"""rosbag2 bags of a crane run with `rosbags`: raw CDR in (recorder), signals out (analysis). No rclpy here.
+"""rosbag2 bags of a crane run written with `mcap` and `rosbags`: raw CDR in, for the recorder. No rclpy here.
 
 Bags are written as `ros2 bag record` writes them on Jazzy: `NAME/NAME_0.mcap` (or `.db3`) and
 `NAME/metadata.yaml` (version 9, `ros_distro: jazzy`), CDR messages exactly as received, the receive
@@ -6,7 +6,7 @@ time as log time, and per topic the type name (`sensor_msgs/msg/JointState`), it
 definition (the installed .msg files as rosbag2 gathers them, else generated from the Jazzy types),
 its RIHS01 type hash and the offered QoS, so `ros2 bag info/play`, PlotJuggler and
 Foxglove open them. MCAP goes through the `mcap` library (the channel metadata rosbag2 writes),
-sqlite3 through rosbags; both are read back with rosbags.
+sqlite3 through rosbags; ftsm_crane_sim.tools.bag_reader reads both back with rosbags.
 """
 
 from __future__ import annotations
@@ -16,7 +16,7 @@ import os
 import re
 import sqlite3
 import sys
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Mapping, Sequence
 from contextlib import closing
 from dataclasses import dataclass
 from importlib.metadata import version
@@ -27,25 +27,21 @@ from typing import Any, Literal
 import yaml
 from mcap.writer import CompressionType
 from mcap.writer import Writer as McapWriter
-from rosbags.highlevel import AnyReader, AnyReaderError
 from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, QosReliability, QosTime
 from rosbags.rosbag2 import StoragePlugin, Writer, WriterError
 from rosbags.typesys import Stores, get_typestore
 from rosbags.typesys.store import Typestore
 
 from ftsm_crane_control.core.interface import (
-    CART_JOINT,
     CLOCK,
     CONTROLLER_STATE,
     DIAGNOSTICS,
     JOINT_STATES,
-    SWING_JOINT,
     TARGET_STEP,
     TARGET_TRAPEZOID,
     VOLTAGE_CMD,
 )
-from ftsm_crane_sim.core.trace import Trace, TraceBuilder, stamp_seconds
-from ftsm_crane_sim.errors import SimError
+from ftsm_crane_control.errors import ControlError
 
 __all__ = [
     "BAG_VERSION",
@@ -59,8 +55,6 @@ __all__ = [
     "qos_from_policies",
     "qos_yaml",
     "resolve_topic",
-    "read_trace",
-    "bag_topics",
     "typestore",
 ]
 
@@ -98,10 +92,10 @@ class TopicSpec:
 
     def __post_init__(self) -> None:
         if not self.name or any(c.isspace() for c in self.name):
-            raise SimError(f"topic name must be non-empty without spaces, got {self.name!r}")
+            raise ControlError(f"topic name must be non-empty without spaces, got {self.name!r}")
         parts = self.msgtype.split("/")
         if len(parts) != 3 or parts[1] != "msg" or not all(parts):
-            raise SimError(f"message type of {self.name} must read pkg/msg/Type, got {self.msgtype!r}")
+            raise ControlError(f"message type of {self.name} must read pkg/msg/Type, got {self.msgtype!r}")
 
 
 def parse_topic_spec(text: str) -> TopicSpec:
@@ -112,7 +106,7 @@ def parse_topic_spec(text: str) -> TopicSpec:
         known = next((v for k, v in CRANE_TOPIC_TYPES.items() if name == k or name.endswith("/" + k.lstrip("/"))),
                      None)
         if known is None:
-            raise SimError(
+            raise ControlError(
                 f"unknown message type for topic {name!r}; give it as '{name}:pkg/msg/Type' "
                 f"(known crane topics: {', '.join(CRANE_TOPIC_TYPES)})"
             )
@@ -253,7 +247,7 @@ class _McapStorage:
         self._fh = file.open("xb")
         # rosbag2's defaults: chunked, uncompressed.
         self._mcap = McapWriter(self._fh, compression=CompressionType.NONE)
-        self._mcap.start(profile="ros2", library=f"ftsm_crane_sim (mcap {version('mcap')})")
+        self._mcap.start(profile="ros2", library=f"ftsm_crane_control (mcap {version('mcap')})")
         self._schemas: dict[str, int] = {}
 
     def add_topic(self, topic: _Topic) -> Any:
@@ -311,7 +305,7 @@ class BagWriter:
     def __init__(self, path: str | Path, *, storage: Storage = Storage.MCAP) -> None:
         self.path = Path(path)
         if self.path.exists():
-            raise SimError(f"bag {self.path} exists already; choose a new path or remove it")
+            raise ControlError(f"bag {self.path} exists already; choose a new path or remove it")
         self.storage = storage
         self.file = self.path / f"{self.path.name}_0.{'mcap' if storage is Storage.MCAP else 'db3'}"
         self._store = typestore()
@@ -324,7 +318,7 @@ class BagWriter:
             self._storage: _McapStorage | _Sqlite3Storage = (
                 _McapStorage(self.file) if storage is Storage.MCAP else _Sqlite3Storage(self.file))
         except (WriterError, OSError) as exc:
-            raise SimError(f"cannot create bag {self.path}: {exc}") from None
+            raise ControlError(f"cannot create bag {self.path}: {exc}") from None
         self._open = True
 
     @property
@@ -337,7 +331,7 @@ class BagWriter:
         if topic in self._topics:
             return
         if msgtype not in self._store.fielddefs:
-            raise SimError(f"message type {msgtype} of {topic} is not a ROS 2 Jazzy type known to rosbags")
+            raise ControlError(f"message type {msgtype} of {topic} is not a ROS 2 Jazzy type known to rosbags")
         msgdef = _installed_msgdef(msgtype) or self._store.generate_msgdef(msgtype, ros_version=2)[0]
         entry = _Topic(topic, msgtype, msgdef, self._store.hash_rihs01(msgtype), list(qos))
         entry.channel = self._storage.add_topic(entry)
@@ -351,7 +345,7 @@ class BagWriter:
         try:
             entry = self._topics[topic]
         except KeyError:
-            raise SimError(f"topic {topic} was not added to bag {self.path}") from None
+            raise ControlError(f"topic {topic} was not added to bag {self.path}") from None
         log_ns = int(log_ns)
         self._storage.write(entry.channel, log_ns, log_ns if publish_ns is None else int(publish_ns), data)
         entry.count += 1
@@ -401,77 +395,3 @@ class BagWriter:
 
     def __exit__(self, et: type[BaseException] | None, ev: BaseException | None, tb: TracebackType | None) -> None:
         self.close()
-
-
-def _bag_dir(path: str | Path) -> Path:
-    p = Path(path)
-    if p.is_file() and (p.parent / "metadata.yaml").exists():
-        return p.parent  # the .mcap / .db3 file inside a bag directory
-    if not p.exists():
-        raise SimError(f"bag {p} does not exist")
-    if not (p / "metadata.yaml").exists():
-        raise SimError(f"{p} is not a rosbag2 bag directory (no metadata.yaml)")
-    return p
-
-
-def bag_topics(path: str | Path) -> dict[str, tuple[str, int]]:
-    """Topic -> (message type, message count) of a bag."""
-    with _open_reader(path) as reader:
-        return {name: (info.msgtype or "", info.msgcount) for name, info in reader.topics.items()}
-
-
-class _open_reader:
-    def __init__(self, path: str | Path) -> None:
-        self.path = _bag_dir(path)
-        try:
-            self.reader = AnyReader([self.path], default_typestore=typestore())
-            self.reader.open()
-        except (AnyReaderError, OSError) as exc:
-            raise SimError(f"cannot read bag {self.path}: {exc}") from None
-
-    def __enter__(self) -> AnyReader:
-        return self.reader
-
-    def __exit__(self, et: type[BaseException] | None, ev: BaseException | None, tb: TracebackType | None) -> None:
-        self.reader.close()
-
-
-def _find_namespace(topics: Iterable[str], namespace: str | None) -> str:
-    if namespace is not None:
-        return namespace
-    candidates = sorted(t for t in topics if t == "/" + JOINT_STATES or t.endswith("/" + JOINT_STATES))
-    if len(candidates) == 1:
-        return candidates[0][: -len(JOINT_STATES) - 1]
-    if not candidates:
-        raise SimError(f"the bag has no {JOINT_STATES} topic (topics: {', '.join(sorted(topics)) or 'none'})")
-    spaces = ", ".join(c[: -len(JOINT_STATES) - 1] or "/" for c in candidates)
-    raise SimError(f"the bag holds several cranes ({spaces}); choose one with --namespace")
-
-
-def read_trace(
-    path: str | Path, *, namespace: str | None = None, cart_joint: str = CART_JOINT, swing_joint: str = SWING_JOINT,
-) -> Trace:
-    """The crane signals of one namespace of a bag (MCAP or sqlite3), aligned as in `ftsm_crane_sim.core.trace`."""
-    builder = TraceBuilder(cart_joint=cart_joint, swing_joint=swing_joint)
-    with _open_reader(path) as reader:
-        ns = _find_namespace(reader.topics, namespace)
-        wanted = {resolve_topic(JOINT_STATES, ns): JOINT_STATES, resolve_topic(VOLTAGE_CMD, ns): VOLTAGE_CMD,
-                  resolve_topic(CONTROLLER_STATE, ns): CONTROLLER_STATE}
-        conns = [c for c in reader.connections if c.topic in wanted]
-        for c in conns:
-            expected = CRANE_TOPIC_TYPES[wanted[c.topic]]
-            if c.msgtype != expected:
-                raise SimError(f"topic {c.topic} in the bag has type {c.msgtype}, expected {expected}")
-        if not any(wanted[c.topic] == JOINT_STATES for c in conns):
-            raise SimError(f"the bag has no {resolve_topic(JOINT_STATES, ns)} (namespace {ns or '/'!r})")
-        for conn, log_ns, raw in reader.messages(connections=conns):
-            msg: Any = reader.deserialize(raw, conn.msgtype)
-            kind = wanted[conn.topic]
-            if kind == JOINT_STATES:
-                stamp = stamp_seconds(msg.header.stamp.sec, msg.header.stamp.nanosec)
-                builder.add_joint_state(log_ns, stamp, msg.name, msg.position, msg.velocity)
-            elif kind == VOLTAGE_CMD:
-                builder.add_command(log_ns, msg.data)
-            else:
-                builder.add_controller_state(msg.data)
-    return builder.build()

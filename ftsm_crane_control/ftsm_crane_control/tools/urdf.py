@@ -1,7 +1,4 @@
-"""A URDF of the gantry crane, sized from the parameter files, for robot_state_publisher.
-
-No rclpy at import: only a controller file without track limits makes it read the controller
-node's defaults (ftsm_crane_control.nodes.ros_params).
+"""A URDF of the gantry crane, sized from a parameter file, for robot_state_publisher. No rclpy.
 
     world ─(fixed)─ rail ─(prismatic `cart`, +x)─ cart ─(revolute `swing`)─ rope ─(fixed)─ payload
 
@@ -12,27 +9,25 @@ massless, as in the model), the payload a point mass mp shown as a sphere, the c
 the soft track limits of the controller, a swing of ±90° (a rope holds the payload below the rail
 only), effort and speed of the motor at the amplifier's full voltage.
 
-    python -m ftsm_crane_control.tools.urdf SIM_YAML [CONTROLLER_YAML] > crane.urdf
+The simulator's file (the plant) sizes it in `ftsm_crane_sim.tools.urdf`; a controller file (its
+model of the crane: the real crane on the bridge) here.
 """
 
 from __future__ import annotations
 
 import math
-import sys
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass
 from pathlib import Path
 
-from ftsm_crane_control.core.config import MODEL_PREFIX, load_ros_params
+from ftsm_crane_control.core.config import MODEL_PREFIX, ControllerNodeSettings, load_ros_params
 from ftsm_crane_control.core.interface import CART_JOINT, SWING_JOINT
 from ftsm_crane_control.core.model import CraneParams
-from ftsm_crane_sim.core.config import CRANE_PREFIX, plant_from_params
-from ftsm_crane_sim.errors import SimError
+from ftsm_crane_control.errors import ControlError
 
-__all__ = ["CraneGeometry", "crane_urdf", "urdf_from_files", "urdf_from_controller_file", "DEFAULT_URDF", "SWING_LIMIT"]
+__all__ = ["CraneGeometry", "crane_urdf", "urdf_from_controller_file", "default_track", "SWING_LIMIT"]
 
 SWING_LIMIT = math.pi / 2  # [rad]
-DEFAULT_URDF = "crane.urdf"  # shipped in share/ftsm_crane_sim/urdf/, from the shipped parameter files
 CLEARANCE = 0.3  # payload above the floor when hanging [m]
 RAIL_OVERHANG = 0.15  # rail beyond each soft track limit [m]
 PAYLOAD_RADIUS = 0.05  # sphere drawn for the point mass [m]
@@ -52,11 +47,11 @@ class CraneGeometry:
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.track_min) and math.isfinite(self.track_max) and self.track_min < self.track_max):
-            raise SimError(f"need finite track_min < track_max, got {self.track_min} and {self.track_max} m")
+            raise ControlError(f"need finite track_min < track_max, got {self.track_min} and {self.track_max} m")
         if not (math.isfinite(self.u_max) and self.u_max > 0.0):
-            raise SimError(f"u_max must be a positive voltage, got {self.u_max}")
+            raise ControlError(f"u_max must be a positive voltage, got {self.u_max}")
         if not self.cart_joint.strip() or not self.swing_joint.strip() or self.cart_joint == self.swing_joint:
-            raise SimError(f"need two different joint names, got {self.cart_joint!r} and {self.swing_joint!r}")
+            raise ControlError(f"need two different joint names, got {self.cart_joint!r} and {self.swing_joint!r}")
 
     @property
     def max_force(self) -> float:
@@ -147,25 +142,6 @@ def crane_urdf(geo: CraneGeometry) -> str:
     return '<?xml version="1.0"?>\n' + ET.tostring(robot, encoding="unicode") + "\n"
 
 
-def urdf_from_files(sim_params: str | Path, controller_params: str | Path | None = None) -> str:
-    """The URDF of the crane in a crane_sim parameter file, with the track limits of a controller file.
-
-    The rope, masses, amplifier range and joint names come from the simulator's file (the plant,
-    which may differ from the controller's model); track_min/track_max from the controller's file,
-    or the controller's defaults where it has none.
-    """
-    sim = load_ros_params(sim_params, "crane_sim")
-    crane, plant = plant_from_params({k: v for k, v in sim.items() if k.startswith(CRANE_PREFIX) or
-                                      k.startswith("plant.")})
-    track = _default_track()
-    if controller_params is not None:
-        ctrl = load_ros_params(controller_params, "ftsm_controller")
-        track = (float(ctrl.get("track_min", track[0])), float(ctrl.get("track_max", track[1])))
-    return crane_urdf(CraneGeometry(crane, *track, u_max=plant.u_sat,
-                                    cart_joint=str(sim.get("cart_joint", CART_JOINT)),
-                                    swing_joint=str(sim.get("swing_joint", SWING_JOINT))))
-
-
 def urdf_from_controller_file(controller_params: str | Path) -> str:
     """The URDF of the crane a controller file models (the real crane on the bridge: no simulator file).
 
@@ -173,32 +149,13 @@ def urdf_from_controller_file(controller_params: str | Path) -> str:
     """
     ctrl = load_ros_params(controller_params, "ftsm_controller")
     crane = CraneParams.from_mapping(ctrl, prefix=MODEL_PREFIX)
-    track = _default_track()
+    track = default_track()
     return crane_urdf(CraneGeometry(
         crane, float(ctrl.get("track_min", track[0])), float(ctrl.get("track_max", track[1])),
         u_max=float(ctrl.get("u_max", CraneGeometry.u_max)), cart_joint=str(ctrl.get("cart_joint", CART_JOINT)),
         swing_joint=str(ctrl.get("swing_joint", SWING_JOINT))))
 
 
-def _default_track() -> tuple[float, float]:
-    # The controller node's defaults; its settings module imports rclpy, so only when needed.
-    from ftsm_crane_control.nodes.ros_params import ControllerNodeSettings
-
+def default_track() -> tuple[float, float]:
+    """The controller node's track limits [m] where a file has none."""
     return ControllerNodeSettings.track_min, ControllerNodeSettings.track_max
-
-
-def main(argv: list[str] | None = None) -> int:
-    args = sys.argv[1:] if argv is None else argv
-    if not 1 <= len(args) <= 2:
-        print("usage: python -m ftsm_crane_control.tools.urdf SIM_YAML [CONTROLLER_YAML] > crane.urdf", file=sys.stderr)
-        return 2
-    try:
-        sys.stdout.write(urdf_from_files(*args))
-    except ValueError as exc:
-        print(f"ftsm_crane_control.tools.urdf: error: {exc}", file=sys.stderr)
-        return 2
-    return 0
-
-
-if __name__ == "__main__":
-    sys.exit(main())

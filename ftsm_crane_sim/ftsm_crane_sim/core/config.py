@@ -15,6 +15,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass, fields
 from typing import Any
 
+from ftsm_crane_control.core.calibration import Potentiometer
 from ftsm_crane_control.core.choices import as_enum
 from ftsm_crane_control.core.config import CRANE_TABLE
 from ftsm_crane_control.core.interface import CART_JOINT, CONTROL_PERIOD, SWING_JOINT
@@ -31,7 +32,7 @@ from ftsm_crane_control.core.schema import (
     specs_from_dataclass,
 )
 from ftsm_crane_sim.core.plant import PlantOptions
-from ftsm_crane_sim.core.sensors import Potentiometer, SensorOptions
+from ftsm_crane_sim.core.sensors import SensorOptions
 from ftsm_crane_sim.errors import SimError
 
 __all__ = [

@@ -24,6 +24,7 @@ from ftsm_crane_control.core.kernel import (
     jit,
     loop_step,
     new_state,
+    to_raw,
 )
 
 __all__ = ["plant_step", "motor_voltage", "dac_quantise", "to_raw", "measure", "run_member", "run_batch",
@@ -140,16 +141,6 @@ def plant_step(P: F64, X: F64, u: float) -> float:
         t += h
     X[X_X], X[X_TH], X[X_XD], X[X_THD], X[X_Z], X[X_T] = x, th, xd, thd, z, t
     return v_motor
-
-
-@jit
-def to_raw(gain: float, offset: float, full_scale: float, q: float, noise: float) -> float:
-    """ADC count of a potentiometer (eq. 41) for a true position q, noise in counts; rounded, clipped."""
-    raw = gain * q + offset + noise
-    if not math.isfinite(raw):
-        return 0.0
-    raw = np.rint(raw)
-    return 0.0 if raw < 0.0 else (full_scale if raw > full_scale else raw)
 
 
 @jit

@@ -14,7 +14,7 @@ from pathlib import Path
 from typing import Any
 
 from ftsm_crane_control.core.interface import CART_JOINT, SWING_JOINT
-from ftsm_crane_control.tools.bag_writer import read_trace
+from ftsm_crane_sim.tools.bag_reader import read_trace
 from ftsm_crane_sim.tools.plotting import plot_runs
 
 __all__ = ["register", "run", "print_metrics"]

@@ -1,7 +1,7 @@
 """`ftsm-crane calibrate READINGS.csv --out FILE`: potentiometer gains and offsets for the serial bridge.
 
 Eq. 41 of the paper: `raw = zeta1 q + zeta2` for the cart (q = x [m]) and the swing (q = theta
-[rad]) potentiometers, fitted by least squares (`ftsm_crane_sim.core.sensors.fit_potentiometer`) from
+[rad]) potentiometers, fitted by least squares (`ftsm_crane_control.core.calibration.fit_potentiometer`) from
 raw ADC readings taken with the cart and the payload held at known positions and angles.
 
 Input CSV, one reading per row (several readings at one position are fine and average the noise);
@@ -31,7 +31,7 @@ from typing import Any
 
 import yaml
 
-from ftsm_crane_sim.core.sensors import Fit, fit_potentiometer
+from ftsm_crane_control.core.calibration import Fit, fit_potentiometer
 from ftsm_crane_sim.errors import SimError
 
 __all__ = ["register", "run", "read_readings", "calibrate", "JointFit", "BRIDGE_NODE", "JOINTS", "bridge_yaml"]

@@ -8,51 +8,15 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from ftsm_crane_control.core.metrics import Metrics
 from ftsm_crane_sim.errors import SimError
-from ftsm_crane_sim.tools.plotting import plot_runs
+from ftsm_crane_sim.tools.reports import metrics_table, plot_compare
 from ftsm_crane_sim.tools.runs import Run, load_run
 
-__all__ = ["register", "run", "metrics_table", "TABLE_COLUMNS", "plot_compare"]
-
-# (header, Metrics field, scale, format): the table of `compare` and of the results report.
-TABLE_COLUMNS: tuple[tuple[str, str, float, str], ...] = (
-    ("ISE", "ise", 1.0, ".4g"),
-    ("ITSE", "itse", 1.0, ".4g"),
-    ("IAE", "iae", 1.0, ".4g"),
-    ("settling [s]", "settling_time", 1.0, ".3f"),
-    ("overshoot [mm]", "overshoot", 1e3, ".1f"),
-    ("peak swing [rad]", "peak_swing", 1.0, ".4f"),
-    ("residual swing [rad]", "residual_swing", 1.0, ".4f"),
-    ("peak \\|u\\| [V]", "peak_voltage", 1.0, ".2f"),
-    ("∫u² dt [V²s]", "control_effort", 1.0, ".4g"),
-    ("TV(u) [V]", "chattering", 1.0, ".4g"),
-)
-
-
-def _cell(value: float, scale: float, fmt: str) -> str:
-    if value is None or (isinstance(value, float) and math.isnan(value)):
-        return "—"
-    return format(value * scale, fmt)
-
-
-def metrics_table(rows: Sequence[tuple[str, Metrics]], *, first: str = "run") -> str:
-    """A markdown table, one row per labelled run ("—": not settled / not defined)."""
-    head = [first] + [c[0] for c in TABLE_COLUMNS]
-    lines = ["| " + " | ".join(head) + " |", "|" + "|".join(["---"] + ["---:"] * len(TABLE_COLUMNS)) + "|"]
-    for label, m in rows:
-        cells = [label.replace("|", "\\|")] + [_cell(getattr(m, f), s, fmt) for _, f, s, fmt in TABLE_COLUMNS]
-        lines.append("| " + " | ".join(cells) + " |")
-    return "\n".join(lines) + "\n"
-
-
-def plot_compare(runs: Sequence[Run], path: str | Path, *, title: str | None = None) -> Path:
-    return plot_runs([(r.label, r.columns()) for r in runs], path, signals=("x", "theta", "u", "S"), title=title)
+__all__ = ["register", "run"]
 
 
 def _labels(paths: Sequence[Path], given: Sequence[str] | None) -> list[str | None]:

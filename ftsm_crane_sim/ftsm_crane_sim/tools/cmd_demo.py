@@ -34,8 +34,8 @@ from ftsm_crane_control.core.law import Law
 from ftsm_crane_control.core.metrics import Metrics
 from ftsm_crane_control.core.paper import PAPER as FIGURES
 from ftsm_crane_control.core.resources import config_path
-from ftsm_crane_control.tools.bag_writer import read_trace
 from ftsm_crane_sim.errors import SimError
+from ftsm_crane_sim.tools.bag_reader import read_trace
 from ftsm_crane_sim.tools.plotting import plot_runs
 
 __all__ = ["register", "run", "PAPER", "NodeProcess", "find_executable", "NodeFailed", "LoopFigures",

@@ -32,9 +32,16 @@ from ftsm_crane_control.core.reference import ReferenceKind
 from ftsm_crane_sim.core.batch import simulate_batch
 from ftsm_crane_sim.core.config import plant_from_params
 from ftsm_crane_sim.core.simulator import Scenario, simulate
-from ftsm_crane_sim.tools.cmd_compare import metrics_table, plot_compare
-from ftsm_crane_sim.tools.cmd_tune import Progress, pareto_table, plot_convergence, plot_pareto, write_result
 from ftsm_crane_sim.tools.plotting import pyplot, save_figure
+from ftsm_crane_sim.tools.reports import (
+    Progress,
+    metrics_table,
+    pareto_table,
+    plot_compare,
+    plot_convergence,
+    plot_pareto,
+    write_result,
+)
 from ftsm_crane_sim.tools.runs import Run, run_from_columns
 from ftsm_crane_sim.tools.setup_run import controller_file, default_sim_params
 from ftsm_crane_sim.tools.tuning import (

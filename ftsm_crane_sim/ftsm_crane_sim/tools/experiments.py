@@ -295,7 +295,7 @@ def run_on_hardware_path(params_file: Path, law: str, reference: ReferenceKind, 
     from std_msgs.msg import Float64, Float64MultiArray
 
     from ftsm_crane_control.core.interface import TARGET_STEP, TARGET_TRAPEZOID
-    from ftsm_crane_control.tools.bag_writer import read_trace
+    from ftsm_crane_sim.tools.bag_reader import read_trace
 
     hp = path if path is not None else HardwarePath()
     work.mkdir(parents=True, exist_ok=True)

@@ -172,7 +172,7 @@ def load_recording(path: str | Path, *, namespace: str | None = None) -> Recordi
 
     p = Path(path)
     if is_bag(p):
-        from ftsm_crane_control.tools.bag_writer import read_trace
+        from ftsm_crane_sim.tools.bag_reader import read_trace
 
         return recording_from_columns(read_trace(p, namespace=namespace).columns(), source=str(p))
     if p.is_dir():

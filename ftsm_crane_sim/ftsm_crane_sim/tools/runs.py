@@ -100,9 +100,9 @@ def load_run(path: str | Path, *, label: str | None = None, whole: bool = False,
     name = label if label is not None else (p.parent.name if p.is_file() and is_bag(p) else p.stem or p.name)
     if is_bag(p):
         try:
-            from ftsm_crane_control.tools.bag_writer import read_trace
+            from ftsm_crane_sim.tools.bag_reader import read_trace
         except ImportError as exc:
-            raise SimError(f"reading bags needs ftsm_crane_control.tools.bag_writer and rosbags ({exc}); "
+            raise SimError(f"reading bags needs ftsm_crane_sim.tools.bag_reader and rosbags ({exc}); "
                            "run ./dev.sh setup") from None
         trace = read_trace(p, namespace=namespace)
         if not whole:

@@ -3,7 +3,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from ftsm_crane_sim.core.sensors import Potentiometer, fit_potentiometer
+from ftsm_crane_control.core.calibration import Potentiometer, fit_potentiometer
 
 
 def test_reading_rounds_clips_and_inverts() -> None:

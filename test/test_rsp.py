@@ -20,9 +20,10 @@ from launch.actions import LogInfo  # noqa: E402
 from launch_ros.actions import Node  # noqa: E402
 
 from ftsm_crane_control.tools.rsp import robot_state_publisher  # noqa: E402
-from ftsm_crane_control.tools.urdf import urdf_from_controller_file, urdf_from_files  # noqa: E402
+from ftsm_crane_control.tools.urdf import urdf_from_controller_file  # noqa: E402
+from ftsm_crane_sim.tools.urdf import urdf_from_files  # noqa: E402
 
-ROOT = Path(__file__).resolve().parents[2]
+ROOT = Path(__file__).resolve().parents[1]
 SIM_YAML = ROOT / "ftsm_crane_sim" / "config" / "crane_sim.yaml"
 SMC_YAML = ROOT / "ftsm_crane_control" / "config" / "smc.yaml"
 BRIDGE_YAML = ROOT / "ftsm_crane_bridge" / "config" / "serial_bridge.yaml"
