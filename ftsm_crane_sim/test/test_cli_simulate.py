@@ -16,7 +16,7 @@ from ftsm_crane_control.core.reference import ReferenceKind
 from ftsm_crane_sim.core.simulator import Scenario
 from ftsm_crane_sim.tools import cmd_simulate
 from ftsm_crane_sim.tools.cli import build_parser, main
-from ftsm_crane_sim.tools.setup_run import scenario_from_args
+from ftsm_crane_sim.tools.scenario_options import scenario_from_args
 
 BIN = Path(sys.executable).parent / "ftsm-crane"
 

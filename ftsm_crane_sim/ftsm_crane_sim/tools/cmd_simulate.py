@@ -11,7 +11,7 @@ from typing import Any
 from ftsm_crane_control.core.metrics import compute_metrics
 from ftsm_crane_sim.core.simulator import simulate
 from ftsm_crane_sim.tools.plotting import plot_runs
-from ftsm_crane_sim.tools.setup_run import add_scenario_arguments, scenario_from_args
+from ftsm_crane_sim.tools.scenario_options import add_scenario_arguments, scenario_from_args
 
 __all__ = ["register", "run"]
 

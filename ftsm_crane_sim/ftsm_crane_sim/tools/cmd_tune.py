@@ -23,7 +23,7 @@ from typing import Any
 
 from ftsm_crane_sim.errors import SimError
 from ftsm_crane_sim.tools.reports import Progress, pareto_table, plot_convergence, plot_pareto, write_result
-from ftsm_crane_sim.tools.setup_run import add_scenario_arguments, scenario_from_args
+from ftsm_crane_sim.tools.scenario_options import add_scenario_arguments, scenario_from_args
 from ftsm_crane_sim.tools.tuning import (
     DEFAULT_BOUNDS,
     Objective,
