@@ -14,9 +14,14 @@ VENV=$ROOT/.venv
 PY=$VENV/bin/python
 PKGS=(ftsm_crane_control ftsm_crane_sim ftsm_crane_bridge)
 
+# What the venv is installed from: the pins and the packages' setup.py (their entry points).
+fingerprint() {
+    cat requirements.txt "${PKGS[@]/%//setup.py}"
+}
+
 setup() {
     local stamp=$VENV/.installed
-    if [[ -x $PY && -f $stamp ]] && cmp -s requirements.txt "$stamp"; then
+    if [[ -x $PY && -f $stamp ]] && cmp -s <(fingerprint) "$stamp"; then
         return 0
     fi
     echo "== setting up $VENV (first run takes a few minutes)" >&2
@@ -25,8 +30,11 @@ setup() {
     "$PY" -m pip install --quiet --disable-pip-version-check -r requirements.txt >&2
     local args=()
     for p in "${PKGS[@]}"; do args+=(-e "./$p"); done
+    # Out with the old installs first: an executable that moved from one package to another
+    # (crane_recorder, virtual_mcu) would otherwise go with the old install of its former package.
+    "$PY" -m pip uninstall --quiet --disable-pip-version-check -y "${PKGS[@]}" >/dev/null 2>&1 || true
     "$PY" -m pip install --quiet --disable-pip-version-check --no-deps --no-build-isolation --config-settings editable_mode=compat "${args[@]}" >&2
-    cp requirements.txt "$stamp"
+    fingerprint > "$stamp"
 }
 
 setup_ros2_cli() {

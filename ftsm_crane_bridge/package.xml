@@ -3,12 +3,11 @@
 <package format="3">
   <name>ftsm_crane_bridge</name>
   <version>0.1.0</version>
-  <description>Serial bridge between the crane topics and the crane's microcontroller, a virtual microcontroller on a pseudo-terminal, and the C99 firmware side of the protocol.</description>
+  <description>Serial bridge between the crane topics and the crane's microcontroller, and the C99 firmware side of the protocol.</description>
   <maintainer email="maintainers@users.noreply.ftsmcrane.example">ftsm_crane maintainers</maintainer>
   <license>Apache-2.0</license>
 
   <exec_depend>ftsm_crane_control</exec_depend>
-  <exec_depend>ftsm_crane_sim</exec_depend>
   <exec_depend>python3-serial</exec_depend>
   <exec_depend>rclpy</exec_depend>
   <exec_depend>std_msgs</exec_depend>

@@ -23,14 +23,13 @@ setup(
     maintainer='ftsm_crane maintainers',
     maintainer_email='maintainers@users.noreply.ftsmcrane.example',
     description=(
-        "Serial bridge between the crane topics and the crane's microcontroller, a virtual "
-        "microcontroller on a pseudo-terminal, and the C99 firmware side of the protocol."
+        "Serial bridge between the crane topics and the crane's microcontroller, and the C99 "
+        "firmware side of the protocol."
     ),
     license='Apache-2.0',
     entry_points={
         'console_scripts': [
             'serial_bridge = ftsm_crane_bridge.nodes.bridge_node:main',
-            'virtual_mcu = ftsm_crane_sim.nodes.virtual_mcu:main',
         ],
     },
 )

@@ -3,7 +3,7 @@
 <package format="3">
   <name>ftsm_crane_control</name>
   <version>0.1.0</version>
-  <description>Hierarchical fast-terminal sliding-mode controller (FTSM/TSM/SMC) for a gantry crane: the crane model, control laws, references and the controller node.</description>
+  <description>Hierarchical fast-terminal sliding-mode controller (FTSM/TSM/SMC) for a gantry crane: the crane model, control laws, references, calibration, the controller node and the recorder.</description>
   <maintainer email="maintainers@users.noreply.ftsmcrane.example">ftsm_crane maintainers</maintainer>
   <license>Apache-2.0</license>
 

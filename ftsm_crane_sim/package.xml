@@ -3,11 +3,12 @@
 <package format="3">
   <name>ftsm_crane_sim</name>
   <version>0.1.0</version>
-  <description>Gantry crane simulator: plant with friction, deadband and sensor models, the simulator node, the recorder and the ftsm-crane command-line tool.</description>
+  <description>Gantry crane simulator: plant with friction, deadband and sensor models, the simulator node, the virtual microcontroller and the ftsm-crane command-line tool.</description>
   <maintainer email="maintainers@users.noreply.ftsmcrane.example">ftsm_crane maintainers</maintainer>
   <license>Apache-2.0</license>
 
   <exec_depend>ftsm_crane_control</exec_depend>
+  <exec_depend>ftsm_crane_bridge</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-numba</exec_depend>
   <exec_depend>python3-scipy</exec_depend>

@@ -17,20 +17,20 @@ setup(
         (os.path.join('share', package_name, 'urdf'), glob('urdf/*.urdf')),
         (os.path.join('share', package_name, 'plotjuggler'), glob('plotjuggler/*.xml')),
     ],
-    install_requires=['setuptools', 'numpy', 'numba', 'PyYAML', 'scipy', 'matplotlib', 'rosbags', 'mcap'],
+    install_requires=['setuptools', 'numpy', 'numba', 'PyYAML', 'scipy', 'matplotlib', 'rosbags'],
     zip_safe=True,
     maintainer='ftsm_crane maintainers',
     maintainer_email='maintainers@users.noreply.ftsmcrane.example',
     description=(
         "Gantry crane simulator: plant with friction, deadband and sensor models, the simulator "
-        "node, the recorder and the ftsm-crane command-line tool."
+        "node, the virtual microcontroller and the ftsm-crane command-line tool."
     ),
     license='Apache-2.0',
     entry_points={
         'console_scripts': [
             'ftsm-crane = ftsm_crane_sim.tools.cli:main',
             'crane_sim = ftsm_crane_sim.nodes.sim_node:main',
-            'crane_recorder = ftsm_crane_control.nodes.recorder_node:main',
+            'virtual_mcu = ftsm_crane_sim.nodes.virtual_mcu:main',
         ],
     },
 )

@@ -152,7 +152,7 @@ def test_nodes_run_from_the_installed_layout(install: Path, installed_env: dict[
         "crane_sim": [lib("ftsm_crane_sim", "crane_sim"), "--ros-args", "--params-file",
                       share("ftsm_crane_sim", "crane_sim.yaml"), "-p", "wait_for_subscribers:=2",  # this + recorder
                       "-p", "duration:=1.0"],
-        "crane_recorder": [lib("ftsm_crane_sim", "crane_recorder"), "--ros-args", "-p", f"bag:={bag}"],
+        "crane_recorder": [lib("ftsm_crane_control", "crane_recorder"), "--ros-args", "-p", f"bag:={bag}"],
         "serial_bridge": [lib("ftsm_crane_bridge", "serial_bridge"), "--ros-args", "--params-file",
                           share("ftsm_crane_bridge", "serial_bridge.yaml"), "-p", "port:=/dev/nonexistent_crane",
                           "-r", "joint_states:=/bridge/joint_states", "-r", "voltage_cmd:=/bridge/voltage_cmd"],

@@ -1,4 +1,6 @@
-"""Each package declares exactly what it imports: ROS packages in package.xml, Python ones in setup.py.
+"""Each package declares exactly what it imports: ROS packages in package.xml, Python ones in setup.py;
+and the imports point one way: between the packages control <- bridge <- sim, inside each package
+core <- tools <- nodes, with a core free of rclpy, launch and plotting.
 
 The imports are read with an ast walk of the package's modules and launch files (plus the packages
 its launch files start); the standard library and the package itself are left out.
@@ -14,7 +16,10 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-PACKAGES = ("ftsm_crane_control", "ftsm_crane_sim", "ftsm_crane_bridge")
+PACKAGES = ("ftsm_crane_control", "ftsm_crane_bridge", "ftsm_crane_sim")  # each may use those before it
+LAYERS = ("core", "tools", "nodes")  # each may use those before it; errors.py and __init__.py count as core
+# What the core of every package must do without: ROS, launch, plots, optimisers.
+NOT_IN_CORE = {"rclpy", "launch", "launch_ros", "matplotlib", "scipy"}
 # Python (PyPI) modules -> (setup.py requirement, rosdep key in package.xml or None when rosdep has none)
 PYTHON = {
     "numpy": ("numpy", "python3-numpy"),
@@ -42,6 +47,22 @@ def _imports(pkg: str) -> tuple[set[str], set[str]]:
             elif isinstance(node, ast.keyword) and node.arg == "package" and isinstance(node.value, ast.Constant):
                 launched.add(str(node.value.value))
     return {m for m in mods if m not in sys.stdlib_module_names and m not in ("__future__", pkg)}, launched - {pkg}
+
+
+def _module_imports(f: Path) -> set[str]:
+    """Every module `f` imports (full dotted names, including imports inside functions)."""
+    mods: set[str] = set()
+    for node in ast.walk(ast.parse(f.read_text(), str(f))):
+        if isinstance(node, ast.Import):
+            mods |= {a.name for a in node.names}
+        elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
+            mods |= {node.module} | {f"{node.module}.{a.name}" for a in node.names}
+    return mods
+
+
+def _layer(module: str) -> str:
+    parts = module.split(".")
+    return parts[1] if len(parts) > 2 and parts[1] in LAYERS else "core"
 
 
 def _exec_depends(pkg: str) -> set[str]:
@@ -79,3 +100,25 @@ def test_every_python_dependency_is_pinned_in_requirements() -> None:
               if "==" in line and not line.startswith("#")}
     needed = {req.lower() for pkg in PACKAGES for req in _install_requires(pkg)}
     assert needed <= pinned, sorted(needed - pinned)
+
+
+@pytest.mark.parametrize("pkg", PACKAGES)
+def test_a_package_imports_and_launches_only_the_packages_below_it(pkg: str) -> None:
+    mods, launched = _imports(pkg)
+    above = set(PACKAGES[PACKAGES.index(pkg) + 1:])
+    assert not (mods | launched) & above, f"{pkg} imports or launches {sorted((mods | launched) & above)}"
+
+
+@pytest.mark.parametrize("pkg", PACKAGES)
+def test_inside_a_package_core_tools_and_nodes_import_downwards_only(pkg: str) -> None:
+    wrong = []
+    for f in sorted((ROOT / pkg / pkg).rglob("*.py")):
+        rel = f.relative_to(ROOT / pkg)
+        own = _layer(".".join(rel.with_suffix("").parts))
+        for m in sorted(_module_imports(f)):
+            top = m.split(".")[0]
+            if top in PACKAGES and LAYERS.index(_layer(m)) > LAYERS.index(own):
+                wrong.append(f"{rel} ({own}) imports {m} ({_layer(m)})")
+            if own == "core" and top in NOT_IN_CORE:
+                wrong.append(f"{rel} (core) imports {m}")
+    assert not wrong, "\n".join(wrong)

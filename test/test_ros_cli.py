@@ -193,7 +193,7 @@ def test_bridge_launch_defaults_and_readme_example(cli: Cli, colcon_install: Pat
     launch.assert_clean(launch.interrupt())
 
     link = cli.tmp / "crane_mcu"
-    mcu = cli.start("run", "ftsm_crane_bridge", "virtual_mcu", "--link", str(link))
+    mcu = cli.start("run", "ftsm_crane_sim", "virtual_mcu", "--link", str(link))
     mcu.wait_for(r"virtual_mcu: serial port", 60.0)
     doc = yaml.safe_load(_share(colcon_install, "ftsm_crane_bridge", "config", "serial_bridge.yaml").read_text())
     params = doc["/**"]["ros__parameters"]

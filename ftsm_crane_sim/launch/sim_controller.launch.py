@@ -99,7 +99,7 @@ def _nodes(context: LaunchContext, *args: Any, **kwargs: Any) -> list[Any]:
              namespace=ns, parameters=[parameter_file(ctrl, ctrl_fqn)], output="screen"),
     ]
     if record:
-        nodes.append(Node(package="ftsm_crane_sim", executable="crane_recorder", name="crane_recorder",
+        nodes.append(Node(package="ftsm_crane_control", executable="crane_recorder", name="crane_recorder",
                           namespace=ns, parameters=[parameter_file({"bag": arg["bag"]}, "crane_recorder")],
                           output="screen"))
     extra: list[Any] = []

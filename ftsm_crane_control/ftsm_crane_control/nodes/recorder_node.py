@@ -1,6 +1,6 @@
 """`crane_recorder`: write the crane topics to a rosbag2 bag, for machines without the `ros2` CLI.
 
-    ros2 run ftsm_crane_sim crane_recorder --ros-args -p bag:=out/run1 [-r __ns:=/crane1]
+    ros2 run ftsm_crane_control crane_recorder --ros-args -p bag:=out/run1 [-r __ns:=/crane1]
 
 Subscriptions are raw: each message goes into the bag as the CDR bytes that arrived, with the DDS
 receive time (system clock, ns) as log time and its source time as publish time, like `ros2 bag

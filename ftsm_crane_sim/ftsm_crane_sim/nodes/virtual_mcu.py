@@ -1,7 +1,7 @@
 """`virtual_mcu`: the crane's microcontroller on a pseudo-terminal, for the hardware path without hardware.
 
 No ROS: a plain program (`virtual_mcu`, `python -m ftsm_crane_sim.nodes.virtual_mcu`, or
-`ros2 run ftsm_crane_bridge virtual_mcu`). It creates a pty, prints the path of its serial end
+`ros2 run ftsm_crane_sim virtual_mcu`). It creates a pty, prints the path of its serial end
 on stdout (optionally a symlink, `--link PATH`), and behaves there like the firmware of
 firmware/README.md, one tick per sampling period at absolute deadlines:
 

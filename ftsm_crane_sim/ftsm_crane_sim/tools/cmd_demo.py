@@ -282,7 +282,7 @@ def run(args: argparse.Namespace) -> int:
     ctrl_file = config_path("ftsm_crane_control", f"{args.controller}.yaml")
     sim_file = config_path("ftsm_crane_sim", "crane_sim.yaml")
     exes = {name: find_executable(pkg, name) for pkg, name in (
-        ("ftsm_crane_sim", "crane_recorder"), ("ftsm_crane_control", "ftsm_controller"),
+        ("ftsm_crane_control", "crane_recorder"), ("ftsm_crane_control", "ftsm_controller"),
         ("ftsm_crane_sim", "crane_sim"))}
     if not 0 <= args.rt_priority <= 99:
         raise ValueError(f"--rt-priority must be in 0..99 (0 = off), got {args.rt_priority}")
