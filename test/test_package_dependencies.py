@@ -9,6 +9,7 @@ its launch files start); the standard library and the package itself are left ou
 from __future__ import annotations
 
 import ast
+import importlib
 import sys
 import xml.etree.ElementTree as ET
 from pathlib import Path
@@ -122,3 +123,11 @@ def test_inside_a_package_core_tools_and_nodes_import_downwards_only(pkg: str) -
             if own == "core" and top in NOT_IN_CORE:
                 wrong.append(f"{rel} (core) imports {m}")
     assert not wrong, "\n".join(wrong)
+
+
+@pytest.mark.parametrize("pkg", PACKAGES)
+def test_every_public_name_of_a_package_resolves(pkg: str) -> None:
+    # the packages' __init__ import their core modules lazily, by name: a moved module breaks only here
+    module = importlib.import_module(pkg)
+    for name in getattr(module, "__all__", ()):
+        assert getattr(module, name) is not None, f"{pkg}.{name}"
