@@ -1,1 +1,1 @@
-"""The ROS 2 nodes and what only they need (parameters, hot path, diagnostics); thin adapters over the core."""
+"""The serial bridge node and the shell around the session: the reader thread and the port."""

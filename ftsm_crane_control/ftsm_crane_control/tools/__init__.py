@@ -1,1 +1,1 @@
-"""Tools over the core: command line, files, launch helpers."""
+"""For launch files and the recorder: launch helpers, the bag writer, the URDF, robot_state_publisher."""

@@ -1,1 +1,1 @@
-"""The ROS 2 nodes and what only they need (parameters, hot path, diagnostics); thin adapters over the core."""
+"""The processes that play the crane: crane_sim (a ROS 2 node) and the virtual microcontroller (a pty, no ROS)."""

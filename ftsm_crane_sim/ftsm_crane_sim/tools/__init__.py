@@ -1,1 +1,1 @@
-"""Tools over the core: command line, files, launch helpers."""
+"""The ftsm-crane command line and what it needs: bags read back, plots, reports, tuning, identification."""
