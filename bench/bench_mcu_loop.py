@@ -36,16 +36,16 @@ import time
 from pathlib import Path
 from typing import Any
 
-from ftsm_crane_bridge.bridge_core import BridgeSettings, SampleConverter, mcu_configuration
-from ftsm_crane_bridge.link import ReceivedSample, SerialLink
-from ftsm_crane_bridge.mcu_control import ConfigState, McuSupervisor
-from ftsm_crane_bridge.protocol import McuState, RefKind
-from ftsm_crane_bridge.session import SerialSession
-from ftsm_crane_bridge.virtual_mcu import LawSource, McuOptions, VirtualMcu
-from ftsm_crane_control.law import ControllerConfig, SlidingModeController
-from ftsm_crane_control.model import CraneParams
-from ftsm_crane_sim.plant import PlantOptions
-from ftsm_crane_sim.sensors import SensorOptions
+from ftsm_crane_bridge.core.bridge_core import BridgeSettings, SampleConverter, mcu_configuration
+from ftsm_crane_bridge.core.mcu_control import ConfigState, McuSupervisor
+from ftsm_crane_bridge.core.protocol import McuState, RefKind
+from ftsm_crane_bridge.core.session import SerialSession
+from ftsm_crane_bridge.nodes.link import ReceivedSample, SerialLink
+from ftsm_crane_control.core.law import ControllerConfig, SlidingModeController
+from ftsm_crane_control.core.model import CraneParams
+from ftsm_crane_sim.core.plant import PlantOptions
+from ftsm_crane_sim.core.sensors import SensorOptions
+from ftsm_crane_sim.nodes.virtual_mcu import LawSource, McuOptions, VirtualMcu
 
 RUN_S = float(os.environ.get("BENCH_MCU_RUN_S", "8"))
 TARGET = 1.5  # [m]

@@ -24,7 +24,7 @@ from diagnostic_msgs.msg import DiagnosticArray
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64
 
-from ftsm_crane_control.config import load_ros_params
+from ftsm_crane_control.core.config import load_ros_params
 
 pytestmark = [pytest.mark.ros]
 
@@ -129,8 +129,8 @@ def test_nodes_run_from_the_installed_layout(install: Path, installed_env: dict[
         return str(install / pkg / "share" / pkg / "config" / name)
 
     # The installed packages are the ones imported, and they find their installed parameter files.
-    where = subprocess.run([sys.executable, "-c", "import ftsm_crane_bridge, ftsm_crane_sim.bag as b; "
-                            "from ftsm_crane_control.resources import config_path as c; "
+    where = subprocess.run([sys.executable, "-c", "import ftsm_crane_bridge, ftsm_crane_control.tools.bag_writer as b; "
+                            "from ftsm_crane_control.core.resources import config_path as c; "
                             "print(b.__file__); print(c('ftsm_crane_control', 'ftsm.yaml'))"],
                            env=env, capture_output=True, text=True, timeout=60)
     assert where.returncode == 0, where.stderr
@@ -152,7 +152,7 @@ def test_nodes_run_from_the_installed_layout(install: Path, installed_env: dict[
         "crane_sim": [lib("ftsm_crane_sim", "crane_sim"), "--ros-args", "--params-file",
                       share("ftsm_crane_sim", "crane_sim.yaml"), "-p", "wait_for_subscribers:=2",  # this + recorder
                       "-p", "duration:=1.0"],
-        "crane_recorder": [lib("ftsm_crane_sim", "crane_recorder"), "--ros-args", "-p", f"bag:={bag}"],
+        "crane_recorder": [lib("ftsm_crane_control", "crane_recorder"), "--ros-args", "-p", f"bag:={bag}"],
         "serial_bridge": [lib("ftsm_crane_bridge", "serial_bridge"), "--ros-args", "--params-file",
                           share("ftsm_crane_bridge", "serial_bridge.yaml"), "-p", "port:=/dev/nonexistent_crane",
                           "-r", "joint_states:=/bridge/joint_states", "-r", "voltage_cmd:=/bridge/voltage_cmd"],

@@ -16,7 +16,7 @@
  *     timeout; interlocks force 0 V; the DAC code; then SAMPLE, MCU_STATE (MCU mode), the ACKs, a
  *     HELLO when due and a STATUS every status_period periods, all numbered by one tx counter.
  *
- * The behaviour is that of ftsm_crane_bridge/virtual_mcu.py's Python MCU (--law python), which the
+ * The behaviour is that of ftsm_crane_sim/nodes/virtual_mcu.py's Python MCU (--law python), which the
  * tests run side by side with this code (--law firmware) and compare byte for byte.
  *
  * Call both functions from ONE context (the 1 kHz timer interrupt: drain the UART's RX ring into

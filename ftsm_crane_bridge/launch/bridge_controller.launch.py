@@ -28,7 +28,7 @@ from launch_ros.actions import LifecycleNode, Node
 from launch_ros.event_handlers import OnStateTransition
 from launch_ros.events.lifecycle import ChangeState
 
-from ftsm_crane_control.launch_support import (
+from ftsm_crane_control.tools.launch_support import (
     choice,
     flag,
     fully_qualified,
@@ -37,8 +37,8 @@ from ftsm_crane_control.launch_support import (
     parameter_file,
     shut_down_with_any,
 )
-from ftsm_crane_sim.rsp import robot_state_publisher
-from ftsm_crane_sim.urdf import urdf_from_controller_file
+from ftsm_crane_control.tools.rsp import robot_state_publisher
+from ftsm_crane_control.tools.urdf import urdf_from_controller_file
 
 # Default parameter files: (package, file in share/<package>/config/).
 CONTROLLER_FILES = {
@@ -109,7 +109,7 @@ def _nodes(context: LaunchContext, *args: Any, **kwargs: Any) -> list[Any]:
              namespace=ns, parameters=[parameter_file(ctrl, ctrl_fqn)], output="screen"),
     ]
     if record:
-        nodes.append(Node(package="ftsm_crane_sim", executable="crane_recorder", name="crane_recorder",
+        nodes.append(Node(package="ftsm_crane_control", executable="crane_recorder", name="crane_recorder",
                           namespace=ns, parameters=[parameter_file({"bag": arg["bag"]}, "crane_recorder")],
                           output="screen"))
     extra: list[Any] = _bring_up(bridge_node)

@@ -21,18 +21,17 @@ from typing import Protocol
 import numpy as np
 import pytest
 
-from ftsm_crane_bridge import firmware
-from ftsm_crane_bridge.bridge_core import BridgeSettings
-from ftsm_crane_bridge.errors import BridgeError
-from ftsm_crane_bridge.firmware import (
+from ftsm_crane_bridge.core import firmware
+from ftsm_crane_bridge.core.bridge_core import BridgeSettings
+from ftsm_crane_bridge.core.firmware import (
     FirmwareError,
     FirmwareLawSettings,
     FirmwareMcu,
     FirmwareMcuSettings,
     config_values,
 )
-from ftsm_crane_bridge.mcu_control import ConfigState, McuSupervisor, config_chunks, config_crc
-from ftsm_crane_bridge.protocol import (
+from ftsm_crane_bridge.core.mcu_control import ConfigState, McuSupervisor, config_chunks, config_crc
+from ftsm_crane_bridge.core.protocol import (
     Ack,
     AckStatus,
     Command,
@@ -50,13 +49,14 @@ from ftsm_crane_bridge.protocol import (
     StatusFlags,
     encode,
 )
-from ftsm_crane_bridge.session import LinkConfig, LinkState, SerialSession
-from ftsm_crane_bridge.virtual_mcu import LawSource, McuCounters, McuOptions, VirtualMcu
-from ftsm_crane_control.estimation import VelocitySource
-from ftsm_crane_control.model import CraneParams
-from ftsm_crane_sim import kernel
-from ftsm_crane_sim.plant import PlantOptions
-from ftsm_crane_sim.sensors import SensorOptions
+from ftsm_crane_bridge.core.session import LinkConfig, LinkState, SerialSession
+from ftsm_crane_bridge.errors import BridgeError
+from ftsm_crane_control.core.estimation import VelocitySource
+from ftsm_crane_control.core.model import CraneParams
+from ftsm_crane_sim.core import kernel
+from ftsm_crane_sim.core.plant import PlantOptions
+from ftsm_crane_sim.core.sensors import SensorOptions
+from ftsm_crane_sim.nodes.virtual_mcu import LawSource, McuCounters, McuOptions, VirtualMcu
 
 pytestmark = pytest.mark.timeout(300)
 

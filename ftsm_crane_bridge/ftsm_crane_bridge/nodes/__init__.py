@@ -1,0 +1,1 @@
+"""The serial bridge node and the shell around the session: the reader thread and the port."""
