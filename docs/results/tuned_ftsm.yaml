@@ -1,19 +1,19 @@
-# Tuned by `ftsm-crane tune`: law ftsm, robust nominal (1 plant(s)), seed 1, population 16, 20 generations.
-# Tuning run: step 0 -> 1.5 m, 10 s at 0.001 s. Fitness (1 x ITSE + 20 x residual swing [rad] + 0.05 x swing settling [s] + 0.0001 x TV(u) [V] + penalties): start 1.04969, tuned 1.02099.
+# Tuned by `ftsm-crane tune`: law ftsm, robust nominal (1 plant(s)), seed 1, population 20, 30 generations.
+# Tuning run: step 0 -> 1.5 m, 10 s at 0.001 s. Fitness (1 x ITSE + penalties): start 0.561062, tuned 0.461738.
 # Limits: voltage 9 V, residual swing 0.00714527 rad, TV(u) 1890.2 V.
 ftsm_controller:
   ros__parameters:
     law: ftsm
-    alpha1: 1.5351107569072262
-    alpha2: 0.005057957591009915
-    beta1: 0.7999999999999999
-    beta2: 0.008140406235386727
+    alpha1: 1.4112109438627969
+    alpha2: 0.002922290640569256
+    beta1: 2.0256265291327247
+    beta2: 0.7069878256243565
     q1: 9
     p1: 11
     q2: 7
     p2: 9
-    k1: 6.9412952221679145
-    k2: 4.868897784094248
+    k1: 7.036110972135572
+    k2: 5.148658176987555
     eta: 0.5
     K: 1.0
     switching: sgn

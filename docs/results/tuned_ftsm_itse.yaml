@@ -1,19 +1,19 @@
-# Tuned by `ftsm-crane tune`: law ftsm, robust nominal (1 plant(s)), seed 1, population 16, 20 generations.
-# Tuning run: step 0 -> 1.5 m, 10 s at 0.001 s. Fitness (1 x ITSE + penalties): start 0.561062, tuned 0.381681.
+# Tuned by `ftsm-crane tune`: law ftsm, robust nominal (1 plant(s)), seed 1, population 20, 30 generations.
+# Tuning run: step 0 -> 1.5 m, 10 s at 0.001 s. Fitness (1 x ITSE + penalties): start 0.561062, tuned 0.321367.
 # Limits: voltage 9 V.
 ftsm_controller:
   ros__parameters:
     law: ftsm
-    alpha1: 0.03583218199946035
-    alpha2: 0.004045337381571759
-    beta1: 4.418064985522929
-    beta2: 0.03479912024166412
+    alpha1: 0.10886337344625864
+    alpha2: 0.004363657326978746
+    beta1: 3.636157468890093
+    beta2: 0.12669686474731742
     q1: 9
     p1: 11
     q2: 7
     p2: 9
-    k1: 1.67739618446524
-    k2: 1.087225908657478
+    k1: 0.3817308228127753
+    k2: 0.24995933624139455
     eta: 0.5
     K: 1.0
     switching: sgn

@@ -1,19 +1,19 @@
-# Tuned by `ftsm-crane tune`: law smc, robust nominal (1 plant(s)), seed 1, population 16, 20 generations.
-# Tuning run: step 0 -> 1.5 m, 10 s at 0.001 s. Fitness (1 x ITSE + 20 x residual swing [rad] + 0.05 x swing settling [s] + 0.0001 x TV(u) [V] + penalties): start 1.39402, tuned 0.787041.
+# Tuned by `ftsm-crane tune`: law smc, robust nominal (1 plant(s)), seed 1, population 20, 30 generations.
+# Tuning run: step 0 -> 1.5 m, 10 s at 0.001 s. Fitness (1 x ITSE + penalties): start 0.809336, tuned 0.500944.
 # Limits: voltage 9 V, residual swing 0.00800067 rad, TV(u) 2342.75 V.
 ftsm_controller:
   ros__parameters:
     law: smc
-    alpha1: 3.4970453279097544
-    alpha2: 0.10727921771701951
+    alpha1: 3.899270478801617
+    alpha2: 0.06509359829215988
     beta1: 0.8
     beta2: 0.4
     q1: 9
     p1: 11
     q2: 7
     p2: 9
-    k1: 26.536900907111313
-    k2: 19.757549549688978
+    k1: 14.218934120147498
+    k2: 10.041636575405226
     eta: 0.5
     K: 1.0
     switching: sgn

@@ -27,6 +27,7 @@ from ftsm_crane_sim.tools.tuning import (
     TuningProblem,
     confidence_variants,
     evaluate,
+    goal_problem,
     pareto_front,
     plant_variants,
     tune,
@@ -270,3 +271,34 @@ def test_spread_keeps_the_initial_population_near_the_start() -> None:
     assert np.all(np.abs(ratio) <= 0.1 + 1e-12)
     with pytest.raises(ValueError, match="spread must be a positive number of decades"):
         tune(pb, population=6, generations=1, spread=0.0)
+
+
+def test_goal_limits_are_the_start_gains_worst_case_over_the_plant_set() -> None:
+    variants = plant_variants(CraneParams(), PlantOptions(), rope_lengths=[0.8, 1.2], deadbands=[0.0, 1.0])
+    pb = goal_problem(TuningProblem(scenario=SHORT, robust=Robust.WORST, variants=variants, voltage_limit=9.0))
+    assert pb.objective == PAPER and pb.voltage_limit == 9.0
+    start = evaluate(pb, [pb.start])
+    assert pb.residual_swing_limit == pytest.approx(np.max(start.residual_swing[0]), rel=1e-12)
+    assert pb.chattering_limit == pytest.approx(np.max(start.chattering[0]), rel=1e-12)
+    assert start.fitness[0] == pytest.approx(np.max(start.itse[0]))  # the start meets its own limits: no penalty
+    kept = goal_problem(TuningProblem(scenario=SHORT), chattering_limit=123.0)
+    assert kept.chattering_limit == 123.0 and kept.residual_swing_limit is not None
+
+
+@pytest.mark.timeout(120)
+def test_default_objective_is_the_goal_and_its_result_meets_it(tmp_path: Path,
+                                                               capsys: pytest.CaptureFixture[str]) -> None:
+    """Least ITSE with no more residual swing and TV(u) than the start (Table 1) gains, checked on
+    the written file's gains against the start, as docs/results checks the paper's."""
+    out = tmp_path / "goal.yaml"
+    rc = main(["tune", "--duration", "6", "--dt", "0.002", "--population", "10", "--generations", "6", "--seed", "1",
+               "--quiet", "--out", str(out)])
+    assert rc == 0
+    assert "goal: least ITSE with residual swing <=" in capsys.readouterr().out
+    tuned = controller_config_from_params(load_ros_params(out))
+    pb = goal_problem(TuningProblem(scenario=SHORT))
+    ev = evaluate(pb, [pb.start, [getattr(tuned.gains, n) for n in pb.names]])
+    assert ev.itse[1, 0] < ev.itse[0, 0]
+    assert ev.residual_swing[1, 0] <= ev.residual_swing[0, 0] * (1 + 1e-9)
+    assert ev.chattering[1, 0] <= ev.chattering[0, 0] * (1 + 1e-9)
+    assert ev.itse[0, 0] == pytest.approx(itse(SHORT, ControllerConfig()), rel=1e-9)

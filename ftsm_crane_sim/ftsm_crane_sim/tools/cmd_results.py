@@ -2,10 +2,10 @@
 
 One command, seeded, writes every figure and table of the report:
   1. the three controllers at the paper's gains (Tables 1 and 2), step and trapezoid;
-  2. gains tuned for the crane (ITSE, residual swing, swing settling, TV(u); residual swing and
-     TV(u) no more than the paper's) against the paper's, for each law; FTSM on ITSE alone for
-     contrast; the Pareto front of the FTSM tuning;
-  3. robust tuning (worst case over 12 plants) against nominal tuning (same objective), on the
+  2. gains tuned for the goal (`ftsm-crane tune`'s default: least ITSE with residual swing and
+     TV(u) no more than the paper's) against the paper's, for each law; FTSM on the weighted crane
+     objective and on ITSE alone for contrast; the Pareto front of the FTSM tuning;
+  3. robust tuning (the goal on the worst case over 12 plants) against nominal tuning, on the
      robust set and on 60 plants the tuning did not all see, with the paper's gains.
 The plant is the shipped simulator parameter file, as `ftsm-crane simulate` uses it.
 """
@@ -46,11 +46,13 @@ from ftsm_crane_sim.tools.runs import Run, run_from_columns
 from ftsm_crane_sim.tools.setup_run import controller_file, default_sim_params
 from ftsm_crane_sim.tools.tuning import (
     DEADBANDS,
+    GOAL_SPREAD,
     LIGHT_PAYLOAD,
+    LIMIT_WEIGHT,
     ROPE_SCALES,
-    SWING_BAND,
     TUNABLE,
     UNSETTLED_TAIL,
+    VOLTAGE_OFFSET,
     Evaluation,
     Objective,
     PlantVariant,
@@ -59,6 +61,7 @@ from ftsm_crane_sim.tools.tuning import (
     TuningResult,
     default_variants,
     evaluate,
+    goal_problem,
     plant_variants,
     tune,
 )
@@ -73,11 +76,10 @@ GAIN_ORDER = ("k1", "k2", "alpha1", "alpha2", "beta1", "beta2")
 class ReportSettings:
     duration: float = 10.0  # [s] every run
     dt: float = 1e-3  # [s]
-    population: int = 16
-    generations: int = 20
-    robust_population: int = 12  # the robust tuning scores each candidate on 12 plants
-    robust_generations: int = 20
-    goal_spread: float = 0.3  # [decades] initial population of the goal tunings around the paper's gains
+    population: int = 20
+    generations: int = 30
+    robust_population: int = 20  # the robust tuning scores each candidate on 12 plants
+    robust_generations: int = 30
     seed: int = 1
     voltage_limit: float = 9.0  # [V] tuning penalty (the paper's step peaks near 8 V)
     eval_ropes: tuple[float, ...] = (0.8, 0.9, 1.0, 1.1, 1.2)  # [m] robustness evaluation grid
@@ -192,11 +194,12 @@ def _worst(ev: Evaluation) -> tuple[float, float, float]:
     return float(np.max(ev.itse[0])), float(np.max(ev.chattering[0])), float(np.max(ev.residual_swing[0]))
 
 
-def _goal_line(where: str, paper: Evaluation, tuned: Evaluation) -> str:
-    """Does tuned FTSM beat the paper on ITSE with no more residual swing and no more TV(u)?"""
+def _goal_line(where: str, paper: Evaluation, tuned: Evaluation, *, law: str = "FTSM") -> str:
+    """Do the tuned gains beat the paper's on ITSE with no more residual swing and no more TV(u)?
+    Each figure is the worst over the evaluation's plants (one plant: that run)."""
     (pi, pt, pr), (ti, tt, tr) = _worst(paper), _worst(tuned)
     met = ti < pi and tr <= pr and tt <= pt
-    return (f"**Goal ({where}): {'met' if met else 'NOT met'}.** Tuned FTSM against the paper's gains: "
+    return (f"**Goal ({where}): {'met' if met else 'NOT met'}.** Tuned {law} against the paper's gains: "
             f"ITSE {ti:.4g} vs {pi:.4g} ({'lower' if ti < pi else 'not lower'}), residual swing {tr:.4f} vs "
             f"{pr:.4f} rad ({'no more' if tr <= pr else 'more'}), TV(u) {tt:.4g} vs {pt:.4g} V "
             f"({'no more' if tt <= pt else 'more'}).")
@@ -328,57 +331,54 @@ def write_report(out: Path, st: ReportSettings, *, quiet: bool = False, command:
         + " (paper, simulation: FTSM 3.5 s, TSM 4.5 s, SMC 5 s)."
     )
 
-    # 2. tuned for the crane against the paper
-    obj = Objective()
+    # 2. tuned (the goal, tune's default objective) against the paper
     doc.add(
-        "## 2. Tuned for the crane against the paper's gains",
+        "## 2. Tuned against the paper's gains",
         "",
-        f"Objective (`ftsm-crane tune`'s default, `ftsm_crane_sim.tools.tuning.Objective`): {obj.describe()}, "
-        f"where the "
-        f"residual swing is max |θ| once the cart has settled in the 2 % band (its last {UNSETTLED_TAIL:.0%} if it "
-        f"never does) and swing settling the last time |θ| exceeds {SWING_BAND:g} rad. Constraints: commanded |u| "
-        f"≤ {st.voltage_limit:g} V, and, for each law, residual swing and TV(u) no more than that law's paper "
-        f"gains leave on the same run (`--residual-swing-limit`, `--chattering-limit`). Each law tuned by "
-        f"differential evolution from the paper's gains (population {st.population}, {st.generations} "
-        f"generations, seed {st.seed}); q, p, eta, K fixed. \"FTSM tuned, ITSE only\" is the paper's objective "
-        "(`--objective paper`) under the same voltage limit, for contrast.",
+        "Objective: `ftsm-crane tune`'s default, the goal (`ftsm_crane_sim.tools.tuning.goal_problem`): least ITSE "
+        "(weight 1, no other term) subject to residual swing ≤ the paper gains' and TV(u) ≤ the paper gains' on "
+        f"the same run, and commanded |u| ≤ {st.voltage_limit:g} V. The residual swing is max |θ| once the cart "
+        f"has settled in the 2 % band (its last {UNSETTLED_TAIL:.0%} if it never does). Constraints are "
+        f"feasibility-first penalties: a candidate beyond a limit scores {VOLTAGE_OFFSET:g} + {LIMIT_WEIGHT:g} × "
+        "its relative excess (voltage: + 100 per V), above any feasible ITSE, so every feasible candidate beats "
+        "every infeasible one and the paper's gains (feasible by construction) are the floor. Each law tuned by "
+        f"differential evolution from its paper gains (population {st.population}, {st.generations} "
+        f"generations, seed {st.seed}, initial population within ±{GOAL_SPREAD:g} decades of the start); q, p, "
+        f"eta, K fixed. For contrast: \"FTSM crane-weighted\" (`--objective crane`: {Objective().describe()}, "
+        "no limits) and \"FTSM ITSE only\" (`--objective paper`, the paper's eq. 35), both under the same "
+        "voltage limit.",
     )
-    paper_eval = {law: evaluate(TuningProblem(scenario=replace(base, controller=paper[law])),
+    paper_eval = {law: evaluate(TuningProblem(scenario=replace(base, controller=paper[law]), residual_swing_limit=1.0),
                                 [[getattr(paper[law].gains, n) for n in TUNABLE[paper[law].gains.law]]])
                   for law in LAWS}
     tuned: dict[str, TuningResult] = {}
     for law in LAWS:
-        pe = paper_eval[law]
-        pb = TuningProblem(scenario=replace(base, controller=paper[law]), voltage_limit=st.voltage_limit,
-                           residual_swing_limit=float(pe.residual_swing[0, 0]),
-                           chattering_limit=float(pe.chattering[0, 0]))
-        tuned[law] = _tune(pb, st, law, quiet)
+        pb = goal_problem(TuningProblem(scenario=replace(base, controller=paper[law]), voltage_limit=st.voltage_limit))
+        tuned[law] = _tune(pb, st, law, quiet, spread=GOAL_SPREAD)
         write_result(tuned[law], out / f"tuned_{law}.yaml")
+    weighted = _tune(TuningProblem(scenario=replace(base, controller=paper["ftsm"]), voltage_limit=st.voltage_limit),
+                     st, "ftsm crane-weighted", quiet)
+    write_result(weighted, out / "tuned_ftsm_weighted.yaml")
     itse_pb = TuningProblem(scenario=replace(base, controller=paper["ftsm"]), voltage_limit=st.voltage_limit,
                             objective=Objective.paper())
     itse_only = _tune(itse_pb, st, "ftsm ITSE only", quiet)
     write_result(itse_only, out / "tuned_ftsm_itse.yaml")
-    pe_f = paper_eval["ftsm"]
-    goal_pb = TuningProblem(scenario=replace(base, controller=paper["ftsm"]), voltage_limit=st.voltage_limit,
-                            objective=Objective.paper(), residual_swing_limit=float(pe_f.residual_swing[0, 0]),
-                            chattering_limit=float(pe_f.chattering[0, 0]))
-    goal = _tune(goal_pb, st, "ftsm goal", quiet, spread=st.goal_spread)
-    write_result(goal, out / "tuned_ftsm_goal.yaml")
     doc.add(_gains_table([("FTSM paper", paper["ftsm"]), ("FTSM tuned", tuned["ftsm"].config),
-                          ("FTSM goal", goal.config), ("FTSM tuned, ITSE only", itse_only.config),
-                          ("TSM paper", paper["tsm"]),
-                          ("TSM tuned", tuned["tsm"].config), ("SMC paper", paper["smc"]),
-                          ("SMC tuned", tuned["smc"].config)]))
+                          ("FTSM crane-weighted", weighted.config), ("FTSM ITSE only", itse_only.config),
+                          ("TSM paper", paper["tsm"]), ("TSM tuned", tuned["tsm"].config),
+                          ("SMC paper", paper["smc"]), ("SMC tuned", tuned["smc"].config)]))
     rows: list[tuple[str, Metrics]] = []
     for law in LAWS:
         runs = [_simulate(f"{law.upper()} paper", replace(base, controller=paper[law])),
                 _simulate(f"{law.upper()} tuned", replace(base, controller=tuned[law].config))]
         if law == "ftsm":
-            runs.append(_simulate("FTSM goal", replace(base, controller=goal.config)))
-            runs.append(_simulate("FTSM tuned, ITSE only", replace(base, controller=itse_only.config)))
+            runs.append(_simulate("FTSM crane-weighted", replace(base, controller=weighted.config)))
+            runs.append(_simulate("FTSM ITSE only", replace(base, controller=itse_only.config)))
         plot_compare(runs, out / f"tuned_{law}.png", title=f"{law.upper()}: paper vs tuned gains, step to 1.5 m")
         rows += [(r.label, r.metrics()) for r in runs]
-    doc.add(metrics_table(rows, first="gains"))
+    doc.add(metrics_table(rows, first="gains"),
+            "The residual swing in this table is `metrics.py`'s (max |θ| after the cart settles, or NaN); the "
+            "goal's constraint uses the tuning's definition above, which also covers a run that never settles.")
     m = dict(rows)
     lines = []
     for law in LAWS:
@@ -387,19 +387,18 @@ def write_report(out: Path, st: ReportSettings, *, quiet: bool = False, command:
                      f"settling {_seconds(p_.settling_time)} → {_seconds(t_.settling_time)}, "
                      f"TV(u) {p_.chattering:.3g} → {t_.chattering:.3g} V, "
                      f"residual swing {_fmt(p_.residual_swing, '.4f')} → {_fmt(t_.residual_swing, '.4f')} rad.")
-    s_ = m["FTSM tuned, ITSE only"]
     p_ = m["FTSM paper"]
-    lines.append(f"- FTSM tuned on ITSE alone: ITSE {s_.itse:.3g} ({_pct(s_.itse, p_.itse)}), "
-                 f"TV(u) {s_.chattering:.3g} V, residual swing {_fmt(s_.residual_swing, '.4f')} rad: what the "
-                 "crane objective and its limits prevent.")
+    for label in ("FTSM crane-weighted", "FTSM ITSE only"):
+        s_ = m[label]
+        lines.append(f"- {label}: ITSE {s_.itse:.3g} ({_pct(s_.itse, p_.itse)}), TV(u) {s_.chattering:.3g} V, "
+                     f"residual swing {_fmt(s_.residual_swing, '.4f')} rad.")
     doc.add("What changed, step to 1.5 m (paper → tuned):", "", *lines, "",
-            "\"FTSM goal\" aims at the goal directly: ITSE alone (`--objective paper`) under the limits residual "
-            "swing and TV(u) ≤ the paper's gains', initial population within ±"
-            f"{st.goal_spread:g} decades of the paper's gains (`--spread {st.goal_spread:g}`), where candidates "
-            "that meet such tight limits are.", "",
-            _goal_line("Nominal plant, FTSM tuned (crane objective)", paper_eval["ftsm"], tuned["ftsm"].best),
-            "",
-            _goal_line("Nominal plant, FTSM goal", paper_eval["ftsm"], goal.best))
+            *[_goal_line(f"nominal plant, {law.upper()} tuned against {law.upper()} paper", paper_eval[law],
+                         tuned[law].best, law=law.upper()) + "\n" for law in LAWS],
+            _goal_line("nominal plant, FTSM crane-weighted", paper_eval["ftsm"],
+                       evaluate(TuningProblem(scenario=replace(base, controller=paper["ftsm"]),
+                                              residual_swing_limit=1.0),
+                                [[weighted.gains[n] for n in TUNABLE[Law.FTSM]]])))
     for law in LAWS:
         doc.add(f"![{law} tuned](tuned_{law}.png)")
     table, front = pareto_table(tuned["ftsm"])
@@ -408,26 +407,24 @@ def write_report(out: Path, st: ReportSettings, *, quiet: bool = False, command:
                 marks=[("paper", float(pe.itse[0, 0]), float(pe.chattering[0, 0]), float(pe.residual_swing[0, 0]))])
     doc.add("### Pareto front of the FTSM tuning", "",
             f"The non-dominated candidates (ITSE, TV(u), residual swing; all lower is better) among the "
-            f"{int(tuned['ftsm'].archive.feasible.sum())} feasible ones the search scored, as "
-            "`ftsm-crane tune --pareto` prints them; the tuned gains are the row of least objective. The paper's "
-            f"gains: ITSE {pe.itse[0, 0]:.4g}, TV(u) {pe.chattering[0, 0]:.4g} V, residual swing "
-            f"{pe.residual_swing[0, 0]:.4f} rad.", "", _head_rows(table, 15), "", "![pareto](pareto_ftsm.png)")
+            f"{int(tuned['ftsm'].archive.feasible.sum())} feasible ones the search scored (feasible: within the "
+            "goal's limits), as `ftsm-crane tune --pareto` prints them; the tuned gains are the row of least "
+            f"objective (ITSE). The paper's gains: ITSE {pe.itse[0, 0]:.4g}, TV(u) {pe.chattering[0, 0]:.4g} V, "
+            f"residual swing {pe.residual_swing[0, 0]:.4f} rad.", "", _head_rows(table, 15), "",
+            "![pareto](pareto_ftsm.png)")
     plot_convergence([(f"{law.upper()}", tuned[law].history) for law in LAWS]
-                     + [("FTSM ITSE only", itse_only.history)],
+                     + [("FTSM crane-weighted", weighted.history), ("FTSM ITSE only", itse_only.history)],
                      out / "convergence.png", title="tuning: best fitness so far per generation")
     doc.add("Convergence (fitness = objective + penalties):", "", "![convergence](convergence.png)")
 
     # 3. robust against nominal
     tuning_plants = default_variants(crane, options)
-    paper_worst = evaluate(TuningProblem(scenario=replace(base, controller=paper["ftsm"]), robust=Robust.WORST,
-                                         variants=tuning_plants),
-                           [[getattr(paper["ftsm"].gains, n) for n in TUNABLE[Law.FTSM]]])
-    robust_pb = TuningProblem(scenario=replace(base, controller=paper["ftsm"]), robust=Robust.WORST,
-                              variants=tuning_plants, voltage_limit=st.voltage_limit, objective=Objective.paper(),
-                              residual_swing_limit=float(np.max(paper_worst.residual_swing)),
-                              chattering_limit=float(np.max(paper_worst.chattering)))
-    robust = _tune(robust_pb, st, "ftsm robust", quiet, spread=st.goal_spread)
+    robust_pb = goal_problem(TuningProblem(scenario=replace(base, controller=paper["ftsm"]), robust=Robust.WORST,
+                                           variants=tuning_plants, voltage_limit=st.voltage_limit))
+    paper_worst = evaluate(robust_pb, [[getattr(paper["ftsm"].gains, n) for n in TUNABLE[Law.FTSM]]])
+    robust = _tune(robust_pb, st, "ftsm robust", quiet, spread=GOAL_SPREAD)
     write_result(robust, out / "tuned_ftsm_robust.yaml")
+    goal = tuned["ftsm"]
     nominal_on_set = evaluate(robust_pb, [[goal.gains[n] for n in TUNABLE[Law.FTSM]]])
     eval_plants = plant_variants(crane, options, rope_lengths=st.eval_ropes, payload_masses=st.eval_masses,
                                  deadbands=st.eval_deadbands)
@@ -443,19 +440,22 @@ def write_report(out: Path, st: ReportSettings, *, quiet: bool = False, command:
     doc.add(
         "## 3. Robust tuning against nominal tuning",
         "",
-        f"Both FTSM, tuned as \"FTSM goal\" of section 2 (worst-case ITSE under the limits, population around "
-        "the paper's gains). Nominal: the nominal plant only (section 2's \"FTSM goal\"). "
-        f"Robust: `--robust worst`, the worst fitness over {len(tuning_plants)} plants (the robust set): rope "
+        "Both FTSM, tuned for the goal of section 2. Nominal: on the nominal plant only (section 2's \"FTSM "
+        f"tuned\"). Robust: `--robust worst`, the goal on the worst case over {len(tuning_plants)} plants (the "
+        "robust set): least worst-case ITSE subject to worst-case residual swing and worst-case TV(u) no more "
+        "than the paper's gains' worst case over the same set; rope "
         + ", ".join(f"{crane.l * f:g}" for f in ROPE_SCALES) + " m, payload "
         + ", ".join(f"{v:g}" for v in sorted({LIGHT_PAYLOAD, crane.mp})) + " kg, deadband "
         + ", ".join(f"{v:g}" for v in DEADBANDS) + f" V (population {st.robust_population}, "
-        f"{st.robust_generations} generations), with the limits set to the paper's gains' worst residual "
-        f"swing ({np.max(paper_worst.residual_swing):.4f} rad) and worst TV(u) "
-        f"({np.max(paper_worst.chattering):.4g} V) over that set. The controller's model stays the nominal crane.",
+        f"{st.robust_generations} generations, the same seed and spread), limits: residual swing "
+        f"{robust_pb.residual_swing_limit:.4f} rad, TV(u) {robust_pb.chattering_limit:.4g} V, |u| "
+        f"≤ {st.voltage_limit:g} V. The controller's model stays the nominal crane. Every figure in this table "
+        "is the worst over the robust set, each member run with the same gains.",
         "",
         _set_table([("FTSM paper", paper_worst), ("FTSM nominal tuning", nominal_on_set),
                     ("FTSM robust tuning", robust.best)]),
-        _goal_line("Worst case of the robust set, FTSM robust tuning", paper_worst, robust.best),
+        _goal_line("worst case of the robust set, FTSM robust tuning", paper_worst, robust.best) + "\n",
+        _goal_line("worst case of the robust set, FTSM nominal tuning", paper_worst, nominal_on_set),
         "",
         f"Evaluated on {len(eval_plants)} plants (rope " + ", ".join(f"{v:g}" for v in st.eval_ropes)
         + " m × payload " + ", ".join(f"{v:g}" for v in st.eval_masses) + " kg × deadband "
@@ -483,9 +483,10 @@ def write_report(out: Path, st: ReportSettings, *, quiet: bool = False, command:
         f"(robust: {st.robust_population}, {st.robust_generations}), "
         f"differential evolution (scipy, best1bin, mutation 0.5-1, recombination 0.7) in log10 of each gain "
         f"within the default bounds of `ftsm_crane_sim.tools.tuning.DEFAULT_BOUNDS`;",
-        f"- voltage limit {st.voltage_limit:g} V; objective {obj.describe()};",
+        f"- voltage limit {st.voltage_limit:g} V; objective: the goal (least ITSE, residual swing and TV(u) at "
+        "most the paper gains'), as `ftsm-crane tune` by default;",
         "- tuned parameter files, loadable by `ftsm-crane simulate --params FILE` and the controller node: "
-        + ", ".join(f"[`tuned_{n}.yaml`](tuned_{n}.yaml)" for n in (*LAWS, "ftsm_goal", "ftsm_itse", "ftsm_robust"))
+        + ", ".join(f"[`tuned_{n}.yaml`](tuned_{n}.yaml)" for n in (*LAWS, "ftsm_weighted", "ftsm_itse", "ftsm_robust"))
         + ";",
         f"- generated in {elapsed:.0f} s on {os.cpu_count()} CPU(s) ({platform.machine()}, Python "
         f"{platform.python_version()}), shared with other work, so timings vary.",

@@ -1,12 +1,15 @@
 """`ftsm-crane tune`: tune the gains by differential evolution, write a parameter file.
 
-The default objective is the crane's (`ftsm_crane_sim.tools.tuning.Objective`): ITSE + 20 x residual
-swing [rad] + 0.05 x swing settling [s] + 1e-4 x TV(u) [V]; `--objective paper` is ITSE alone
-(eq. 35). The tuning run is built exactly as `ftsm-crane simulate` builds its run (same options);
-its controller's gains are the starting point and everything not tuned (q, p, eta, K, limits,
-model) is kept. `--plant-from` takes the plant from `ftsm-crane identify` (its --out YAML, or its
---json, whose standard errors make the confidence box `--robust` covers). `--pareto` prints and
-plots the front of ITSE against TV(u) against residual swing of every candidate scored. The
+The default objective is the goal (`ftsm_crane_sim.tools.tuning.goal_problem`): least ITSE subject
+to residual swing and TV(u) no more than the start gains' (the parameter file's; the paper's for
+the shipped files), on the worst case over the plant set, as feasibility-first penalties; initial
+population within 0.5 decades of the start. `--objective crane` is the weighted sum ITSE + 20 x
+residual swing [rad] + 0.05 x swing settling [s] + 1e-4 x TV(u) [V]; `--objective paper` is ITSE
+alone (eq. 35). The tuning run is built exactly as `ftsm-crane simulate` builds its run (same
+options); its controller's gains are the starting point and everything not tuned (q, p, eta, K,
+limits, model) is kept. `--plant-from` takes the plant from `ftsm-crane identify` (its --out YAML,
+or its --json, whose standard errors make the confidence box `--robust` covers). `--pareto` prints
+and plots the front of ITSE against TV(u) against residual swing of every candidate scored. The
 result loads as it is in `ftsm-crane simulate --params FILE` and in the controller node.
 """
 
@@ -26,12 +29,14 @@ from ftsm_crane_sim.tools.reports import Progress, pareto_table, plot_convergenc
 from ftsm_crane_sim.tools.scenario_options import add_scenario_arguments, scenario_from_args
 from ftsm_crane_sim.tools.tuning import (
     DEFAULT_BOUNDS,
+    GOAL_SPREAD,
     Objective,
     Robust,
     TuningProblem,
     confidence_variants,
     default_variants,
     evaluate,
+    goal_problem,
     plant_variants,
     tune,
 )
@@ -67,10 +72,11 @@ def parse_bounds(items: Sequence[str]) -> dict[str, tuple[float, float]]:
 def register(sub: Any) -> None:
     p = sub.add_parser(
         "tune", conflict_handler="resolve",
-        help="tune the gains by differential evolution on ITSE (batch simulator)",
+        help="tune the gains by differential evolution (batch simulator): least ITSE, no more swing or TV(u)",
         description="Tune k1, k2 and the alphas/betas the law uses so that the tuning run's ITSE (eq. 35) "
-                    "is smallest; q, p, eta, K and the limits stay as in the parameter file. The run is set "
-                    "up with the same options as `simulate`; its gains are the starting point.",
+                    "is smallest while its residual swing and TV(u) stay at most the start gains' (default "
+                    "objective 'goal'); q, p, eta, K and the limits stay as in the parameter file. The run is "
+                    "set up with the same options as `simulate`; its gains are the starting point.",
     )
     add_scenario_arguments(p)
     p.add_argument("--seed", type=int, default=0, help="random seed of the search (and of sensor noise); default 0")
@@ -81,8 +87,11 @@ def register(sub: Any) -> None:
     p.add_argument("--voltage-limit", type=float, metavar="V",
                    help="penalise candidates whose commanded |u| exceeds V volts (the controller clips at u_max)")
     d = Objective()
-    p.add_argument("--objective", choices=["crane", "paper"], default="crane",
-                   help=f"crane (default): {d.describe()}; paper: ITSE only (eq. 35). The weights below override")
+    p.add_argument("--objective", choices=["goal", "crane", "paper"], default="goal",
+                   help="goal (default): least ITSE with residual swing and TV(u) no more than the start gains' "
+                        "(worst case over the plant set; --residual-swing-limit/--chattering-limit replace "
+                        f"either), initial population within {GOAL_SPREAD:g} decades of the start unless "
+                        f"--spread; crane: {d.describe()}; paper: ITSE only (eq. 35). The weights below override")
     p.add_argument("--itse-weight", type=float, metavar="W", help=f"weight of ITSE (crane: {d.itse:g})")
     p.add_argument("--residual-swing-weight", type=float, metavar="W",
                    help=f"per rad of residual swing (crane: {d.residual_swing:g})")
@@ -96,7 +105,8 @@ def register(sub: Any) -> None:
                    help="penalise candidates whose TV(u) exceeds V volts (any plant variant)")
     p.add_argument("--plant-from", type=Path, metavar="FILE",
                    help="the plant from `ftsm-crane identify`: its --out YAML, or its --json (values and "
-                        "standard errors; with --robust, the 95 %% confidence box is the plant set)")
+                        "standard errors; with --robust, the 95 %% confidence box is the plant set) on top of "
+                        "--sim-params (the file identify was given; default the shipped one)")
     p.add_argument("--robust", choices=[r.value for r in Robust], default=Robust.NOMINAL.value,
                    help="nominal: the run's plant only (paper); worst/mean: worst case or mean over plant "
                         "variations (rope +-20 %%, payload, deadband, unless given below; with a --plant-from "
@@ -121,18 +131,23 @@ def register(sub: Any) -> None:
     p.set_defaults(func=run)
 
 
-def load_identified(path: Path) -> tuple[dict[str, Any], dict[str, tuple[float, float]]]:
-    """(flat crane_sim parameters, {name: (value, stderr)}) from an identify --out YAML or --json file."""
+def load_identified(path: Path, base: Path | None = None) -> tuple[dict[str, Any], dict[str, tuple[float, float]]]:
+    """(flat crane_sim parameters, {name: (value, stderr)}) from an identify --out YAML or --json file.
+
+    The JSON holds only the fitted parameters: the rest of the plant comes from `base` (the file
+    identify was given with --sim-params, or its --out; default: the shipped crane_sim.yaml)."""
     from ftsm_crane_control.core.resources import config_path
     from ftsm_crane_sim.core.config import SIM_SCHEMA
 
     if path.suffix != ".json":
+        if base is not None:
+            raise SimError("--plant-from FILE.yaml already gives the whole plant: drop --sim-params")
         return SIM_SCHEMA.read_file(path), {}
     try:
         doc = json.loads(path.read_text())
     except (OSError, json.JSONDecodeError) as exc:
         raise SimError(f"cannot read identify output {path}: {exc}") from None
-    sim = SIM_SCHEMA.read_file(config_path("ftsm_crane_sim", "crane_sim.yaml"))
+    sim = SIM_SCHEMA.read_file(base if base is not None else config_path("ftsm_crane_sim", "crane_sim.yaml"))
     box: dict[str, tuple[float, float]] = {}
     for name, e in doc.items():
         if name.startswith("_") or name in ("x0", "theta0", "x_offset", "theta_offset"):
@@ -150,7 +165,7 @@ def load_identified(path: Path) -> tuple[dict[str, Any], dict[str, tuple[float, 
 
 
 def _objective(args: argparse.Namespace) -> Objective:
-    base = Objective.paper() if args.objective == "paper" else Objective()
+    base = Objective() if args.objective == "crane" else Objective.paper()
     over = {"itse": args.itse_weight, "residual_swing": args.residual_swing_weight,
             "swing_settling": args.swing_settling_weight, "chattering": args.chattering_weight}
     return replace(base, **{k: v for k, v in over.items() if v is not None})
@@ -159,9 +174,7 @@ def _objective(args: argparse.Namespace) -> Objective:
 def problem_from_args(args: argparse.Namespace) -> TuningProblem:
     box: dict[str, tuple[float, float]] = {}
     if getattr(args, "plant_from", None) is not None:
-        if args.sim_params is not None:
-            raise SimError("--plant-from already gives the simulator parameters: drop --sim-params")
-        sim, box = load_identified(args.plant_from)
+        sim, box = load_identified(args.plant_from, args.sim_params)
         sc = scenario_from_args(args, sim_params=sim)
     else:
         sc = scenario_from_args(args)
@@ -181,9 +194,16 @@ def problem_from_args(args: argparse.Namespace) -> TuningProblem:
         variants = plant_variants(sc.plant_crane, sc.plant, rope_lengths=args.rope_lengths or (),
                                   payload_masses=args.payload_masses or (), deadbands=args.deadbands or ())
     bounds = {**DEFAULT_BOUNDS, **parse_bounds(args.bounds)}
-    return TuningProblem(scenario=sc, robust=robust, variants=variants, voltage_limit=args.voltage_limit,
-                         objective=_objective(args), residual_swing_limit=args.residual_swing_limit,
-                         chattering_limit=args.chattering_limit, bounds=bounds)
+    problem = TuningProblem(scenario=sc, robust=robust, variants=variants, voltage_limit=args.voltage_limit,
+                            objective=_objective(args), residual_swing_limit=args.residual_swing_limit,
+                            chattering_limit=args.chattering_limit, bounds=bounds)
+    if getattr(args, "objective", "goal") == "goal":
+        weights = problem.objective
+        problem = goal_problem(problem, residual_swing_limit=args.residual_swing_limit,
+                               chattering_limit=args.chattering_limit)
+        if weights != Objective.paper():  # --*-weight given: the goal's limits with those weights
+            problem = replace(problem, objective=weights)
+    return problem
 
 
 def run(args: argparse.Namespace) -> int:
@@ -192,10 +212,17 @@ def run(args: argparse.Namespace) -> int:
         raise SimError("--pick chooses a row of the Pareto front: add --pareto")
     law = problem.base.gains.law.value
     progress = Progress(f"tune {law}", args.generations, enabled=not args.quiet)
+    spread = args.spread
+    if spread is None and args.objective == "goal":
+        spread = GOAL_SPREAD
+    if args.objective == "goal":
+        print(f"goal: least ITSE with residual swing <= {problem.residual_swing_limit:.5g} rad and TV(u) <= "
+              f"{problem.chattering_limit:.5g} V (worst case over {max(1, len(problem.variants))} plant(s); "
+              "the start gains' unless given)")
     t0 = time.perf_counter()
     try:
         result = tune(problem, population=args.population, generations=args.generations, seed=args.seed,
-                      fitness_threshold=args.fitness_threshold, progress=progress, spread=args.spread)
+                      fitness_threshold=args.fitness_threshold, progress=progress, spread=spread)
     finally:
         progress.close()
     elapsed = time.perf_counter() - t0

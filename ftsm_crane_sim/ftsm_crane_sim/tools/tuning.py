@@ -10,7 +10,14 @@ within its bounds: every candidate is positive, and a range such as 0.001..10 is
 per decade. The optimiser hands over a whole generation at once; it becomes one batch of
 population x plant variants.
 
-The default objective is for a crane, not the paper's ITSE alone (`Objective`, weights there):
+The goal (`ftsm-crane tune`'s default, `goal_problem`): least ITSE (weight 1, nothing else in J)
+subject to R <= the start gains' R and TV(u) <= the start gains' TV(u), both taken on the worst case
+over the plant set (nominal tuning: the one run), as feasibility-first penalties (below): every
+candidate that meets both beats every one that does not, the start meets them by construction, so
+the result is never worse than the start on any of the three. Its initial population lies within
+GOAL_SPREAD decades of the start, where candidates that meet limits that tight are.
+
+The weighted crane objective (`Objective`, weights there) trades the terms instead:
     J = itse * ITSE + residual_swing * R [rad] + swing_settling * T_theta [s] + chattering * TV(u) [V]
   R        residual swing: max |theta| once the cart has settled in the 2 % band (metrics.py); a run
            that never settles counts the max |theta| over its last UNSETTLED_TAIL of the time;
@@ -53,6 +60,7 @@ __all__ = [
     "ROPE_SCALES", "LIGHT_PAYLOAD", "DEADBANDS", "PlantVariant", "plant_variants", "default_variants",
     "TuningProblem", "Evaluation", "evaluate", "Generation", "TuningResult", "tune", "Objective", "SWING_BAND",
     "UNSETTLED_TAIL", "LIMIT_WEIGHT", "LIMIT_TOL", "Archive", "swing_figures", "confidence_variants", "pareto_front",
+    "GOAL_SPREAD", "goal_problem",
 ]
 
 F64 = npt.NDArray[np.float64]
@@ -85,6 +93,7 @@ LIMIT_TOL = 1e-9  # relative excess still within a limit: sums over a batch diff
 SWING_BAND = 0.01  # [rad] swing settling band (0.57 deg)
 UNSETTLED_TAIL = 0.2  # share of the run at its end whose swing counts as residual if x never settles
 MIN_POPULATION = 5  # differential evolution mixes each member with three others
+GOAL_SPREAD = 0.5  # [decades] initial population of the goal around the start gains (x 0.32 .. x 3.2)
 _FAILED = Guard.NONFINITE_INPUT | Guard.NONFINITE_OUTPUT | Guard.SINGULAR
 
 
@@ -306,6 +315,27 @@ def evaluate(problem: TuningProblem, candidates: npt.ArrayLike) -> Evaluation:
     fitness = per_run.mean(axis=1) if problem.robust is Robust.MEAN else per_run.max(axis=1)
     return Evaluation(fitness=fitness, itse=itse, peak_voltage=peak, chattering=chat, rejected=tuple(rejected),
                       residual_swing=resid, swing_settling=settle)
+
+
+def goal_problem(problem: TuningProblem, *, residual_swing_limit: float | None = None,
+                 chattering_limit: float | None = None) -> TuningProblem:
+    """The goal: ITSE alone, residual swing and TV(u) no more than the start gains' worst case over
+    the plant set (a limit given here is kept instead). The voltage limit and the plants stay."""
+    names = problem.names
+    start = [[getattr(problem.base.gains, n) for n in names]]
+    probe = replace(problem, objective=Objective.paper(), residual_swing_limit=1.0, chattering_limit=None,
+                    voltage_limit=None)  # a limit makes evaluate compute the swing figures; 1 rad never binds
+    ev = evaluate(probe, start)
+    if ev.rejected[0] is not None:
+        raise SimError(f"the start gains are rejected by the law, so they give no limits: {ev.rejected[0]}")
+    r, tv = float(np.max(ev.residual_swing[0])), float(np.max(ev.chattering[0]))
+    if not (math.isfinite(r) and math.isfinite(tv)) or ev.fitness[0] >= INVALID_FITNESS:
+        raise SimError("the start gains' run failed (a guard fired), so it gives no limits: give "
+                       "--residual-swing-limit and --chattering-limit, or start from other gains")
+    # a start that leaves no swing or no chattering at all would make a zero limit: keep it positive
+    r_lim = residual_swing_limit if residual_swing_limit is not None else max(r, 1e-9)
+    tv_lim = chattering_limit if chattering_limit is not None else max(tv, 1e-9)
+    return replace(problem, objective=Objective.paper(), residual_swing_limit=r_lim, chattering_limit=tv_lim)
 
 
 def swing_figures(t: F64, signals: Mapping[str, F64], target: F64, start: F64) -> tuple[F64, F64]:
