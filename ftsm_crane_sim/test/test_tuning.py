@@ -302,3 +302,20 @@ def test_default_objective_is_the_goal_and_its_result_meets_it(tmp_path: Path,
     assert ev.residual_swing[1, 0] <= ev.residual_swing[0, 0] * (1 + 1e-9)
     assert ev.chattering[1, 0] <= ev.chattering[0, 0] * (1 + 1e-9)
     assert ev.itse[0, 0] == pytest.approx(itse(SHORT, ControllerConfig()), rel=1e-9)
+
+
+def test_identify_json_lies_on_the_base_file_identify_was_given(tmp_path: Path) -> None:
+    from ftsm_crane_control.resources import config_path
+    from ftsm_crane_sim.cmd_tune import load_identified
+    from ftsm_crane_sim.config import SIM_SCHEMA
+
+    lab = config_path("ftsm_crane_sim", "lab_crane.yaml")
+    fit = tmp_path / "fit.json"
+    fit.write_text(json.dumps({"l": {"value": 0.9, "stderr": 0.01}, "friction_fc": {"value": 0.2, "stderr": 0.02}}))
+    sim, box = load_identified(fit, lab)
+    base = SIM_SCHEMA.read_file(lab)
+    assert sim["crane.l"] == 0.9 and sim["plant.friction_fc"] == 0.2 and box == {"l": (0.9, 0.01),
+                                                                               "friction_fc": (0.2, 0.02)}
+    assert sim["plant.u_sat"] == base["plant.u_sat"] and sim["sensors.enabled"] is True  # the rest: the lab's
+    with pytest.raises(ValueError, match="already gives the whole plant"):
+        load_identified(lab, lab)
