@@ -13,8 +13,9 @@ population x plant variants.
 The goal (`ftsm-crane tune`'s default, `goal_problem`): least ITSE (weight 1, nothing else in J)
 subject to R <= the start gains' R and TV(u) <= the start gains' TV(u), both taken on the worst case
 over the plant set (nominal tuning: the one run), as feasibility-first penalties (below): every
-candidate that meets both beats every one that does not, the start meets them by construction, so
-the result is never worse than the start on any of the three. Its initial population lies within
+candidate that meets both beats every one that does not, the start meets them by construction (and
+the voltage limit, if it meets that), so the result is never worse than the start on any of the
+three (R and TV(u) as defined below). Its initial population lies within
 GOAL_SPREAD decades of the start, where candidates that meet limits that tight are.
 
 The weighted crane objective (`Objective`, weights there) trades the terms instead:
