@@ -152,6 +152,29 @@ def test_stops_after_duration_into_sqlite3(start_node: Any, probe: Any, tmp_path
     assert values == [float(k) for k in range(50)]
 
 
+def test_duration_ends_the_bag_while_publishers_keep_publishing(start_node: Any, probe: Any,
+                                                                 tmp_path: Path) -> None:
+    """A recorder behind its publishers (a loaded machine) once wrote on for as long as they sent:
+    now nothing received after first message + duration enters the bag, and it closes."""
+    bag = tmp_path / "bag"
+    rec = start_node("crane_recorder", params={"bag": str(bag), "duration": 1.0},
+                     ros_args=["-p", "topics:=[joint_states]"])
+    js = probe.node.create_publisher(JointState, "/joint_states", QoSProfile(depth=1000))
+    probe.spin_until(lambda: js.get_subscription_count() > 0, 15.0, "the recorder", rec.describe)
+    k = 0
+    end = time.monotonic() + 60.0
+    while rec.running() and time.monotonic() < end:  # publish until it stops by itself
+        for _ in range(20):
+            js.publish(_joint_state(k))
+            k += 1
+        time.sleep(0.002)
+    assert rec.wait(5.0) == 0, rec.describe()
+    with AnyReader([bag]) as reader:
+        log_ns = [t for _, t, _ in reader.messages()]
+    assert len(log_ns) > 10 and k > len(log_ns), (k, len(log_ns))  # the publisher outlived the bag
+    assert log_ns[-1] - log_ns[0] <= 1_000_000_000, (log_ns[-1] - log_ns[0]) * 1e-9
+
+
 @pytest.mark.parametrize(("params", "reason"), [
     ({"storage": "zip"}, "parameter storage must be one of mcap, sqlite3, got 'zip'"),
     ({"qos_reliability": "sometimes"}, "parameter qos_reliability must be one of reliable, best_effort"),

@@ -141,6 +141,10 @@ class RecorderNode(Node):
         self.writer = BagWriter(path, storage=settings.storage)
         self.messages = 0
         self._t_first: float | None = None  # time.monotonic() of the first recorded message
+        # receive time [ns, system clock] after which nothing is written: first message + duration,
+        # or the stop signal's time. A loaded recorder works through a backlog after that moment;
+        # without this end it would keep writing what its publishers keep sending.
+        self._end_ns: int | None = None
         # Fixed, not best-available: a best-available subscription made before its publishers exist
         # turns transient-local and then refuses the crane's volatile publishers.
         qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=settings.qos_depth,
@@ -159,13 +163,18 @@ class RecorderNode(Node):
 
         def write(data: bytes, info: dict[str, Any]) -> None:
             nonlocal topic
+            received = receive_time(info)
+            if self._end_ns is not None and received > self._end_ns:
+                return  # after the recording's end: taken from the queue, not recorded
             if topic is None:  # first message: the topic enters the bag with its publishers' QoS
                 topic = self.resolve_topic_name(spec.name)
                 offered = [_qos_of(p.qos_profile) for p in self.get_publishers_info_by_topic(topic)]
                 self.writer.add_topic(topic, spec.msgtype, qos=offered)
-            self.writer.write(topic, receive_time(info), data, publish_ns=info.get("source_timestamp") or None)
+            self.writer.write(topic, received, data, publish_ns=info.get("source_timestamp") or None)
             if self._t_first is None:
                 self._t_first = time.monotonic()
+                if self.duration > 0.0:
+                    self._end_ns = received + round(self.duration * 1e9)
             self.messages += 1
 
         return write
@@ -177,6 +186,11 @@ class RecorderNode(Node):
     def take_all(self) -> int:
         """Write what has arrived on every topic; the number of messages."""
         return sum(drain(sub) for sub in self._subs)
+
+    def end_now(self) -> None:
+        """Record nothing received from now on (a stop signal); an earlier end stays."""
+        now = time.time_ns()
+        self._end_ns = now if self._end_ns is None else min(self._end_ns, now)
 
     @property
     def expired(self) -> bool:
@@ -212,10 +226,13 @@ def main(args: list[str] | None = None) -> None:
             waiter.wait(100_000_000)
             side.check()
             node.take_all()
+        node.end_now()
         idle_since = time.monotonic()
-        while time.monotonic() - idle_since < 0.1:  # drain the subscription queues
+        while time.monotonic() - idle_since < 0.1:  # drain the queues: what arrived before the end
             waiter.wait(20_000_000)
-            if node.take_all():
+            written = node.messages
+            node.take_all()
+            if node.messages != written:
                 idle_since = time.monotonic()
     except (KeyboardInterrupt, ExternalShutdownException, LoopStopped):
         pass
