@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 from dataclasses import replace
 from pathlib import Path
 
@@ -18,7 +19,7 @@ from ftsm_crane_sim.core.plant import PlantOptions
 from ftsm_crane_sim.core.sensors import SensorOptions
 from ftsm_crane_sim.core.simulator import Scenario, SimResult, simulate
 from ftsm_crane_sim.tools.cli import main
-from ftsm_crane_sim.tools.identify import Recording, identify, recording_from_columns, replay
+from ftsm_crane_sim.tools.identify import Estimate, Identification, Recording, identify, recording_from_columns, replay
 
 HIDDEN = CraneParams(l=0.83, mp=1.7, mc=3.1)  # the crane the recordings come from
 HIDDEN_PLANT = PlantOptions(friction=True, friction_fc=0.6, friction_fs=0.8, deadband=0.4, dac_bits=12)
@@ -167,3 +168,16 @@ def test_cli_bad_fit_name_is_one_line_and_exit_2(tmp_path: Path, capsys: pytest.
     assert main(["identify", str(csv), "--fit", "rope"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "cannot fit" in err[0]
+
+
+def test_json_layout_takes_numpy_values_from_the_fit() -> None:
+    """The deadband scan gives a numpy bool and float64s: --json once crashed on them."""
+    est = (Estimate("deadband", np.float64(0.89), np.float64(0.003), 0.2, "V", np.bool_(True)),
+           Estimate("friction_fc", 0.04, math.inf, 0.11, "N", np.bool_(False)))
+    ident = Identification(estimates=est, rms_x=np.float64(0.05), rms_theta=0.02, rms_x_start=0.27,
+                           rms_theta_start=0.046, samples=np.int64(18987), condition=np.float64(3e3), warnings=(),
+                           crane=CraneParams(), options=PlantOptions(), evaluations=10)
+    doc = json.loads(json.dumps(ident.as_dict()))
+    assert doc["deadband"] == {"value": 0.89, "stderr": 0.003, "unit": "V", "start": 0.2, "identifiable": True}
+    assert doc["friction_fc"]["stderr"] is None and doc["friction_fc"]["identifiable"] is False
+    assert doc["_fit"]["samples"] == 18987

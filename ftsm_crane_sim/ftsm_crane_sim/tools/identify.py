@@ -255,14 +255,16 @@ class Identification:
     def as_dict(self) -> dict[str, Any]:
         """The `--json` layout: {name: {"value", "stderr", ...}, ..., "_fit": {...}}."""
         out: dict[str, Any] = {
-            e.name: {"value": e.value, "stderr": e.stderr if math.isfinite(e.stderr) else None,
-                     "unit": e.unit, "start": e.start, "identifiable": e.identifiable}
+            # plain Python types: numpy's bool_ and float64 from the fit are not all JSON-serialisable
+            e.name: {"value": float(e.value), "stderr": float(e.stderr) if math.isfinite(e.stderr) else None,
+                     "unit": e.unit, "start": float(e.start), "identifiable": bool(e.identifiable)}
             for e in self.estimates
         }
-        out["_fit"] = {"rms_x": self.rms_x, "rms_theta": self.rms_theta, "rms_x_start": self.rms_x_start,
-                       "rms_theta_start": self.rms_theta_start, "samples": self.samples,
-                       "condition": self.condition if math.isfinite(self.condition) else None,
-                       "warnings": list(self.warnings), "evaluations": self.evaluations}
+        out["_fit"] = {"rms_x": float(self.rms_x), "rms_theta": float(self.rms_theta),
+                       "rms_x_start": float(self.rms_x_start), "rms_theta_start": float(self.rms_theta_start),
+                       "samples": int(self.samples),
+                       "condition": float(self.condition) if math.isfinite(self.condition) else None,
+                       "warnings": list(self.warnings), "evaluations": int(self.evaluations)}
         return out
 
 
