@@ -99,13 +99,15 @@ def test_the_readme_lab_loop_runs_end_to_end(start_node: Any, probe: Any, ros_en
 
     # 3. identify the crane from the bag, on top of the lab's preset
     report = _run([cli, "identify", "out/lab1", "--sim-params", str(LAB), "--fit", "l", "--fit", "mp",
-                   "--json", "fit.json", "--out", "lab1_crane.yaml"], ros_env, work)
+                   "--fit", "friction_fc", "--fit", "deadband", "--json", "fit.json", "--out", "lab1_crane.yaml"],
+                  ros_env, work)
     fit = json.loads((work / "fit.json").read_text())
     # The loop's contract, not the fit's accuracy: over DDS in real time the bag holds the command
     # the controller sent, which on a loaded machine is often not what the motor got (late or stale
     # commands, the MCU's watchdog), and the fit is then as wrong as the recording. Accuracy on a
     # faithful recording (lockstep, the same recorder and identify): test_identify_bag.py.
-    assert {"l", "mp"} <= set(fit) and all(set(fit[n]) >= {"value", "stderr"} for n in ("l", "mp")), fit
+    names = ("l", "mp", "friction_fc", "deadband")
+    assert all(set(fit[n]) >= {"value", "stderr", "identifiable"} for n in names), fit
     assert "fit residual (rms)" in report
     fitted = SIM_SCHEMA.read_file(work / "lab1_crane.yaml")
     assert fitted["crane.l"] == pytest.approx(fit["l"]["value"], rel=1e-5)
