@@ -319,3 +319,12 @@ def test_identify_json_lies_on_the_base_file_identify_was_given(tmp_path: Path) 
     assert sim["plant.u_sat"] == base["plant.u_sat"] and sim["sensors.enabled"] is True  # the rest: the lab's
     with pytest.raises(ValueError, match="already gives the whole plant"):
         load_identified(lab, lab)
+
+
+def test_confidence_box_keeps_stiction_above_coulomb_and_a_deadband_at_zero_or_more() -> None:
+    opts = PlantOptions(friction=True, friction_fc=0.16, friction_fs=0.2, deadband=0.2)
+    box = confidence_variants(CraneParams(), opts, {"friction_fc": (0.16, 0.03), "deadband": (0.2, 0.15)})
+    assert min(v.options.deadband for v in box) == 0.0  # 0.2 - 1.96 x 0.15 < 0: the deadband off
+    for v in box:  # fs / fc stays 1.25, as identify fits them, so the upper corner stays valid
+        assert v.options.friction_fs == pytest.approx(1.25 * v.options.friction_fc)
+    assert max(v.options.friction_fc for v in box) == pytest.approx(0.16 + 1.959963984540054 * 0.03)

@@ -369,7 +369,9 @@ def confidence_variants(crane: CraneParams, options: PlantOptions, estimates: Ma
     unknown = [n for n in names if n not in crane_names | plant_names]
     if unknown:
         raise SimError(f"the confidence box names {unknown}, which are neither crane constants nor plant options")
-    sides = {n: (estimates[n][0] - z * estimates[n][1], estimates[n][0] + z * estimates[n][1]) for n in names}
+    # a side below 0 of an option that may be 0 (a deadband of 0.2 +- 0.15 V) is the option off
+    sides = {n: (max(estimates[n][0] - z * estimates[n][1], 0.0) if n in _MAY_BE_ZERO
+                 else estimates[n][0] - z * estimates[n][1], estimates[n][0] + z * estimates[n][1]) for n in names}
     centre = {n: estimates[n][0] for n in names}
     if 2 ** len(names) <= max_corners:
         points = [dict(zip(names, c, strict=True)) for c in itertools.product(*(sides[n] for n in names))]
@@ -385,10 +387,15 @@ def confidence_variants(crane: CraneParams, options: PlantOptions, estimates: Ma
     return tuple(out)
 
 
+_MAY_BE_ZERO = frozenset({"deadband", "friction_sigma1", "friction_sigma2", "swing_damping"})
+
+
 def _place(crane: CraneParams, options: PlantOptions, values: Mapping[str, float]) -> tuple[CraneParams, PlantOptions]:
     crane_names = {f.name for f in fields(CraneParams)}
     c = {n: v for n, v in values.items() if n in crane_names}
     o = {n: v for n, v in values.items() if n not in crane_names}
+    if "friction_fc" in o and "friction_fs" not in o:  # stiction follows Coulomb, as identify fits them
+        o["friction_fs"] = o["friction_fc"] * options.friction_fs / options.friction_fc
     return crane.replace(**c) if c else crane, options.replace(**o) if o else options
 
 
