@@ -43,6 +43,7 @@ crane_sim:
       noise_counts: 1.0
     dt: 0.001
     substeps: 1
+    control_period: 0.001  # the MCU's 1 kHz loop: simulate and tune on this file run it too
     initial:
       x: 0.0
       theta: 0.0
