@@ -21,10 +21,10 @@ import pytest
 import yaml
 from std_msgs.msg import Float64
 
-from ftsm_crane_control import interface as itf
-from ftsm_crane_control.resources import config_path
-from ftsm_crane_sim.bag import read_trace
-from ftsm_crane_sim.config import SIM_SCHEMA
+from ftsm_crane_control.core import interface as itf
+from ftsm_crane_control.core.resources import config_path
+from ftsm_crane_sim.core.config import SIM_SCHEMA
+from ftsm_crane_sim.tools.bag_reader import read_trace
 
 pytestmark = [pytest.mark.ros]
 

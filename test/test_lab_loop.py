@@ -18,10 +18,10 @@ from typing import Any
 import numpy as np
 import pytest
 
-from ftsm_crane_control.config import controller_config_from_params, load_ros_params
-from ftsm_crane_control.resources import config_path
-from ftsm_crane_sim.bag import read_trace
-from ftsm_crane_sim.config import SIM_SCHEMA
+from ftsm_crane_control.core.config import controller_config_from_params, load_ros_params
+from ftsm_crane_control.core.resources import config_path
+from ftsm_crane_sim.core.config import SIM_SCHEMA
+from ftsm_crane_sim.tools.bag_reader import read_trace
 
 pytestmark = [pytest.mark.ros]
 

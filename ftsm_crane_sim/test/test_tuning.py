@@ -305,9 +305,9 @@ def test_default_objective_is_the_goal_and_its_result_meets_it(tmp_path: Path,
 
 
 def test_identify_json_lies_on_the_base_file_identify_was_given(tmp_path: Path) -> None:
-    from ftsm_crane_control.resources import config_path
-    from ftsm_crane_sim.cmd_tune import load_identified
-    from ftsm_crane_sim.config import SIM_SCHEMA
+    from ftsm_crane_control.core.resources import config_path
+    from ftsm_crane_sim.core.config import SIM_SCHEMA
+    from ftsm_crane_sim.tools.cmd_tune import load_identified
 
     lab = config_path("ftsm_crane_sim", "lab_crane.yaml")
     fit = tmp_path / "fit.json"
