@@ -27,6 +27,7 @@ from ftsm_crane_sim.tools.tuning import (
     TuningProblem,
     confidence_variants,
     evaluate,
+    goal_problem,
     pareto_front,
     plant_variants,
     tune,
@@ -270,3 +271,60 @@ def test_spread_keeps_the_initial_population_near_the_start() -> None:
     assert np.all(np.abs(ratio) <= 0.1 + 1e-12)
     with pytest.raises(ValueError, match="spread must be a positive number of decades"):
         tune(pb, population=6, generations=1, spread=0.0)
+
+
+def test_goal_limits_are_the_start_gains_worst_case_over_the_plant_set() -> None:
+    variants = plant_variants(CraneParams(), PlantOptions(), rope_lengths=[0.8, 1.2], deadbands=[0.0, 1.0])
+    pb = goal_problem(TuningProblem(scenario=SHORT, robust=Robust.WORST, variants=variants, voltage_limit=9.0))
+    assert pb.objective == PAPER and pb.voltage_limit == 9.0
+    start = evaluate(pb, [pb.start])
+    assert pb.residual_swing_limit == pytest.approx(np.max(start.residual_swing[0]), rel=1e-12)
+    assert pb.chattering_limit == pytest.approx(np.max(start.chattering[0]), rel=1e-12)
+    assert start.fitness[0] == pytest.approx(np.max(start.itse[0]))  # the start meets its own limits: no penalty
+    kept = goal_problem(TuningProblem(scenario=SHORT), chattering_limit=123.0)
+    assert kept.chattering_limit == 123.0 and kept.residual_swing_limit is not None
+
+
+@pytest.mark.timeout(120)
+def test_default_objective_is_the_goal_and_its_result_meets_it(tmp_path: Path,
+                                                               capsys: pytest.CaptureFixture[str]) -> None:
+    """Least ITSE with no more residual swing and TV(u) than the start (Table 1) gains, checked on
+    the written file's gains against the start, as docs/results checks the paper's."""
+    out = tmp_path / "goal.yaml"
+    rc = main(["tune", "--duration", "6", "--dt", "0.002", "--population", "10", "--generations", "6", "--seed", "1",
+               "--quiet", "--out", str(out)])
+    assert rc == 0
+    assert "goal: least ITSE with residual swing <=" in capsys.readouterr().out
+    tuned = controller_config_from_params(load_ros_params(out))
+    pb = goal_problem(TuningProblem(scenario=SHORT))
+    ev = evaluate(pb, [pb.start, [getattr(tuned.gains, n) for n in pb.names]])
+    assert ev.itse[1, 0] < ev.itse[0, 0]
+    assert ev.residual_swing[1, 0] <= ev.residual_swing[0, 0] * (1 + 1e-9)
+    assert ev.chattering[1, 0] <= ev.chattering[0, 0] * (1 + 1e-9)
+    assert ev.itse[0, 0] == pytest.approx(itse(SHORT, ControllerConfig()), rel=1e-9)
+
+
+def test_identify_json_lies_on_the_base_file_identify_was_given(tmp_path: Path) -> None:
+    from ftsm_crane_control.core.resources import config_path
+    from ftsm_crane_sim.core.config import SIM_SCHEMA
+    from ftsm_crane_sim.tools.cmd_tune import load_identified
+
+    lab = config_path("ftsm_crane_sim", "lab_crane.yaml")
+    fit = tmp_path / "fit.json"
+    fit.write_text(json.dumps({"l": {"value": 0.9, "stderr": 0.01}, "friction_fc": {"value": 0.2, "stderr": 0.02}}))
+    sim, box = load_identified(fit, lab)
+    base = SIM_SCHEMA.read_file(lab)
+    assert sim["crane.l"] == 0.9 and sim["plant.friction_fc"] == 0.2 and box == {"l": (0.9, 0.01),
+                                                                               "friction_fc": (0.2, 0.02)}
+    assert sim["plant.u_sat"] == base["plant.u_sat"] and sim["sensors.enabled"] is True  # the rest: the lab's
+    with pytest.raises(ValueError, match="already gives the whole plant"):
+        load_identified(lab, lab)
+
+
+def test_confidence_box_keeps_stiction_above_coulomb_and_a_deadband_at_zero_or_more() -> None:
+    opts = PlantOptions(friction=True, friction_fc=0.16, friction_fs=0.2, deadband=0.2)
+    box = confidence_variants(CraneParams(), opts, {"friction_fc": (0.16, 0.03), "deadband": (0.2, 0.15)})
+    assert min(v.options.deadband for v in box) == 0.0  # 0.2 - 1.96 x 0.15 < 0: the deadband off
+    for v in box:  # fs / fc stays 1.25, as identify fits them, so the upper corner stays valid
+        assert v.options.friction_fs == pytest.approx(1.25 * v.options.friction_fc)
+    assert max(v.options.friction_fc for v in box) == pytest.approx(0.16 + 1.959963984540054 * 0.03)
