@@ -131,6 +131,11 @@ def test_the_mcu_closes_the_loop_and_ros_observes(start_node: Any, probe: Any, t
     log = bridge.output
     version = int(found[1])
     assert 1 + len(HANDSHAKE.findall(log[:found.start()])) <= version <= 1 + len(HANDSHAKE.findall(log)), log
+    # Before the physics, so a run whose bridge was silent past the MCU's host timeout says so (the
+    # MCU then stops its law and latches, as it must: that run's move says nothing about the law).
+    stats = mcu.stats()
+    assert stats["host_silent_trips"] == 0, f"the MCU stopped its law: no host frame for 250 ms of MCU time; {stats}"
+    assert stats["law_ticks"] > 6500 and stats["commands"] == 0, stats
     with open(mcu.log_path) as fh:
         rows = list(csv.DictReader(fh))
     col = {k: np.array([float(r[k]) for r in rows]) for k in ("t", "x", "theta", "x_dot", "applied_v", "flags")}
@@ -144,5 +149,3 @@ def test_the_mcu_closes_the_loop_and_ros_observes(start_node: Any, probe: Any, t
     for name in ("settling_time", "peak_speed", "peak_swing", "peak_voltage"):
         assert PAPER[f"step.{name}"].agrees(getattr(m, name)), (name, m)
     assert abs(m.final_error) < 0.02 * TARGET, m
-    stats = mcu.stats()
-    assert stats["law_ticks"] > 6500 and stats["host_silent_trips"] == 0 and stats["commands"] == 0
