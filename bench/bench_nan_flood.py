@@ -32,11 +32,11 @@ from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64, Float64MultiArray
 
-from ftsm_crane_control import interface as itf
-from ftsm_crane_control.hot_path import HOT_PATH, Waiter
-from ftsm_crane_control.law import Guard
-from ftsm_crane_control.resources import config_path
-from ftsm_crane_sim.cmd_demo import NodeProcess
+from ftsm_crane_control.core import interface as itf
+from ftsm_crane_control.core.law import Guard
+from ftsm_crane_control.core.resources import config_path
+from ftsm_crane_control.nodes.hot_path import HOT_PATH, Waiter
+from ftsm_crane_sim.tools.cmd_demo import NodeProcess
 
 ROUNDS = 20
 SEGMENT_S = 0.5  # [s] of ping-pong per kind and round: short turns, so load bursts hit every kind
@@ -141,7 +141,7 @@ def in_process() -> dict[str, float]:
     Its publishers go out on ROS_DOMAIN_ID with nobody listening (the ping-pong is over by then)."""
     from rclpy.parameter import Parameter
 
-    from ftsm_crane_control.controller_node import ControllerNode
+    from ftsm_crane_control.nodes.controller_node import ControllerNode
 
     rclpy.init(domain_id=int(os.environ["ROS_DOMAIN_ID"]))
     node = ControllerNode(parameter_overrides=[Parameter("enabled", value=True),
