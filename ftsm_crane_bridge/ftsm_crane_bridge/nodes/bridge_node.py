@@ -3,8 +3,7 @@
 Lifecycle (rclpy.lifecycle, `ros2 lifecycle set /serial_bridge <transition>`):
 configure opens the port and waits up to `handshake_timeout` for the MCU's HELLO (failure:
 back to unconfigured, with the reason in the log); activate publishes `joint_states` (one per
-MCU SAMPLE, from the link's reader thread, so a sample is published the moment it is decoded)
-and forwards `voltage_cmd`; deactivate sends COMMAND(0 V, enable=0) and stops forwarding;
+MCU SAMPLE) and forwards `voltage_cmd`; deactivate sends COMMAND(0 V, enable=0) and stops forwarding;
 cleanup and shutdown send 0 V and close the port. `autostart: true` configures and activates
 at start-up (for `ros2 run` and tests); the launch file drives the transitions itself.
 
@@ -31,6 +30,12 @@ analysis need no change; voltage_cmd from ROS is not forwarded. The host's timer
 Topics (relative): sub voltage_cmd (host mode), target/step and target/trapezoid (mcu mode); pub
 joint_states, voltage_cmd and controller_state (mcu mode); pub /diagnostics; services ~/rearm,
 ~/enable (mcu mode). Parameters: config/serial_bridge.yaml.
+
+Threads (the loop's hot path, ftsm_crane_control.nodes.hot_path): the link's reader thread decodes the
+bytes and hands each SAMPLE to the loop thread (a queue and `Waiter.wake`); the loop thread waits on
+one reused wait set (voltage_cmd and that wake-up), publishes the queued samples, takes voltage_cmd
+straight from its subscription and writes the COMMAND. Lifecycle transitions, services, parameters
+and the diagnostics timer run on a `SideExecutor` thread, which never delays a sample or a command.
 """
 
 from __future__ import annotations
@@ -39,6 +44,7 @@ import math
 import sys
 import threading
 import time
+from collections import deque
 from collections.abc import Mapping
 from dataclasses import dataclass, fields
 from typing import Any
@@ -70,6 +76,7 @@ from ftsm_crane_control.core.choices import as_enum
 from ftsm_crane_control.core.config import ControllerNodeSettings
 from ftsm_crane_control.core.schema import Schema
 from ftsm_crane_control.nodes.diagnostics import LatencyHistogram, Level, make_array, make_status
+from ftsm_crane_control.nodes.hot_path import HOT_PATH, LoopStopped, SideExecutor, Waiter
 from ftsm_crane_control.nodes.ros_params import (
     NODE_COMMON_TABLE,
     LiveParameters,
@@ -209,6 +216,9 @@ class BridgeNode(LifecycleNode):
         self._commands_inactive = 0  # voltage_cmd received while not active (dropped)
         self._link: SerialLink | None = None
         self._last_counters = LinkCounters()  # of the link, kept across cleanup
+        # Reader thread -> loop thread: decoded samples (with their MCU_STATE in mcu mode), oldest first.
+        self._inbox: deque[tuple[ReceivedSample, McuState | None]] = deque()
+        self._publish_errors = 0  # samples whose conversion or publishing raised (logged, the loop goes on)
 
         qos = control_qos(node_settings.qos_reliability, node_settings.qos_depth)
         self._msg = JointState()
@@ -237,8 +247,10 @@ class BridgeNode(LifecycleNode):
             self.create_subscription(Float64, itf.TARGET_TRAPEZOID,
                                      lambda m: self._on_target(RefKind.TRAPEZOID, m), 10)
             self.create_service(SetBool, "~/enable", self._on_enable)
-        else:
-            self.create_subscription(Float64, itf.VOLTAGE_CMD, self._on_command, qos)
+        # The loop thread takes voltage_cmd itself (HOT_PATH: no executor runs it), mcu mode has none.
+        self._sub_cmd = None if self._mcu_mode else self.create_subscription(
+            Float64, itf.VOLTAGE_CMD, self._on_command, qos, callback_group=HOT_PATH)
+        self._waiter = Waiter(self.context, [] if self._sub_cmd is None else [self._sub_cmd])
         self.create_service(Trigger, "~/rearm", self._on_rearm)
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
         self.create_timer(node_settings.diagnostics_period, self._publish_diagnostics, clock=self._steady)
@@ -269,9 +281,9 @@ class BridgeNode(LifecycleNode):
     def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:
         """Open the port and wait for the MCU's HELLO; failure leaves the node unconfigured."""
         sup = McuSupervisor(self._mcu_values) if self._mcu_mode else None
-        link = SerialLink(self._core.link_config, port_factory=self._factory, on_sample=self._on_sample,
+        link = SerialLink(self._core.link_config, port_factory=self._factory, on_sample=self._sample_in,
                           on_state=self._on_state, on_error=self._on_link_error, mcu=sup,
-                          on_mcu_state=self._on_mcu_state)
+                          on_mcu_state=self._mcu_state_in)
         self._link = link
         self._lifecycle = "configuring"
         link.start()
@@ -422,7 +434,7 @@ class BridgeNode(LifecycleNode):
         return resp
 
     def _on_mcu_state(self, rx: ReceivedSample, st: McuState) -> None:
-        """Link thread, mcu mode: one MCU tick in, joint_states + voltage_cmd + controller_state out."""
+        """Loop thread, mcu mode: one MCU tick in, joint_states + voltage_cmd + controller_state out."""
         js = self._converter.convert(rx)  # positions from the counts, with the calibration the MCU was sent
         self._last_joint = (js.x, js.theta, st.x_dot, st.theta_dot, js.applied_voltage)
         if not self._active:
@@ -452,12 +464,56 @@ class BridgeNode(LifecycleNode):
             self._win_samples += 1
             self._published += 1
 
+    # --- the loop ----------------------------------------------------------------------------
+
+    def spin_loop(self) -> None:
+        """Publish every sample and forward every voltage_cmd until shutdown; the rest runs on a side thread."""
+        side = SideExecutor(self, waiter=self._waiter)
+        side.start()
+        sub = self._sub_cmd
+        try:
+            while True:
+                self._waiter.wait(-1)
+                side.check()
+                self._publish_inbox()
+                if sub is not None:
+                    while (taken := self._waiter.take(sub)) is not None:
+                        self._on_command(taken[0])
+        except LoopStopped:
+            pass
+        finally:
+            side.stop()
+            self._waiter.close()
+
+    def _sample_in(self, rx: ReceivedSample) -> None:
+        """Link thread, host mode: queue the SAMPLE for the loop thread (mcu mode publishes per MCU_STATE)."""
+        if not self._mcu_mode:
+            self._inbox.append((rx, None))
+            self._waiter.wake()
+
+    def _mcu_state_in(self, rx: ReceivedSample, st: McuState) -> None:
+        """Link thread, mcu mode: queue the MCU tick for the loop thread."""
+        self._inbox.append((rx, st))
+        self._waiter.wake()
+
+    def _publish_inbox(self) -> None:
+        """Loop thread: publish what the reader queued, oldest first (a handler's error is logged, the rest go out)."""
+        inbox = self._inbox
+        while inbox:
+            rx, st = inbox.popleft()
+            try:
+                if st is None:
+                    self._on_sample(rx)
+                else:
+                    self._on_mcu_state(rx, st)
+            except Exception as exc:  # noqa: BLE001  # as the reader thread did: one bad sample, not the node
+                self._publish_errors += 1
+                self._on_link_error(f"publishing a sample raised {type(exc).__name__}: {exc}")
+
     # --- the two directions ------------------------------------------------------------------
 
     def _on_sample(self, rx: ReceivedSample) -> None:
-        """Link thread: one SAMPLE in, one JointState out (host mode; mcu mode publishes per MCU_STATE)."""
-        if self._mcu_mode:
-            return
+        """Loop thread, host mode: one SAMPLE in, one JointState out."""
         js = self._converter.convert(rx)
         self._last_joint = (js.x, js.theta, js.x_dot, js.theta_dot, js.applied_voltage)
         if not self._active:
@@ -591,6 +647,7 @@ class BridgeNode(LifecycleNode):
         counts["stamps_adjusted"] = self._converter.stamps_adjusted
         counts["estimator_resets"] = self._converter.estimator_resets
         counts["commands_inactive"] = self._commands_inactive
+        counts["publish_errors"] = self._publish_errors
         values.update({f"{k}_total": v for k, v in counts.items()})
         level, message = self._level(link, flags, c)
         if window:
@@ -634,10 +691,10 @@ class BridgeNode(LifecycleNode):
 
 
 def main(args: list[str] | None = None) -> int:
-    # Two threads share the GIL (serial reader, executor); a thread that wants it otherwise waits
-    # up to the 5 ms default switch interval, which would delay samples and commands by as much.
+    # Three threads share the GIL (serial reader, loop, side executor); a thread that wants it otherwise
+    # waits up to the 5 ms default switch interval, which would delay samples and commands by as much.
     sys.setswitchinterval(0.0002)
-    return run_node(NODE_NAME, BridgeNode, args, cleanup=BridgeNode.stop)
+    return run_node(NODE_NAME, BridgeNode, args, spin=BridgeNode.spin_loop, cleanup=BridgeNode.stop)
 
 
 if __name__ == "__main__":
