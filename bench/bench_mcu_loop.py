@@ -16,7 +16,7 @@ the sans-I/O session and its reader thread; no DDS, so the host side is at its b
   of MCU ticks at which a COMMAND had arrived since the previous tick (`on_time_share` of the
   virtual MCU, crane_sim's definition).
 
-Both also report the virtual MCU's own late ticks and stalls (the process not scheduled: a loaded
+Both also report the virtual MCU's own late ticks and overruns (the process not scheduled: a loaded
 machine), which bound what either loop can show here; a real MCU has neither. Last, in-process and
 without a pty: the CPU time of one virtual-MCU tick in MCU mode (plant included) with the C MCU and
 with the Python one, the median of five blocks of TICK_BLOCK ticks.
@@ -174,12 +174,12 @@ def main() -> int:
               f"host received {r['states_received_per_s']:.0f} MCU_STATE/s; "
               f"MCU time / wall time {r['plant_time_s'] / r['wall_time_s']:.4f}; "
               f"host-silent trips {r['host_silent_trips']}; MCU late ticks {r['late_ticks']} "
-              f"(max {r['max_late_us'] / 1000:.1f} ms), stalls {r['stalls']} ({r['stalled_s']:.3f} s)")
+              f"(max {r['max_late_us'] / 1000:.1f} ms), overruns {r['overruns']}")
     share = host["on_time_share"]
     print(f"host side (C MCU): a new COMMAND at {100 * share:.1f} % of {host['ticks_controlled']} controlled ticks "
           f"({host['commands']} commands); MCU time / wall time {host['plant_time_s'] / host['wall_time_s']:.4f}; "
-          f"MCU late ticks {host['late_ticks']}, stalls {host['stalls']} "
-          f"({host['stalled_s']:.3f} s)")
+          f"MCU late ticks {host['late_ticks']} (max {host['max_late_us'] / 1000:.1f} ms), "
+          f"overruns {host['overruns']}")
     print(f"one MCU-mode tick in-process, plant and host session included: C MCU {costs[LawSource.FIRMWARE]:.1f} µs, "
           f"Python MCU {costs[LawSource.PYTHON]:.1f} µs of CPU")
     return 0

@@ -12,7 +12,9 @@ Not a test: prints figures measured now on this machine, with the load average b
 4. Baselines, this run: a bare rclpy ping-pong between two processes (Float64 bounced, no work),
    once with `SingleThreadedExecutor.spin_once` on both ends and once with the loop's reused wait
    set and direct take (ftsm_crane_control.nodes.hot_path). The loop cannot beat the second.
-Usage: bench_ros.py [--duration S] [--periods 0.005,0.002,0.001] [--lockstep-duration S] [--rt-priority N]
+Usage: bench_ros.py [--duration S] [--periods 0.005,0.002,0.001] [--lockstep-duration S] [--hardware-duration S]
+                    [--parts sim,lockstep,hardware] [--rt-priority N]
+The baselines always run, first, so every part has its same-run reference.
 """
 
 from __future__ import annotations
@@ -40,6 +42,7 @@ PERIODS = (0.005, 0.002, 0.001)  # [s], slowest first (at 10 ms the paper's step
 LOCKSTEP_S = 10.0
 HARDWARE_S = 30.0
 PING_S = 5.0
+PARTS = ("sim", "lockstep", "hardware")
 BIN = Path(sys.executable).parent
 
 
@@ -105,6 +108,17 @@ def hardware(period: float, duration: float, tmp: Path, rt_priority: int = 0) ->
     out["cpu_share"] = meter.share(t1 - wall, t1)
     out["samples_in_bag"] = len(read_trace(bag).t) if (bag / "metadata.yaml").exists() else 0
     return out
+
+
+def _hardware_row(hw: dict[str, Any], period: float) -> str:
+    """One hardware-path run in words: the MCU's view, the bag, CPU per process and per sample."""
+    # CPU per sample [us] = share of a core x period: what one sample costs each process.
+    cpu = ", ".join(f"{k} {v:.0%} ({v * period * 1e6:.0f} us/sample)" for k, v in hw["cpu_share"].items())
+    share = hw["on_time_share"]
+    return (f"ticks with a fresh command {100 * share if share is not None else float('nan'):.2f} %, "
+            f"late ticks {hw['late_ticks']} (max {hw['max_late_us']:.0f} us), overruns {hw['overruns']}, "
+            f"plant/wall {hw['plant_time_s'] / hw['wall_time_s']:.4f}, samples in bag "
+            f"{hw['samples_in_bag']} of {hw['ticks']} ticks; CPU {cpu}")
 
 
 def _ctrl_yaml() -> Path:
@@ -212,9 +226,13 @@ def main() -> int:
     ap.add_argument("--periods", default=",".join(repr(p) for p in PERIODS), help="control periods [s]")
     ap.add_argument("--lockstep-duration", type=float, default=LOCKSTEP_S, help="lockstep sim time [s]")
     ap.add_argument("--hardware-duration", type=float, default=HARDWARE_S, help="hardware-path run length [s]")
+    ap.add_argument("--parts", default=",".join(PARTS), help=f"which parts to run, of {','.join(PARTS)}")
     ap.add_argument("--rt-priority", type=int, default=0, help="run the nodes under SCHED_FIFO (demo --rt-priority)")
     args = ap.parse_args()
     periods = [float(p) for p in args.periods.split(",") if p]
+    parts = {p for p in args.parts.split(",") if p}
+    if not parts <= set(PARTS):
+        ap.error(f"--parts: unknown {', '.join(sorted(parts - set(PARTS)))}; choose from {', '.join(PARTS)}")
     os.environ.setdefault("ROS_DOMAIN_ID", str(1 + os.getpid() % 101))
     os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     print(f"ROS_DOMAIN_ID={os.environ['ROS_DOMAIN_ID']}; {load()} at the start", flush=True)
@@ -226,7 +244,7 @@ def main() -> int:
     with tempfile.TemporaryDirectory(prefix="bench_ros_") as tmp:
         held: list[float] = []
         fifo = f", SCHED_FIFO {args.rt_priority}" if args.rt_priority else ""
-        for i, period in enumerate(periods):
+        for i, period in enumerate(periods if "sim" in parts else []):
             f = demo("realtime", period, args.duration, Path(tmp) / f"rt{i}", args.rt_priority)
             # The issue's three goals; overruns are reported beside them (a run with any is marked not real time).
             ok = (abs(f["real_time_factor"] - 1.0) <= 0.01 and f["answered_on_time_pct"] >= 99.9
@@ -240,24 +258,21 @@ def main() -> int:
                          f"{f['samples_published'] - f['samples_in_bag']} of {f['samples_published']}; "
                          f"CPU {cpu}; goals {'MET' if ok else 'NOT met'}; {load()}"))
             print(f"  {rows[-1][0]}: {rows[-1][1]}", flush=True)
-        ls = demo("lockstep", 0.001, args.lockstep_duration, Path(tmp) / "ls", args.rt_priority)
-        speed = ls["sim_time_s"] / ls["wall_time_s"]
-        rows.append((f"lockstep 1 ms with the recorder{fifo}",
-                     f"{speed:.2f}x real time ({1000 * speed:.0f} steps/s, goal >= 2x), lost in bag "
-                     f"{ls['samples_published'] - ls['samples_in_bag']}; "
-                     f"{speed * 1000 / base_lean:.0%} of the wait-set ping-pong; {load()}"))
-        for i, period in enumerate(sorted({CONTROL_PERIOD, 0.001}, reverse=True)):
+        if "lockstep" in parts:
+            ls = demo("lockstep", 0.001, args.lockstep_duration, Path(tmp) / "ls", args.rt_priority)
+            speed = ls["sim_time_s"] / ls["wall_time_s"]
+            rows.append((f"lockstep 1 ms with the recorder{fifo}",
+                         f"{speed:.2f}x real time ({1000 * speed:.0f} steps/s, goal >= 2x), lost in bag "
+                         f"{ls['samples_published'] - ls['samples_in_bag']}; "
+                         f"{speed * 1000 / base_lean:.0%} of the wait-set ping-pong; {load()}"))
+        for i, period in enumerate(sorted({CONTROL_PERIOD, 0.001}, reverse=True) if "hardware" in parts else []):
             hw = hardware(period, args.hardware_duration, Path(tmp) / f"hw{i}", args.rt_priority)
-            cpu = ", ".join(f"{k} {v:.0%}" for k, v in hw["cpu_share"].items())
-            share = hw["on_time_share"]
             rows.append((f"hardware path {1 / period:.0f} Hz, {args.hardware_duration:g} s{fifo}",
-                         f"ticks with a fresh command {100 * share if share is not None else float('nan'):.2f} %, "
-                         f"late ticks {hw['late_ticks']} (max {hw['max_late_us']:.0f} us), stalls {hw['stalls']}, "
-                         f"plant/wall {hw['plant_time_s'] / hw['wall_time_s']:.4f}, samples in bag "
-                         f"{hw['samples_in_bag']} of {hw['ticks']} ticks; CPU {cpu}; {load()}"))
+                         _hardware_row(hw, period) + f"; {load()}"))
             print(f"  {rows[-1][0]}: {rows[-1][1]}", flush=True)
-    rows.append(("highest rate meeting the real-time goals",
-                 f"{1 / min(held):.0f} Hz" if held else "none of the rates measured"))
+    if "sim" in parts:
+        rows.append(("highest rate meeting the real-time goals",
+                     f"{1 / min(held):.0f} Hz" if held else "none of the rates measured"))
     w = max(len(r[0]) for r in rows)
     print()
     for name, value in rows:

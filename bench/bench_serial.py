@@ -537,7 +537,7 @@ def main() -> int:
     hw_pct = 100 * (hw["on_time_share"] or float("nan"))
     print(f"\nD. whole loop at 1 kHz for {LOOP_S:g} s (1.5 m step, then holding)")
     print(f"   virtual_mcu + serial_bridge + ftsm_controller: {hw_pct:.1f} % of ticks had a new COMMAND "
-          f"({hw['ticks_controlled']} ticks, {hw['late_ticks']} late ticks, {hw['stalls']} stalls of the MCU process, "
+          f"({hw['ticks_controlled']} ticks, {hw['late_ticks']} late ticks, {hw['overruns']} MCU overruns, "
           f"{hw['watchdog_trips']} watchdog trips)")
     print(f"   baseline crane_sim + ftsm_controller (DDS only): {sim_pct:.1f} % on time -> ratio "
           f"{hw_pct / sim_pct:.2f}")

@@ -31,9 +31,11 @@ Fault injection for tests: corrupt or drop a fraction of the outgoing bytes, res
 pty and open a new one after a gap at the same `--link` path (`--reopen-at`, or SIGUSR2).
 `--log CSV` writes one row per tick with the true plant state; `--stats JSON` the counters.
 
-A tick that wakes late is caught up at once (the crane keeps real time); when the process falls
-further behind than `--max-lag-ms` (not scheduled on a loaded machine) the backlog is dropped and
-the crane pauses, counted as a stall, so MCU time and physics stay consistent.
+Ticks keep wall-clock time as crane_sim does (ftsm_crane_sim.core.realtime): tick k is due at
+start + k period and never moves; a tick that wakes late runs at once and the ticks still due follow
+back to back (a crane does not wait for a process that was not scheduled). A tick more than half a
+period late is counted as late, one a whole period or more late as an overrun; the stats and the
+summary line say so, and a run with overruns is not real time.
 """
 
 from __future__ import annotations
@@ -99,6 +101,7 @@ from ftsm_crane_control.errors import ControlError
 from ftsm_crane_sim.core import kernel
 from ftsm_crane_sim.core.config import CRANE_PREFIX, PLANT_OPTION_NAMES, PLANT_PREFIX, SIM_SCHEMA
 from ftsm_crane_sim.core.plant import Plant, PlantOptions, PlantState
+from ftsm_crane_sim.core.realtime import DeadlineSchedule, RealtimeStats, run_realtime
 from ftsm_crane_sim.core.sensors import SensorNoise, SensorOptions
 from ftsm_crane_sim.tools.setup_run import parse_assignment
 
@@ -804,7 +807,6 @@ class RunOptions:
     stats: Path | None = None
     link: Path | None = None
     quiet: bool = False
-    max_lag: float = 0.01  # [s] behind the wall clock before the backlog is dropped (the crane pauses)
     events: list[str] = field(default_factory=list)
 
 
@@ -865,79 +867,69 @@ def run(mcu: VirtualMcu, opts: RunOptions) -> dict[str, Any]:
     reopen_ticks = sorted(round(t * 1e9 / period_ns) for t in opts.reopen_at)
     end_ticks = round(opts.duration * 1e9 / period_ns) if opts.duration > 0 else None
     reopen_k: int | None = None  # tick at which a closed pty comes back
-    late = stalls = stalled_ns = 0
-    max_lag_ns = max(round(opts.max_lag * 1e9), period_ns)
-    max_late_ns = 0
     lost_port_down = 0
     reopens = 0
+    done = False
     t_start = time.monotonic_ns()
-    deadline = t_start
+    schedule = DeadlineSchedule(period_ns, t_start)
+    rt = RealtimeStats(period_ns)
+
+    def tick() -> None:
+        nonlocal reopen_k, lost_port_down, reopens, path, done
+        epoch = 0 if not opts.epoch_first_command else mcu.first_command_k
+        run_k = None if epoch is None else mcu.k - epoch
+        due = bool(restart_ticks) and run_k is not None and run_k >= restart_ticks[0]
+        if flags.restart or due:
+            if due:
+                restart_ticks.pop(0)
+            flags.restart = False
+            mcu.restart()
+            opts.events.append(f"restart at t={mcu.t:.3f} s")
+            _say(opts, opts.events[-1])
+        due = bool(reopen_ticks) and run_k is not None and run_k >= reopen_ticks[0]
+        if pty.is_open and (flags.reopen or due):
+            if due:
+                reopen_ticks.pop(0)
+            flags.reopen = False
+            pty.close()
+            reopen_k = mcu.k + gap_ticks
+            opts.events.append(f"port closed at t={mcu.t:.3f} s for {opts.reopen_gap:g} s")
+            _say(opts, opts.events[-1])
+        elif not pty.is_open and reopen_k is not None and mcu.k >= reopen_k:
+            path = pty.open()
+            reopens += 1
+            reopen_k = None
+            print(path, flush=True)
+            opts.events.append(f"port reopened as {path} at t={mcu.t:.3f} s")
+            _say(opts, opts.events[-1])
+        if pty.is_open:
+            mcu.receive(pty.read())
+        out = mcu.tick()
+        if pty.is_open:
+            pty.write(out)
+        else:
+            lost_port_down += len(out)
+        if log is not None and mcu.last is not None:
+            r = mcu.last
+            log.writerow((f"{r.t:.6f}", r.t_us, f"{r.x:.9g}", f"{r.theta:.9g}", f"{r.x_dot:.9g}",
+                          f"{r.theta_dot:.9g}", r.cart_adc, r.swing_adc, f"{r.applied_v:.12g}", r.flags,
+                          r.wd_mode, r.commands, int(pty.is_open)))
+        if end_ticks is not None and run_k is not None and run_k + 1 >= end_ticks:
+            done = True
+
     with _log_writer(opts.log) as log:
-        while not flags.stop:
-            delay = deadline - time.monotonic_ns()
-            if delay > 0:
-                time.sleep(delay * 1e-9)
-            elif -delay > max_lag_ns:
-                # This process was not scheduled for a while (a loaded machine, never a real MCU). Racing
-                # through the missed ticks would hold one command over all of them with no chance for the
-                # host to answer, and trip the watchdog; instead the crane pauses and MCU time stretches.
-                stalls += 1
-                stalled_ns += -delay
-                deadline = time.monotonic_ns()
-            elif -delay > period_ns // 2:
-                late += 1
-                max_late_ns = max(max_late_ns, -delay)
-            deadline += period_ns
-            epoch = 0 if not opts.epoch_first_command else mcu.first_command_k
-            run_k = None if epoch is None else mcu.k - epoch
-            due = bool(restart_ticks) and run_k is not None and run_k >= restart_ticks[0]
-            if flags.restart or due:
-                if due:
-                    restart_ticks.pop(0)
-                flags.restart = False
-                mcu.restart()
-                opts.events.append(f"restart at t={mcu.t:.3f} s")
-                _say(opts, opts.events[-1])
-            due = bool(reopen_ticks) and run_k is not None and run_k >= reopen_ticks[0]
-            if pty.is_open and (flags.reopen or due):
-                if due:
-                    reopen_ticks.pop(0)
-                flags.reopen = False
-                pty.close()
-                reopen_k = mcu.k + gap_ticks
-                opts.events.append(f"port closed at t={mcu.t:.3f} s for {opts.reopen_gap:g} s")
-                _say(opts, opts.events[-1])
-            elif not pty.is_open and reopen_k is not None and mcu.k >= reopen_k:
-                path = pty.open()
-                reopens += 1
-                reopen_k = None
-                print(path, flush=True)
-                opts.events.append(f"port reopened as {path} at t={mcu.t:.3f} s")
-                _say(opts, opts.events[-1])
-            if pty.is_open:
-                mcu.receive(pty.read())
-            out = mcu.tick()
-            if pty.is_open:
-                pty.write(out)
-            else:
-                lost_port_down += len(out)
-            if log is not None and mcu.last is not None:
-                r = mcu.last
-                log.writerow((f"{r.t:.6f}", r.t_us, f"{r.x:.9g}", f"{r.theta:.9g}", f"{r.x_dot:.9g}",
-                              f"{r.theta_dot:.9g}", r.cart_adc, r.swing_adc, f"{r.applied_v:.12g}", r.flags,
-                              r.wd_mode, r.commands, int(pty.is_open)))
-            if end_ticks is not None and run_k is not None and run_k + 1 >= end_ticks:
-                break
+        run_realtime(schedule, rt, now_ns=time.monotonic_ns, wait_ns=lambda ns: time.sleep(ns * 1e-9),
+                     on_wake=lambda: None, on_deadline=tick, running=lambda: not (flags.stop or done))
     pty.close()
     c = mcu.counters
     d = mcu.decoder.counters
     stats: dict[str, Any] = {
         **asdict(c),
         "rx": asdict(d),
-        "late_ticks": late,
-        "max_late_us": max_late_ns / 1000.0,
-        "stalls": stalls,
-        "stalled_s": stalled_ns * 1e-9,
+        "late_ticks": rt.late,
+        "overruns": rt.overruns,  # ticks a whole period or more late: the crane ran them back to back
+        "max_late_us": rt.max_late_ns / 1000.0,
+        "real_time_held": rt.held,
         "wall_time_s": (time.monotonic_ns() - t_start) * 1e-9,
         "plant_time_s": mcu.t,
         "on_time_share": c.ticks_fresh_command / c.ticks_controlled if c.ticks_controlled else None,
@@ -949,7 +941,11 @@ def run(mcu: VirtualMcu, opts: RunOptions) -> dict[str, Any]:
     if opts.stats is not None:
         opts.stats.write_text(json.dumps(stats, indent=2) + "\n")
     _say(opts, f"stopped after {c.ticks} ticks ({mcu.t:.3f} s): {c.commands} commands, {c.hellos} hellos, "
-               f"rx crc/framing errors {d.crc_errors}/{d.framing_errors}, late ticks {late}, stalls {stalls}")
+               f"rx crc/framing errors {d.crc_errors}/{d.framing_errors}, late ticks {rt.late}, overruns "
+               f"{rt.overruns} (max {rt.max_late_ns / 1e6:.1f} ms late)")
+    if not rt.held:
+        print(f"{PROGRAM}: NOT real time: {rt.overruns} ticks started a whole period or more after their deadline "
+              f"(this process was not scheduled in time); the host saw them back to back", file=sys.stderr, flush=True)
     return stats
 
 
@@ -1032,9 +1028,6 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--calibration-readings", type=Path, metavar="CSV",
                    help="write raw potentiometer readings at known positions (input of `ftsm-crane calibrate`) "
                         "and exit")
-    p.add_argument("--max-lag-ms", type=float, default=10.0, metavar="MS",
-                   help="when this process falls further behind its deadlines than this (a loaded machine), "
-                        "the crane pauses instead of racing through the missed ticks (default 10)")
     p.add_argument("--law", choices=[s.value for s in LawSource], default=LawSource.NONE.value,
                    help="the MCU that runs and what it does when the host hands it the loop (SET_CONTROL mode MCU, "
                         "docs/protocol.md sec. 11): 'firmware' = the whole MCU is the compiled C firmware "
@@ -1069,8 +1062,6 @@ def main(argv: Sequence[str] | None = None) -> int:
             n = write_calibration_readings(args.calibration_readings, setup.sensors, setup.options.seed)
             print(f"{PROGRAM}: {n} readings written to {args.calibration_readings}", file=sys.stderr)
             return 0
-        if not (math.isfinite(args.max_lag_ms) and args.max_lag_ms > 0.0):
-            raise BridgeError(f"--max-lag-ms must be > 0, got {args.max_lag_ms}")
         if args.link is not None and not args.link.parent.is_dir():
             raise BridgeError(f"--link {args.link}: directory {args.link.parent} does not exist")
         mcu = setup.build()
@@ -1079,8 +1070,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     opts = RunOptions(duration=args.duration, epoch_first_command=args.epoch == "first-command",
                       restart_at=tuple(args.restart_at), reopen_at=tuple(args.reopen_at), reopen_gap=args.reopen_gap,
-                      log=args.log, stats=args.stats, link=args.link, quiet=args.quiet,
-                      max_lag=args.max_lag_ms * 1e-3)
+                      log=args.log, stats=args.stats, link=args.link, quiet=args.quiet)
     run(mcu, opts)
     return 0
 
