@@ -30,7 +30,8 @@ from ftsm_crane_bridge.core.watchdog import WatchdogMode
 from ftsm_crane_control.core.model import CraneParams
 from ftsm_crane_sim.core.plant import Plant, PlantOptions
 from ftsm_crane_sim.core.sensors import SensorOptions
-from ftsm_crane_sim.nodes.virtual_mcu import LOG_COLUMNS, McuOptions, VirtualMcu, load_setup
+from ftsm_crane_sim.nodes import virtual_mcu
+from ftsm_crane_sim.nodes.virtual_mcu import LOG_COLUMNS, McuOptions, RunOptions, VirtualMcu, load_setup
 from ftsm_crane_sim.tools.cmd_calibrate import calibrate, read_readings
 
 pytestmark = pytest.mark.timeout(60)
@@ -306,6 +307,35 @@ def test_program_closes_and_reopens_its_port_at_the_same_path(tmp_path: Path) ->
     finally:
         proc.send_signal(signal.SIGTERM)
         assert proc.wait(10) == 0
+
+
+def test_pacing_keeps_wall_clock_time_and_counts_a_stall_as_overruns(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]) -> None:
+    """run() on a fake clock: one 10.7-period stall; the ticks still due follow at once, none is skipped."""
+    period_ns = 1_000_000
+    clock = {"now": 5_000_000_000, "sleeps": 0}
+
+    def sleep(seconds: float) -> None:
+        clock["sleeps"] += 1
+        clock["now"] += round(seconds * 1e9) + (10_700_000 if clock["sleeps"] == 20 else 0)
+
+    monkeypatch.setattr(virtual_mcu.time, "monotonic_ns", lambda: clock["now"])
+    monkeypatch.setattr(virtual_mcu.time, "sleep", sleep)
+    handlers = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM, signal.SIGUSR1, signal.SIGUSR2)}
+    start_ns = clock["now"]
+    try:
+        st = virtual_mcu.run(make_mcu(), RunOptions(duration=0.1, stats=tmp_path / "stats.json"))
+    finally:
+        for sig, handler in handlers.items():
+            signal.signal(sig, handler)
+    assert st == json.loads((tmp_path / "stats.json").read_text())
+    assert st["ticks"] == 100 and st["plant_time_s"] == pytest.approx(0.1)
+    assert clock["now"] - start_ns == 100 * period_ns, "the last tick at its own deadline: the stall moved nothing"
+    # Late by 10.7, 9.7, ..., 1.7 periods: ten overruns; then 0.7 of a period: one late tick.
+    assert (st["overruns"], st["late_ticks"], st["real_time_held"]) == (10, 1, False)
+    assert st["max_late_us"] == pytest.approx(10_700.0)
+    err = capsys.readouterr().err
+    assert "late ticks 1, overruns 10" in err and "NOT real time" in err, "the summary says so"
 
 
 def test_program_runs_without_ros() -> None:

@@ -1,4 +1,4 @@
-"""Wall-clock pacing of the real-time simulator: absolute deadlines, never re-anchored. No ROS here.
+"""Wall-clock pacing of crane_sim and the virtual MCU: absolute deadlines, never re-anchored. No ROS here.
 
 Sample k is due at start + k T on the monotonic clock. The loop waits for the next deadline (taking
 commands as they arrive: the latest one is held, zero-order hold, as a real crane holds its
