@@ -106,7 +106,10 @@ def hardware(period: float, duration: float, tmp: Path, rt_priority: int = 0) ->
     out: dict[str, Any] = json.loads(stats.read_text())
     wall = float(out["wall_time_s"])
     out["cpu_share"] = meter.share(t1 - wall, t1)
-    out["samples_in_bag"] = len(read_trace(bag).t) if (bag / "metadata.yaml").exists() else 0
+    t = read_trace(bag).t if (bag / "metadata.yaml").exists() else []
+    out["samples_in_bag"] = len(t)
+    # The stamps are the MCU's sample times (period apart): a gap between the first and the last is a lost sample.
+    out["samples_lost_in_bag"] = round((t[-1] - t[0]) / period) + 1 - len(t) if len(t) else None
     return out
 
 
@@ -118,7 +121,8 @@ def _hardware_row(hw: dict[str, Any], period: float) -> str:
     return (f"ticks with a fresh command {100 * share if share is not None else float('nan'):.2f} %, "
             f"late ticks {hw['late_ticks']} (max {hw['max_late_us']:.0f} us), overruns {hw['overruns']}, "
             f"plant/wall {hw['plant_time_s'] / hw['wall_time_s']:.4f}, samples in bag "
-            f"{hw['samples_in_bag']} of {hw['ticks']} ticks; CPU {cpu}")
+            f"{hw['samples_in_bag']} of {hw['ticks']} MCU ticks, {hw['samples_lost_in_bag']} missing between the "
+            f"bag's first and last; CPU {cpu}")
 
 
 def _ctrl_yaml() -> Path:
