@@ -34,8 +34,10 @@ joint_states, voltage_cmd and controller_state (mcu mode); pub /diagnostics; ser
 Threads (the loop's hot path, ftsm_crane_control.nodes.hot_path): the link's reader thread decodes the
 bytes and hands each SAMPLE to the loop thread (a queue and `Waiter.wake`); the loop thread waits on
 one reused wait set (voltage_cmd and that wake-up), publishes the queued samples, takes voltage_cmd
-straight from its subscription and writes the COMMAND. Lifecycle transitions, services, parameters
-and the diagnostics timer run on a `SideExecutor` thread, which never delays a sample or a command.
+straight from its subscription and writes the COMMAND, so a slow DDS write never holds up the serial
+session's timers. Lifecycle transitions, services, parameters and the diagnostics timer run on a
+`SideExecutor` thread: a configure waiting for the handshake or a parameter change waiting for the
+MCU's ACK holds up no sample and no command.
 """
 
 from __future__ import annotations
@@ -578,14 +580,16 @@ class BridgeNode(LifecycleNode):
             self._log.error(f"{state.value}: {reason}", throttle_duration_sec=_LOG_THROTTLE)
         else:
             self._log.info(f"{state.value}: {reason}")
-        self._publish_diagnostics(window=False)  # a lost or regained link is news now, not in a second
+        # A lost or regained link is news now, not in a second; the report names this change even when the
+        # reader thread has moved on (the loop thread may report it while the reader already retries the port).
+        self._publish_diagnostics(window=False, event=(state, reason))
 
     def _on_link_error(self, text: str) -> None:
         self._log.error(text, throttle_duration_sec=_LOG_THROTTLE)
 
     # --- diagnostics -------------------------------------------------------------------------
 
-    def _publish_diagnostics(self, window: bool = True) -> None:
+    def _publish_diagnostics(self, window: bool = True, event: tuple[LinkState, str] | None = None) -> None:
         link = self._link
         if link is None:
             self._publish_unconfigured()
@@ -596,8 +600,8 @@ class BridgeNode(LifecycleNode):
             elapsed = max((now - self._win_start) * 1e-9, 1e-9)
             lat_s, lat_c, delay = self._lat_state, self._lat_cmd, self._rx_delay
             values: dict[str, object] = {
-                "state": link.state,
-                "reason": link.reason,
+                "state": link.state if event is None else event[0],
+                "reason": link.reason if event is None else event[1],
                 "port": self._core.port,
                 "baud": self._core.baud,
                 "sample_rate_hz": self._win_samples / elapsed,
@@ -649,7 +653,7 @@ class BridgeNode(LifecycleNode):
         counts["commands_inactive"] = self._commands_inactive
         counts["publish_errors"] = self._publish_errors
         values.update({f"{k}_total": v for k, v in counts.items()})
-        level, message = self._level(link, flags, c)
+        level, message = self._level(link, flags, c, event)
         if window:
             self._win_base = c
         self._pub_diag.publish(make_array(self.get_clock().now().to_msg(),
@@ -664,8 +668,10 @@ class BridgeNode(LifecycleNode):
         self._pub_diag.publish(make_array(self.get_clock().now().to_msg(), [
             make_status(self.get_fully_qualified_name(), Level.WARN, message, values)]))
 
-    def _level(self, link: SerialLink, flags: StatusFlags, c: LinkCounters) -> tuple[Level, str]:
-        state, reason, commanding = link.state, link.reason, link.commanding
+    def _level(self, link: SerialLink, flags: StatusFlags, c: LinkCounters,
+               event: tuple[LinkState, str] | None = None) -> tuple[Level, str]:
+        state, reason = (link.state, link.reason) if event is None else event
+        commanding = link.commanding
         if state is not LinkState.CONNECTED:
             return Level.ERROR, f"{state.value}: {reason}"
         if flags & StatusFlags.FAULT:
