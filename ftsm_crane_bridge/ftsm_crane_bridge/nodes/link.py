@@ -85,6 +85,8 @@ class SerialLink:
         self._on_error = on_error
         self._lock = threading.Lock()  # the session and the port
         self._events: list[tuple[LinkState, str]] = []  # state changes, reported outside the lock
+        # Reader and command threads both report; one at a time, so on_state sees the changes in order.
+        self._report_lock = threading.RLock()
         self._session = SerialSession(config, session_ids=_session_id,
                                       on_state=lambda s, r: self._events.append((s, r)), mcu=mcu)
         self._stop = threading.Event()
@@ -272,9 +274,12 @@ class SerialLink:
         return True
 
     def _report(self) -> None:
-        while self._events:
-            state, reason = self._events.pop(0)
-            self._call(self._on_state, state, reason)
+        if not self._events:
+            return  # the common case, no lock taken
+        with self._report_lock:
+            while self._events:
+                state, reason = self._events.pop(0)
+                self._call(self._on_state, state, reason)
 
     def _call(self, fn: Callable[..., None], *args: Any) -> None:
         try:
