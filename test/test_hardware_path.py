@@ -11,7 +11,7 @@ generous deadlines for a loaded machine.
 
 Only what needs real processes is here: the session's logic (sequence checks, restarts, the
 latch, timers, back-off) and each fault of issue 13 are tested on a fake clock in
-ftsm_crane_bridge/test/test_session.py.
+test/test_session.py.
 """
 
 from __future__ import annotations

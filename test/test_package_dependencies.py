@@ -3,7 +3,8 @@ and the imports point one way: between the packages control <- bridge <- sim, in
 core <- tools <- nodes, with a core free of rclpy, launch and plotting.
 
 The imports are read with an ast walk of the package's modules and launch files (plus the packages
-its launch files start); the standard library and the package itself are left out.
+its launch files start); the standard library and the package itself are left out. A package's own
+tests follow the same direction; tests across packages live in the top-level test/.
 """
 
 from __future__ import annotations
@@ -108,6 +109,15 @@ def test_a_package_imports_and_launches_only_the_packages_below_it(pkg: str) -> 
     mods, launched = _imports(pkg)
     above = set(PACKAGES[PACKAGES.index(pkg) + 1:])
     assert not (mods | launched) & above, f"{pkg} imports or launches {sorted((mods | launched) & above)}"
+
+
+@pytest.mark.parametrize("pkg", PACKAGES)
+def test_a_package_s_own_tests_use_only_the_packages_below_it(pkg: str) -> None:
+    # so each package tests alone, as colcon tests it; tests across packages live in the top-level test/
+    above = set(PACKAGES[PACKAGES.index(pkg) + 1:])
+    wrong = [f"{f.relative_to(ROOT)} imports {m}" for f in sorted((ROOT / pkg / "test").rglob("*.py"))
+             for m in sorted(_module_imports(f)) if m.split(".")[0] in above]
+    assert not wrong, "\n".join(wrong)
 
 
 @pytest.mark.parametrize("pkg", PACKAGES)

@@ -61,7 +61,7 @@ from ftsm_crane_sim.nodes.virtual_mcu import LawSource, McuCounters, McuOptions,
 pytestmark = pytest.mark.timeout(300)
 
 MS = 1_000_000  # [ns]
-FIRMWARE = Path(__file__).resolve().parents[1] / "firmware"
+FIRMWARE = Path(__file__).resolve().parents[1] / "ftsm_crane_bridge" / "firmware"
 BRIDGE = BridgeSettings()
 SETTINGS = FirmwareLawSettings(velocity=VelocitySource.ESTIMATED)  # the MCU has no tachometers
 

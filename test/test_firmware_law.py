@@ -46,8 +46,8 @@ from ftsm_crane_sim.core.plant import Plant, PlantOptions, PlantState
 from ftsm_crane_sim.core.sensors import SensorOptions
 from ftsm_crane_sim.core.simulator import Scenario, SimResult, simulate
 
-FIRMWARE = Path(__file__).resolve().parents[1] / "firmware"
-VECTORS = Path(__file__).parent / "vectors"
+FIRMWARE = Path(__file__).resolve().parents[1] / "ftsm_crane_bridge" / "firmware"
+VECTORS = Path(__file__).resolve().parents[1] / "ftsm_crane_bridge" / "test" / "vectors"
 # Closed-loop tolerance on the traces: a 1-ulp relative error injected into the measured cart
 # position at every sample moves the 10 s traces by < 1e-14 (m, rad, m/s, rad/s) and u by < 2e-12 V
 # (measured on this law, default gains, step and trapezoid, sgn and sat), so 1e-9 leaves three
