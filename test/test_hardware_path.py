@@ -39,6 +39,7 @@ import numpy.typing as npt
 import pytest
 from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.qos import QoSProfile, ReliabilityPolicy
+from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64
 from std_srvs.srv import Trigger
 
@@ -283,9 +284,16 @@ def test_mcu_restart_mid_move_is_ridden_through_with_auto_rearm(start_node: Any,
 
 
 def test_port_closing_and_reappearing_latches_until_rearm(start_node: Any, probe: Any, mcu_factory: Any) -> None:
-    mcu = mcu_factory("--reopen-at", "1.5", "--reopen-gap", "0.5", run=10.0)
+    mcu = mcu_factory("--reopen-gap", "0.5", run=10.0)
     diag = Diagnostics(probe)
+    states = probe.collect(JointState, "/joint_states")
     bridge, ctrl = start_loop(start_node, mcu, auto_rearm=False)
+    # The port goes away mid-move, once this probe hears the bridge's reports (SIGUSR2, not a fixed MCU
+    # time: a probe still discovering the bridge would miss the report of the loss, not the bridge).
+    probe.spin_until(lambda: any(d["state"] == "connected" for d in diag.of("/serial_bridge"))
+                     and any(m.position[0] > 0.3 for m in states),
+                     40, "the bridge reported connected and the cart passed 0.3 m", lambda: bridge.output[-2000:])
+    mcu.proc.send_signal(signal.SIGUSR2)
     latched = 200  # 0 V COMMANDs the bridge sends after the reconnect before the test re-arms it
     probe.spin_until(lambda: any(d["state"] == "connected" and d["latched"] == "true" and
                                  int(d["link_losses_total"]) >= 1 and int(d["commands_latched_total"]) >= latched
