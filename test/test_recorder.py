@@ -52,9 +52,10 @@ def test_records_what_was_published_in_its_namespace(start_node: Any, probe: Any
     step = node.create_publisher(Float64, "/crane1/target/step",
                                  QoSProfile(depth=10, reliability=ReliabilityPolicy.BEST_EFFORT))
     other = node.create_publisher(JointState, "/crane2/joint_states", qos)  # another crane: not recorded
+    reports = probe.collect(DiagnosticArray, "/diagnostics")
     raw: list[bytes] = []
     node.create_subscription(JointState, "/crane1/joint_states", raw.append, 1000, raw=True)
-    readers = {name: 2 if name == "joint_states" else 1 for name in pubs}  # + the raw subscriber above
+    readers = {name: 2 if name in ("joint_states", "/diagnostics") else 1 for name in pubs}  # + the probe's own
     probe.spin_until(lambda: all(p.get_subscription_count() >= readers[k] for k, p in pubs.items())
                      and step.get_subscription_count() == 1, 15.0, "the recorders",
                      lambda: rec.describe() + rec_be.describe())
@@ -80,6 +81,11 @@ def test_records_what_was_published_in_its_namespace(start_node: Any, probe: Any
     for p in pubs.values():  # the recorder's reliable readers hold every message before it stops
         assert p.wait_for_all_acked(Duration(seconds=30)), p.topic_name
     probe.spin_for(0.3)  # best effort has no acknowledgements: the target/step samples in flight
+    # the recorder says on /diagnostics what it has written
+    probe.spin_until(lambda: any(kv.key == "recorded /crane1/voltage_cmd" and kv.value == str(n)
+                                 for m in reports for st in m.status if st.name == "/crane1/crane_recorder"
+                                 for kv in st.values), 10.0, "the recorder's report of every voltage_cmd",
+                     lambda: rec.describe())
     announced = {name: str(node.get_publishers_info_by_topic(
         name if name.startswith("/") else f"/crane1/{name}")[0].topic_type_hash) for name in pubs}
     assert _stop(rec, signal.SIGTERM) == 0, rec.describe()
@@ -102,7 +108,15 @@ def test_records_what_was_published_in_its_namespace(start_node: Any, probe: Any
         last = reader.deserialize(got["/crane1/joint_states"][-1], "sensor_msgs/msg/JointState")
     for name, data in sent.items():
         topic = name if name.startswith("/") else f"/crane1/{name}"
-        assert [deserialize_message(r, type(data[0])) for r in got[topic]] == data, f"{topic}: {len(got[topic])}"
+        rows = [deserialize_message(r, type(data[0])) for r in got[topic]]
+        if name == "/diagnostics":  # the recorders' own once-a-second reports are recorded too, as ros2 bag would
+            own = [m for m in rows if m.status[0].name != "test"]
+            rows = [m for m in rows if m.status[0].name == "test"]
+            assert own and {m.status[0].name for m in own} <= {"/crane1/crane_recorder", "/crane1/recorder_best_effort"}
+            counts = [int(kv.value) for m in own for kv in m.status[0].values
+                      if kv.key == "recorded /crane1/voltage_cmd"]
+            assert counts == sorted(counts) and 0 < counts[-1] <= n, counts  # what it had written, growing
+        assert rows == data, f"{topic}: {len(rows)}"
         assert types[topic][1] == announced[name]  # the hash rclpy announces on the graph
     assert got["/crane1/joint_states"] == raw  # byte for byte what a raw subscriber receives
     assert types["/crane1/joint_states"][0] == "sensor_msgs/msg/JointState"

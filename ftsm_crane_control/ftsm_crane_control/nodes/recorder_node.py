@@ -9,7 +9,10 @@ kHz is recorded without loss. The main thread waits on the subscriptions alone w
 set and takes directly (ftsm_crane_control.nodes.hot_path); only the parameter services run on an
 executor, in a second thread. A topic enters the bag at its first message, with the QoS its
 publishers offer (so `ros2 bag play` offers the same). The bag is closed (index and metadata.yaml
-written) on SIGINT, SIGTERM or `duration` after the first message.
+written) on SIGINT, SIGTERM or `duration` after the first message. Once a second it reports on
+/diagnostics how many messages of each topic it has written (`recorded <topic>`), so a driver can
+wait until the bag really holds every topic before it starts a move: a subscription other nodes
+see is not yet one the publishers deliver to.
 
 Parameters (RECORDER_SCHEMA, from RecorderSettings; unknown names are refused):
   bag       (string) bag directory to create; '' = crane_<YYYYmmdd-HHMMSS> in the working directory
@@ -36,17 +39,21 @@ from dataclasses import dataclass
 from typing import Any
 
 import rclpy
+from diagnostic_msgs.msg import DiagnosticArray
+from rclpy.clock import Clock, ClockType
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.signals import SignalHandlerOptions
 
+from ftsm_crane_control.core import interface as itf
 from ftsm_crane_control.core.choices import as_enum
 from ftsm_crane_control.core.schema import Range, Reliability, Schema, specs_from_dataclass
 from ftsm_crane_control.errors import ControlError
+from ftsm_crane_control.nodes.diagnostics import Level, make_array, make_status
 from ftsm_crane_control.nodes.hot_path import HOT_PATH, LoopStopped, SideExecutor, Waiter
 from ftsm_crane_control.nodes.ros_drain import drain, receive_time, subscribe_draining
-from ftsm_crane_control.nodes.ros_params import declare_parameters, ignore_stop_signals, init_rclpy
+from ftsm_crane_control.nodes.ros_params import declare_parameters, ignore_stop_signals, init_rclpy, side_pub_events
 from ftsm_crane_control.tools.bag_writer import (
     DEFAULT_TOPICS,
     BagWriter,
@@ -157,6 +164,17 @@ class RecorderNode(Node):
         self._log = self.get_logger()  # type: ignore[no-untyped-call]  # rclpy leaves it unannotated
         self._log.info(f"recording {names} to {self.writer.path} ({settings.storage.value})"
                        + (f" for {self.duration:g} s from the first message" if self.duration else ""))
+        self._pub_diag = self.create_publisher(DiagnosticArray, itf.DIAGNOSTICS, 10, event_callbacks=side_pub_events())
+        self._steady = Clock(clock_type=ClockType.STEADY_TIME)
+        self.create_timer(1.0, self._publish_diagnostics, clock=self._steady)  # on the side executor
+
+    def _publish_diagnostics(self) -> None:
+        counts = dict(self.writer.counts)  # a copy: the loop thread writes on
+        values: dict[str, object] = {"bag": str(self.writer.path), "messages_total": self.messages}
+        values.update({f"recorded {t}": n for t, n in counts.items()})
+        message = f"{self.messages} messages, {len(counts)} topics" if counts else "waiting for the first message"
+        self._pub_diag.publish(make_array(self.get_clock().now().to_msg(),
+                                          [make_status(self.get_fully_qualified_name(), Level.OK, message, values)]))
 
     def _make_writer(self, spec: TopicSpec) -> Callable[[bytes, dict[str, Any]], None]:
         topic: str | None = None

@@ -291,10 +291,18 @@ def run_on_hardware_path(params_file: Path, law: str, reference: ReferenceKind, 
     commanded on target/<reference> (as an operator would), so a late recorder misses no part of it.
     The run lasts `duration` seconds of wall time (the MCU ticks in real time) after that command."""
     import rclpy
+    from diagnostic_msgs.msg import DiagnosticArray
     from rclpy.node import Node
     from std_msgs.msg import Float64, Float64MultiArray
 
-    from ftsm_crane_control.core.interface import TARGET_STEP, TARGET_TRAPEZOID
+    from ftsm_crane_control.core.interface import (
+        CONTROLLER_STATE,
+        DIAGNOSTICS,
+        JOINT_STATES,
+        TARGET_STEP,
+        TARGET_TRAPEZOID,
+        VOLTAGE_CMD,
+    )
     from ftsm_crane_sim.tools.bag_reader import read_trace
 
     hp = path if path is not None else HardwarePath()
@@ -314,6 +322,15 @@ def run_on_hardware_path(params_file: Path, law: str, reference: ReferenceKind, 
     answers = [0]  # controller_state messages: the controller answers (its kernel may take seconds to load)
     node.create_subscription(Float64MultiArray, "/controller_state",
                              lambda m: answers.__setitem__(0, answers[0] + 1), 10)
+    recorded: dict[str, int] = {}  # the recorder's own count of what it wrote, per topic (its /diagnostics)
+
+    def on_diagnostics(msg: DiagnosticArray) -> None:
+        for st in msg.status:
+            if st.name == "/crane_recorder":
+                recorded.update({kv.key.removeprefix("recorded "): int(kv.value) for kv in st.values
+                                 if kv.key.startswith("recorded ")})
+
+    node.create_subscription(DiagnosticArray, DIAGNOSTICS, on_diagnostics, 10)
     topic = TARGET_STEP if reference is ReferenceKind.STEP else TARGET_TRAPEZOID
     pub = node.create_publisher(Float64, "/" + topic, 10)
     from rclpy.executors import SingleThreadedExecutor
@@ -351,6 +368,11 @@ def run_on_hardware_path(params_file: Path, law: str, reference: ReferenceKind, 
         # The controller must be answering before the move, or the bag (which holds a topic from its
         # first message) could start the controller's part of the run in the middle of the move.
         spin_until(lambda: answers[0] >= HOLD_SAMPLES, timeout, "the controller's answers")
+        # ... and the bag must hold all three streams: a subscription the driver sees may still be one the
+        # publishers have not matched (seen: joint_states entering the bag 2.6 s after voltage_cmd).
+        streams = ("/" + JOINT_STATES, "/" + VOLTAGE_CMD, "/" + CONTROLLER_STATE)
+        spin_until(lambda: all(recorded.get(t, 0) > 0 for t in streams), timeout,
+                   "the recorder to write joint_states, voltage_cmd and controller_state")
         pub.publish(Float64(data=TARGET))
         end = time.monotonic() + duration
         spin_until(lambda: time.monotonic() >= end, duration + timeout, "the end of the run")
