@@ -46,6 +46,22 @@ setup_ros2_cli() {
     cp requirements.txt "$stamp"
 }
 
+# The firmware's Cortex-M4F build check (test_firmware_mcu.py) needs arm-none-eabi-gcc; it skips
+# without one. CI installs it from Debian (root, apt); elsewhere this only says how, once.
+setup_cross_compiler() {
+    command -v arm-none-eabi-gcc >/dev/null && return 0
+    local pkgs=(gcc-arm-none-eabi libnewlib-arm-none-eabi)
+    if [[ ${CI:-} == true && $(id -u) == 0 ]] && command -v apt-get >/dev/null; then
+        echo "== installing ${pkgs[*]} (the firmware's Cortex-M4F build check)" >&2
+        { apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends \
+            "${pkgs[@]}"; } >/dev/null 2>&1 || echo "   could not install them: that check skips" >&2
+    elif [[ ! -f $VENV/.cross-hint ]]; then
+        echo "note: no arm-none-eabi-gcc, so the firmware's Cortex-M4F build check skips" \
+             "(Debian: sudo apt-get install ${pkgs[*]})" >&2
+        touch "$VENV/.cross-hint"
+    fi
+}
+
 ros_env() {
     # Keep DDS traffic on this machine and away from other runs: one domain per invocation.
     export ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST
@@ -64,7 +80,7 @@ case $cmd in
         setup; ros_env
         exec "$VENV/bin/ftsm-crane" demo "$@" ;;
     test)
-        setup; setup_ros2_cli; ros_env
+        setup; setup_ros2_cli; setup_cross_compiler; ros_env
         "$VENV/bin/ruff" check .
         "$VENV/bin/mypy"
         set +e
