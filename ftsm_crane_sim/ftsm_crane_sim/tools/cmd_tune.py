@@ -27,6 +27,7 @@ from typing import Any
 from ftsm_crane_sim.errors import SimError
 from ftsm_crane_sim.tools.reports import Progress, pareto_table, plot_convergence, plot_pareto, write_result
 from ftsm_crane_sim.tools.scenario_options import add_scenario_arguments, scenario_from_args
+from ftsm_crane_sim.tools.setup_run import CRANE_NAMES
 from ftsm_crane_sim.tools.tuning import (
     DEFAULT_BOUNDS,
     GOAL_SPREAD,
@@ -154,7 +155,7 @@ def load_identified(path: Path, base: Path | None = None) -> tuple[dict[str, Any
             continue  # the fit's own figures; the initial state and reading offsets are not the plant
         if not isinstance(e, dict) or "value" not in e:
             raise SimError(f"{path}: entry {name!r} is not {{'value': ..., 'stderr': ...}} (identify --json)")
-        key = ("crane." if name in ("l", "mp", "mc", "g", "kT", "kb", "Ra", "r") else "plant.") + name
+        key = ("crane." if name in CRANE_NAMES else "plant.") + name
         sim[key] = float(e["value"])
         if name.startswith("friction_"):
             sim["plant.friction"] = True
@@ -193,10 +194,9 @@ def problem_from_args(args: argparse.Namespace) -> TuningProblem:
     else:
         variants = plant_variants(sc.plant_crane, sc.plant, rope_lengths=args.rope_lengths or (),
                                   payload_masses=args.payload_masses or (), deadbands=args.deadbands or ())
-    bounds = {**DEFAULT_BOUNDS, **parse_bounds(args.bounds)}
     problem = TuningProblem(scenario=sc, robust=robust, variants=variants, voltage_limit=args.voltage_limit,
                             objective=_objective(args), residual_swing_limit=args.residual_swing_limit,
-                            chattering_limit=args.chattering_limit, bounds=bounds)
+                            chattering_limit=args.chattering_limit, bounds=parse_bounds(args.bounds))
     if getattr(args, "objective", "goal") == "goal":
         weights = problem.objective
         problem = goal_problem(problem, residual_swing_limit=args.residual_swing_limit,
@@ -210,6 +210,9 @@ def run(args: argparse.Namespace) -> int:
     problem = problem_from_args(args)
     if args.pick is not None and not args.pareto:
         raise SimError("--pick chooses a row of the Pareto front: add --pareto")
+    if args.pareto and not problem.needs_signals:  # before the search, not after it
+        raise SimError("--pareto needs the residual swing: give it a weight or a limit (the paper "
+                         "objective has neither)")
     law = problem.base.gains.law.value
     progress = Progress(f"tune {law}", args.generations, enabled=not args.quiet)
     spread = args.spread
@@ -229,15 +232,11 @@ def run(args: argparse.Namespace) -> int:
     out = args.out if args.out is not None else Path(f"tuned_{law}.yaml")
     plot = args.plot if args.plot is not None else out.with_name(out.stem + "_convergence.png")
     if args.pareto:
-        if not problem.needs_signals:
-            raise SimError("--pareto needs the residual swing: give it a weight or a limit (the paper "
-                             "objective has neither)")
         table, front = pareto_table(result)
         if not front:
             raise SimError("no candidate met every limit: no Pareto front; loosen the limits")
-        pick = 0 if args.pick is None else args.pick
-        if args.pick is None:
-            pick = min(range(len(front)), key=lambda k: result.archive.fitness[front[k]])
+        pick = (args.pick if args.pick is not None
+                else min(range(len(front)), key=lambda k: result.archive.fitness[front[k]]))
         if not 0 <= pick < len(front):
             raise SimError(f"--pick {pick}: the front has rows 0..{len(front) - 1}")
         print("Pareto front (worst case over the plant set):")

@@ -442,8 +442,9 @@ def comparison_rows(figs: Mapping[str, float]) -> list[tuple[str, str, str, str]
     return rows
 
 
-def plot_experiments(exps: Sequence[Experiment], out: Path) -> list[Path]:
-    """Fig. 9-16 style: the three laws per reference (x, theta, u), and fig. 17: ISE and ITSE bars."""
+def plot_experiments(exps: Sequence[Experiment], figs: Mapping[str, float], out: Path) -> list[Path]:
+    """Fig. 9-16 style: the three laws per reference (x, theta, u), and fig. 17: ISE and ITSE bars
+    (`figs`: `figures(exps)`)."""
     from ftsm_crane_sim.tools.plotting import plot_runs, pyplot, save_figure
 
     paths = []
@@ -454,7 +455,6 @@ def plot_experiments(exps: Sequence[Experiment], out: Path) -> list[Path]:
             plot_runs(runs, p, signals=("x", "theta", "theta_dot", "u"),
                       title=f"lab crane over the hardware path: {ref.value} to {TARGET:g} m")
             paths.append(p)
-    figs = figures(exps)
     if all(f"{law}_ise" in figs for law in LAWS):
         fig, ax = pyplot().subplots(figsize=(6, 3.5))
         w = 0.35
@@ -487,11 +487,11 @@ def reproduce_experiments(out: Path, *, params_file: Path | None = None, in_proc
                     print(f"experiments: {law} {ref.value} over the hardware path", file=sys.stderr, flush=True)
                 exps.append(run_on_hardware_path(pf, law, ref, out / "runs" / f"{law}_{ref.value}",
                                                  duration=duration))
-    twins = run_in_process(params, laws, refs, duration=duration)
-    elapsed = time.perf_counter() - t0
     figs = figures(exps)
-    twin = figures(twins)
-    pngs = plot_experiments(exps, out)
+    # the in-process twins of the runs: the runs themselves when they were in-process
+    twin = figs if in_process else figures(run_in_process(params, laws, refs, duration=duration))
+    elapsed = time.perf_counter() - t0
+    pngs = plot_experiments(exps, figs, out)
     how = ("in-process (batch simulator; `--in-process`)" if in_process else
            "through the hardware path: `virtual_mcu` (plant, 12-bit ADC and DAC, 1 kHz) ↔ pty ↔ `serial_bridge` "
            "↔ ROS 2 ↔ `ftsm_controller`, recorded by `crane_recorder` to bags (`runs/*/bag`) and analysed from "

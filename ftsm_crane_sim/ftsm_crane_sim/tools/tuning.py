@@ -55,6 +55,7 @@ from ftsm_crane_sim.core.batch import simulate_batch
 from ftsm_crane_sim.core.plant import PlantOptions
 from ftsm_crane_sim.core.simulator import Scenario
 from ftsm_crane_sim.errors import SimError
+from ftsm_crane_sim.tools.setup_run import CRANE_NAMES
 
 __all__ = [
     "Robust", "TUNABLE", "DEFAULT_BOUNDS", "INVALID_FITNESS", "VOLTAGE_OFFSET", "VOLTAGE_WEIGHT", "MIN_POPULATION",
@@ -364,9 +365,8 @@ def confidence_variants(crane: CraneParams, options: PlantOptions, estimates: Ma
     """The plants at the corners of a confidence box (value +- z stderr per estimate), or, beyond
     max_corners, the box's faces (one parameter at a time), always with the centre."""
     names = [n for n, (v, se) in estimates.items() if math.isfinite(se) and se > 0.0]
-    crane_names = {f.name for f in fields(CraneParams)}
     plant_names = {f.name for f in fields(PlantOptions)}
-    unknown = [n for n in names if n not in crane_names | plant_names]
+    unknown = [n for n in names if n not in set(CRANE_NAMES) | plant_names]
     if unknown:
         raise SimError(f"the confidence box names {unknown}, which are neither crane constants nor plant options")
     # a side below 0 of an option that may be 0 (a deadband of 0.2 +- 0.15 V) is the option off
@@ -391,9 +391,8 @@ _MAY_BE_ZERO = frozenset({"deadband", "friction_sigma1", "friction_sigma2", "swi
 
 
 def _place(crane: CraneParams, options: PlantOptions, values: Mapping[str, float]) -> tuple[CraneParams, PlantOptions]:
-    crane_names = {f.name for f in fields(CraneParams)}
-    c = {n: v for n, v in values.items() if n in crane_names}
-    o = {n: v for n, v in values.items() if n not in crane_names}
+    c = {n: v for n, v in values.items() if n in CRANE_NAMES}
+    o = {n: v for n, v in values.items() if n not in CRANE_NAMES}
     if "friction_fc" in o and "friction_fs" not in o:  # stiction follows Coulomb, as identify fits them
         o["friction_fs"] = o["friction_fc"] * options.friction_fs / options.friction_fc
     return crane.replace(**c) if c else crane, options.replace(**o) if o else options
