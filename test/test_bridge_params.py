@@ -121,6 +121,8 @@ def test_node_starts_unconfigured_and_a_configure_without_mcu_fails_with_the_rea
     status, values = next_status("unconfigured")
     ex.shutdown()
     listener.destroy_node()
+    # the reason: the port that could not be opened, as an ERROR until the next configure
+    assert status.level == bytes([2]) and "cannot open" in status.message and "no MCU handshake" in status.message
     assert int(values["open_failures_total"]) >= 1, "the failed attempt's counters are kept"
     with pytest.raises(RuntimeError, match="unconfigured"):
         node.link  # noqa: B018  # the property raises: no link while unconfigured

@@ -218,6 +218,7 @@ class BridgeNode(LifecycleNode):
         self._commands_inactive = 0  # voltage_cmd received while not active (dropped)
         self._link: SerialLink | None = None
         self._last_counters = LinkCounters()  # of the link, kept across cleanup
+        self._configure_error = ""  # why the last configure failed ('' after a successful one)
         # Reader thread -> loop thread: decoded samples (with their MCU_STATE in mcu mode), oldest first.
         self._inbox: deque[tuple[ReceivedSample, McuState | None]] = deque()
         self._publish_errors = 0  # samples whose conversion or publishing raised (logged, the loop goes on)
@@ -296,20 +297,22 @@ class BridgeNode(LifecycleNode):
             time.sleep(0.005)
         if sup is not None and link.state is LinkState.CONNECTED and sup.state is not ConfigState.CONFIRMED:
             why = "; ".join(e.text for e in sup.events if not e.ok) or f"configuration {sup.state.value}"
-            self._close_link()
-            self._lifecycle = "unconfigured"
-            self._log.error(f"configure failed: the MCU did not confirm the law's configuration ({why})")
-            return TransitionCallbackReturn.FAILURE
+            return self._configure_failed(f"the MCU did not confirm the law's configuration ({why})")
         if link.state is not LinkState.CONNECTED:
-            why = f"{link.state.value}: {link.reason}"
-            self._close_link()
-            self._lifecycle = "unconfigured"
-            self._log.error(f"configure failed, no MCU handshake within handshake_timeout="
-                            f"{self._core.handshake_timeout} s ({why})")
-            return TransitionCallbackReturn.FAILURE
+            return self._configure_failed(f"no MCU handshake within handshake_timeout={self._core.handshake_timeout} s "
+                                          f"({link.state.value}: {link.reason})")
+        self._configure_error = ""
         self._lifecycle = "inactive"
         self._log.info("configured: MCU connected; activate to publish joint_states and forward voltage_cmd")
         return TransitionCallbackReturn.SUCCESS
+
+    def _configure_failed(self, why: str) -> TransitionCallbackReturn:
+        """Back to unconfigured; the reason is logged and stays in /diagnostics until the next configure."""
+        self._close_link()
+        self._lifecycle = "unconfigured"
+        self._configure_error = why
+        self._log.error(f"configure failed: {why}")
+        return TransitionCallbackReturn.FAILURE
 
     def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
         self._active = True
@@ -664,9 +667,11 @@ class BridgeNode(LifecycleNode):
         values: dict[str, object] = {"state": LinkState.STOPPED, "lifecycle": self._lifecycle, "port": self._core.port,
                                      **{f"{k}_total": v for k, v in c.__dict__.items()},
                                      "commands_inactive_total": self._commands_inactive}
-        message = f"{self._lifecycle}: port closed; `ros2 lifecycle set {self.get_fully_qualified_name()} configure`"
+        failed = f" after a failed configure ({self._configure_error})" if self._configure_error else ""
+        message = (f"{self._lifecycle}: port closed{failed}; "
+                   f"`ros2 lifecycle set {self.get_fully_qualified_name()} configure`")
         self._pub_diag.publish(make_array(self.get_clock().now().to_msg(), [
-            make_status(self.get_fully_qualified_name(), Level.WARN, message, values)]))
+            make_status(self.get_fully_qualified_name(), Level.ERROR if failed else Level.WARN, message, values)]))
 
     def _level(self, link: SerialLink, flags: StatusFlags, c: LinkCounters,
                event: tuple[LinkState, str] | None = None) -> tuple[Level, str]:
