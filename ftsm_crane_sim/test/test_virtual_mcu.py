@@ -267,6 +267,8 @@ def test_program_speaks_the_protocol_on_its_pty_and_logs(tmp_path: Path) -> None
             port.write(b"\x00" + encode(Hello(), 0) + encode(Command(2.5, True), 1))
             dec = FrameDecoder()
             frames = read_frames(port, dec, 200)
+            while sum(isinstance(f.msg, Sample) for f in frames) < 200:  # 200 SAMPLEs, beside HELLO and STATUS
+                frames += read_frames(port, dec, 1)
         assert any(isinstance(f.msg, Hello) and f.msg.sample_period_us == 1000 for f in frames)
         got = [(f.seq, f.msg) for f in frames if isinstance(f.msg, Sample)]
         steps = [b.t_us - a.t_us for (_, a), (_, b) in zip(got, got[1:], strict=False)]
@@ -277,7 +279,7 @@ def test_program_speaks_the_protocol_on_its_pty_and_logs(tmp_path: Path) -> None
         proc.send_signal(signal.SIGINT)
         assert proc.wait(10) == 0
     rows = list(csv.DictReader(open(log)))
-    assert tuple(rows[0]) == LOG_COLUMNS and len(rows) >= len(got), "a row per tick, a SAMPLE per tick"
+    assert tuple(rows[0]) == LOG_COLUMNS and len(rows) >= len(got) >= 200, "a row per tick, a SAMPLE per tick"
     assert [float(r["t"]) for r in rows[:3]] == [0.0, 0.001, 0.002]
     st = json.loads(stats.read_text())
     assert st["ticks"] == len(rows) and st["commands"] == 1 and st["hellos"] == 1 and st["watchdog_trips"] == 1
