@@ -329,11 +329,13 @@ def test_port_closing_and_reappearing_latches_until_rearm(start_node: Any, probe
 def test_killed_bridge_lets_the_mcu_watchdog_zero_the_voltage(start_node: Any, probe: Any,
                                                               mcu_factory: Any) -> None:
     """The test drives the motor at 2 V through the bridge, then kills the bridge mid-stream."""
-    mcu = mcu_factory(run=2.0)
+    # A 500 ms MCU watchdog and the bridge's command_timeout just below it: a test process stalled for
+    # up to 0.45 s between its 5 ms commands must not make the bridge send 0 V itself (with the firmware's
+    # 50 ms the bridge's limit would be 45 ms). The run is 0.5 s longer, so the braking after the trip
+    # is as long as with 50 ms.
+    mcu = mcu_factory("--watchdog-ms", "500", run=2.5)
     diag = Diagnostics(probe)
-    # The firmware's 50 ms watchdog; the bridge's command_timeout must stay below it (0.045 s), so a test
-    # process stalled for 40 ms between the 5 ms commands would make the bridge send 0 V itself.
-    bridge = start_bridge(start_node, mcu, command_timeout=0.045)
+    bridge = start_bridge(start_node, mcu, command_timeout=0.45, mcu_watchdog_timeout=0.5)
     pub = probe.node.create_publisher(Float64, "voltage_cmd", QoSProfile(depth=1,
                                                                           reliability=ReliabilityPolicy.RELIABLE))
     probe.spin_until(lambda: pub.get_subscription_count() > 0 and any(
@@ -350,7 +352,7 @@ def test_killed_bridge_lets_the_mcu_watchdog_zero_the_voltage(start_node: Any, p
     assert log.u[last] == 410 * LSB and log.mode[last] == WatchdogMode.ENABLED, "2 V when the bridge died"
     trip = last + int(np.argmax(log.flags[last:] & TRIPPED))
     assert log.flags[trip] & TRIPPED and log.mode[trip] == WatchdogMode.TRIPPED
-    assert log.t[trip] - log.t[last] == pytest.approx(0.050, abs=0.0015), "within the 50 ms timeout"
+    assert log.t[trip] - log.t[last] == pytest.approx(0.500, abs=0.0015), "within the 500 ms timeout"
     assert np.all(log.u[last:trip] == 410 * LSB), "the last command is held until the timeout"
     assert np.all(log.u[trip:] == 0.0) and np.all(log.flags[trip:] & TRIPPED), "latched"
     e = log.energy()[trip:]
