@@ -503,7 +503,7 @@ class VirtualMcu:
         """Act on a NEW MCU-control message and queue its ACK; answer a DUPLICATE again, drop the rest."""
         law = self._law
         if law is None:
-            self.counters.control_ignored += 1
+            self._counters.control_ignored += 1
             return
         if verdict is SeqVerdict.DUPLICATE:
             again = self._acks.get(seq)
@@ -540,7 +540,7 @@ class VirtualMcu:
         if len(self._acks) > _ACKS_KEPT:
             del self._acks[next(iter(self._acks))]
         self._tx_acks.append(ack)
-        self.counters.acks += 1
+        self._counters.acks += 1
 
     def _apply(self, law: FirmwareLaw, msg: ConfigApply) -> AckStatus:
         """The checks in docs/protocol.md sec. 11's order: CRC, unpacking, period, limit, the law's own."""
@@ -570,10 +570,10 @@ class VirtualMcu:
         if self._law_enabled and not self._host_tripped and silent_us >= self.options.host_timeout_us:
             self._host_tripped = True
             law.enable(False)
-            self.counters.host_silent_trips += 1
+            self._counters.host_silent_trips += 1
         t = (self.k - self._boot_k) * self._dt
         o = law.step_counts(t, cart, swing)
-        self.counters.law_ticks += 1
+        self._counters.law_ticks += 1
         u = o.u
         limit = self._wd.limit
         if abs(u) > limit:
@@ -635,19 +635,19 @@ class VirtualMcu:
     def _impair(self, data: bytes) -> bytes:
         o = self.options
         if not (o.corrupt or o.drop):
-            self.counters.tx_bytes += len(data)
+            self._counters.tx_bytes += len(data)
             return data
         rnd = self._faults.random
         out = bytearray()
         for b in data:
             if o.drop and rnd() < o.drop:
-                self.counters.bytes_dropped += 1
+                self._counters.bytes_dropped += 1
                 continue
             if o.corrupt and rnd() < o.corrupt:
                 b ^= self._faults.randrange(1, 256)  # any other value, 0x00 included
-                self.counters.bytes_corrupted += 1
+                self._counters.bytes_corrupted += 1
             out.append(b)
-        self.counters.tx_bytes += len(out)
+        self._counters.tx_bytes += len(out)
         return bytes(out)
 
 
