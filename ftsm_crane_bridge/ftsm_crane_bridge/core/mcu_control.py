@@ -214,6 +214,8 @@ class McuSupervisor:
 
     def poll(self, now: int) -> list[Message]:
         """Messages whose ACK is overdue, again; after `retries` tries a failure event instead."""
+        if not self._pending:  # the common case, on every poll of the session
+            return []
         out: list[Message] = []
         for seq, p in list(self._pending.items()):
             if now - p.sent_ns < self._retry_ns:

@@ -417,7 +417,7 @@ class VirtualMcu:
                 continue
             if verdict is SeqVerdict.NEW:
                 self._host_seen_us = now_us
-            if verdict is not SeqVerdict.NEW:
+            else:
                 if isinstance(msg, Command):
                     self._rejected = True
                     if verdict is SeqVerdict.DUPLICATE:
