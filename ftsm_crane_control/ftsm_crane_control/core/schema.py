@@ -36,6 +36,7 @@ __all__ = [
     "Schema",
     "FOREIGN_PARAMETERS",
     "flatten",
+    "unflatten",
     "read_params_file",
     "file_sections",
     "section_for",
@@ -259,6 +260,18 @@ def flatten(tree: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
         else:
             out[name] = value
     return out
+
+
+def unflatten(flat: Mapping[str, Any]) -> dict[str, Any]:
+    """The nested tree of dotted names, as a parameter file holds it (the inverse of `flatten`)."""
+    tree: dict[str, Any] = {}
+    for key, value in flat.items():
+        node = tree
+        *parents, leaf = key.split(".")
+        for part in parents:
+            node = node.setdefault(part, {})
+        node[leaf] = value
+    return tree
 
 
 def read_params_file(path: str | Path) -> Any:

@@ -35,6 +35,7 @@ from ftsm_crane_control.core.estimation import VelocitySource
 from ftsm_crane_control.core.metrics import Metrics, compute_metrics
 from ftsm_crane_control.core.reference import ReferenceKind
 from ftsm_crane_control.core.resources import config_path
+from ftsm_crane_control.core.schema import unflatten
 from ftsm_crane_sim.core.batch import simulate_batch
 from ftsm_crane_sim.core.config import plant_from_params, sensors_from_params
 from ftsm_crane_sim.errors import SimError
@@ -200,13 +201,7 @@ def fit_lab_crane(base: Mapping[str, Any], *, start: Mapping[str, float] = LAB_F
 def write_lab_crane(path: Path, params: Mapping[str, Any], fitted: Mapping[str, float],
                     figs: Mapping[str, float]) -> Path:
     """The preset as a crane_sim parameter file, saying how its fitted constants were found."""
-    tree: dict[str, Any] = {}
-    for key, value in params.items():
-        node = tree
-        *parents, leaf = key.split(".")
-        for p in parents:
-            node = node.setdefault(p, {})
-        node[leaf] = value
+    tree = unflatten(params)
     head = ["# The lab crane: Table 1 crane + LuGre friction, deadband, weaker drive, pivot damping,",
             "# potentiometers on a 12-bit ADC with noise, 12-bit DAC, 1 kHz. For crane_sim, virtual_mcu and",
             "# `ftsm-crane simulate --sim-params`. Written by `python -m ftsm_crane_sim.tools.experiments --fit`:",

@@ -33,6 +33,7 @@ import numpy as np
 import numpy.typing as npt
 
 from ftsm_crane_control.core.model import CraneParams
+from ftsm_crane_control.core.schema import unflatten
 from ftsm_crane_sim.core.plant import Plant, PlantOptions, PlantState
 from ftsm_crane_sim.errors import SimError
 
@@ -546,11 +547,4 @@ def sim_params_tree(base: Mapping[str, Any], ident: Identification) -> dict[str,
     for f in fields(PlantOptions):
         v = getattr(ident.options, f.name)
         flat[f"plant.{f.name}"] = v if isinstance(v, bool) else (int(v) if f.name == "dac_bits" else float(v))
-    tree: dict[str, Any] = {}
-    for key, value in flat.items():
-        node = tree
-        *parents, leaf = key.split(".")
-        for p in parents:
-            node = node.setdefault(p, {})
-        node[leaf] = value
-    return {"crane_sim": {"ros__parameters": tree}}
+    return {"crane_sim": {"ros__parameters": unflatten(flat)}}
