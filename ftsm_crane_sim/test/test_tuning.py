@@ -328,3 +328,12 @@ def test_confidence_box_keeps_stiction_above_coulomb_and_a_deadband_at_zero_or_m
     for v in box:  # fs / fc stays 1.25, as identify fits them, so the upper corner stays valid
         assert v.options.friction_fs == pytest.approx(1.25 * v.options.friction_fc)
     assert max(v.options.friction_fc for v in box) == pytest.approx(0.16 + 1.959963984540054 * 0.03)
+
+
+def test_a_confidence_interval_reaching_an_invalid_value_keeps_its_valid_half() -> None:
+    # Coulomb friction 0.3 +- 0.2 N at z = 1.96 reaches below 0, which no plant can have
+    opts = PlantOptions(friction=True)
+    box = confidence_variants(CraneParams(), opts, {"friction_fc": (0.3, 0.2), "l": (1.0, 0.01)})
+    fcs = sorted({v.options.friction_fc for v in box})
+    assert fcs[0] == 0.3 and fcs[-1] == pytest.approx(0.3 + 1.959963984540054 * 0.2)
+    assert {v.crane.l for v in box} > {1.0}, "the other parameter still spans its whole interval"

@@ -363,7 +363,8 @@ def swing_figures(t: F64, signals: Mapping[str, F64], target: F64, start: F64) -
 def confidence_variants(crane: CraneParams, options: PlantOptions, estimates: Mapping[str, tuple[float, float]],
                         *, z: float = 1.959963984540054, max_corners: int = 16) -> tuple[PlantVariant, ...]:
     """The plants at the corners of a confidence box (value +- z stderr per estimate), or, beyond
-    max_corners, the box's faces (one parameter at a time), always with the centre."""
+    max_corners, the box's faces (one parameter at a time), always with the centre. A lower side
+    outside the parameter's valid range is replaced by the estimate."""
     names = [n for n, (v, se) in estimates.items() if math.isfinite(se) and se > 0.0]
     plant_names = {f.name for f in fields(PlantOptions)}
     unknown = [n for n in names if n not in set(CRANE_NAMES) | plant_names]
@@ -373,6 +374,14 @@ def confidence_variants(crane: CraneParams, options: PlantOptions, estimates: Ma
     sides = {n: (max(estimates[n][0] - z * estimates[n][1], 0.0) if n in _MAY_BE_ZERO
                  else estimates[n][0] - z * estimates[n][1], estimates[n][0] + z * estimates[n][1]) for n in names}
     centre = {n: estimates[n][0] for n in names}
+    # A side no plant can have (Coulomb friction 0.3 +- 0.35 N reaching below 0) is not a plant the
+    # crane could be: that parameter's box keeps the valid half of its interval, from the estimate.
+    for n in names:
+        lo, hi = sides[n]
+        try:
+            _place(crane, options, {**centre, n: lo})
+        except ValueError:
+            sides[n] = (centre[n], hi)
     if 2 ** len(names) <= max_corners:
         points = [dict(zip(names, c, strict=True)) for c in itertools.product(*(sides[n] for n in names))]
     else:
