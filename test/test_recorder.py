@@ -59,6 +59,13 @@ def test_records_what_was_published_in_its_namespace(start_node: Any, probe: Any
     probe.spin_until(lambda: all(p.get_subscription_count() >= readers[k] for k, p in pubs.items())
                      and step.get_subscription_count() == 1, 15.0, "the recorders",
                      lambda: rec.describe() + rec_be.describe())
+    # ... and the recorders' own subscriptions have matched the publishers (best effort drops what comes first)
+    matched = {"/crane1/crane_recorder": [f"/crane1/{k}" if not k.startswith("/") else k for k in pubs],
+               "/crane1/recorder_best_effort": ["/crane1/target/step"]}
+    probe.spin_until(lambda: all(any(st.name == name and all(
+        int({kv.key: kv.value for kv in st.values}.get(f"publishers {t}", "0")) >= 1 for t in topics)
+        for m in reports for st in m.status) for name, topics in matched.items()), 15.0,
+        "the recorders' reports of their matched publishers", lambda: rec.describe() + rec_be.describe())
     probe.spin_for(0.3)
     sent: dict[str, list[Any]] = {k: [] for k in pubs}
     for k in range(n):

@@ -10,7 +10,8 @@ set and takes directly (ftsm_crane_control.nodes.hot_path); only the parameter s
 executor, in a second thread. A topic enters the bag at its first message, with the QoS its
 publishers offer (so `ros2 bag play` offers the same). The bag is closed (index and metadata.yaml
 written) on SIGINT, SIGTERM or `duration` after the first message. Once a second it reports on
-/diagnostics how many messages of each topic it has written (`recorded <topic>`), so a driver can
+/diagnostics how many messages of each topic it has written (`recorded <topic>`) and how many
+publishers each subscription has matched (`publishers <topic>`), so a driver can
 wait until the bag really holds every topic before it starts a move: a subscription other nodes
 see is not yet one the publishers deliver to.
 
@@ -172,6 +173,8 @@ class RecorderNode(Node):
         counts = dict(self.writer.counts)  # a copy: the loop thread writes on
         values: dict[str, object] = {"bag": str(self.writer.path), "messages_total": self.messages}
         values.update({f"recorded {t}": n for t, n in counts.items()})
+        # publishers each subscription has matched: what a best-effort topic needs before its first message
+        values.update({f"publishers {sub.topic_name}": sub.get_publisher_count() for sub in self._subs})
         message = f"{self.messages} messages, {len(counts)} topics" if counts else "waiting for the first message"
         self._pub_diag.publish(make_array(self.get_clock().now().to_msg(),
                                           [make_status(self.get_fully_qualified_name(), Level.OK, message, values)]))
